@@ -2,11 +2,11 @@
 
 from .base import Block, DelayedInput, Port
 from .continuous import LTI, HighPass, Integrator, LowPass
-from .controllers import IDAPBC, BacksteppingIntegral
+from .controllers import IDAPBC, BacksteppingIntegral, IntegralStateFeedback
 from .delays import WZOH, Delay
 from .discrete import DiscreteLTI, ZeroOrderHold
 from .estimators import GradientEstimator
-from .functions import Function, Gain, Product, Sum
+from .functions import Function, Gain, Product, ScheduledGain, Sum, TimeSwitch
 from .kalman import KALMAN_STATES, KalmanObserver
 from .noise import GaussianNoise, UniformNoise
 from .observers import (
@@ -20,6 +20,7 @@ from .observers import (
 from .plant import EXPERIMENT_PARAMS, SIMULATION_PARAMS, BallParams, LevitatedBall
 from .playback import Playback
 from .probing import ProbingSignal
+from .sensorless import AdaptiveFlux, FluxErrorGain, FluxPosition, ripple_correction
 from .sensors import CurrentSensor
 from .sources import Constant, Pulse, Sine, Step
 
@@ -63,4 +64,11 @@ __all__ = [
     "LuenbergerMomentumObserver",
     "IDAPBC",
     "BacksteppingIntegral",
+    "IntegralStateFeedback",
+    "ScheduledGain",
+    "TimeSwitch",
+    "FluxPosition",
+    "FluxErrorGain",
+    "AdaptiveFlux",
+    "ripple_correction",
 ]

@@ -1,14 +1,15 @@
-"""The controllers of Section V and VI-C: IDA-PBC and backstepping + integral."""
+"""The controllers of Section V and VI-C (IDA-PBC, backstepping + integral) and state feedback
+with integral action (docs/sensorless.md)."""
 
 from __future__ import annotations
 
 import math
 
-from ._checks import nonnegative, positive
+from ._checks import finite, nonnegative, positive
 from .base import Block
 from .plant import BallParams, check_params
 
-__all__ = ["IDAPBC", "BacksteppingIntegral"]
+__all__ = ["IDAPBC", "BacksteppingIntegral", "IntegralStateFeedback"]
 
 
 class IDAPBC(Block):
@@ -100,3 +101,61 @@ class BacksteppingIntegral(Block):
     @staticmethod
     def derivative(t, x, u, p, dx):
         dx[0] = u[0] - u[2]
+
+
+class IntegralStateFeedback(Block):
+    """Linear state feedback with integral action about the levitation point.
+
+    ``u = R i - k1 (lam - lam_star) - k2 (q - q_ref) - k3 p - ki xi``,
+    ``xi' = q - q_ref``, ``lam_star = sqrt(2 k m g)``. The term ``R i``
+    (``-(1/k) R y``) cancels the resistive drop, so with exact states the
+    averaged plant seen by the rest is ``lam' = v``, ``q' = p / m``,
+    ``p' ~ (lam_star / k) (lam - lam_star)``: the gains place its poles
+    (``systems.sensorless.integral_gains``). The integral removes the steady
+    error a biased position estimate or force leaves.
+
+    Parameters
+    ----------
+    params : BallParams
+        ``m``, ``g`` and ``k`` are used (``R`` comes in through the port).
+    k1, k2, k3 : float
+        Flux, position and momentum gains.
+    ki : float
+        Integral gain, >= 0 (0: no integral action).
+    xi0 : float
+        Initial integral [m s].
+
+    Examples
+    --------
+    >>> from blocks.plant import SIMULATION_PARAMS
+    >>> c = IntegralStateFeedback(SIMULATION_PARAMS, 220.0, 3401.0, 1119.0, 45349.0)
+    >>> [p.name for p in c.inputs], c.state_names
+    (['lam', 'q', 'p', 'i', 'R', 'q_ref'], ('xi',))
+    """
+
+    def __init__(self, params: BallParams, k1: float, k2: float, k3: float, ki: float, xi0: float = 0.0) -> None:
+        who = "IntegralStateFeedback"
+        params = check_params(who, params)
+        super().__init__(
+            inputs={"lam": 1, "q": 1, "p": 1, "i": 1, "R": 1, "q_ref": 1},
+            outputs={"u": 1},
+            params={
+                "lam_star": params.flux_eq,
+                "k1": finite(who, "k1", k1),
+                "k2": finite(who, "k2", k2),
+                "k3": finite(who, "k3", k3),
+                "ki": nonnegative(who, "ki", ki),
+            },
+            state="continuous",
+            x0=[finite(who, "xi0", xi0)],
+            state_names=["xi"],
+        )
+
+    @staticmethod
+    def output(t, x, u, p, y):
+        lam_star, k1, k2, k3, ki = p[0], p[1], p[2], p[3], p[4]
+        y[0] = u[4] * u[3] - k1 * (u[0] - lam_star) - k2 * (u[1] - u[5]) - k3 * u[2] - ki * x[0]
+
+    @staticmethod
+    def derivative(t, x, u, p, dx):
+        dx[0] = u[1] - u[5]

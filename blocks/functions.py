@@ -1,15 +1,19 @@
-"""Static maps: gains, sums, products and user functions."""
+"""Static maps: gains, sums, products, user functions, and maps that change with time."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from numba.extending import register_jitable
 
-from ._checks import finite, positive_int
+from ._checks import finite, nonnegative, positive, positive_int
 from .base import Block
 
-__all__ = ["Gain", "Sum", "Product", "Function"]
+__all__ = ["Gain", "Sum", "Product", "Function", "ScheduledGain", "TimeSwitch"]
+
+# A stage time equal to a switching time up to rounding counts as switched (as GradientEstimator's start).
+_TOL = 1e-9
 
 
 class Gain(Block):
@@ -106,3 +110,81 @@ class Function(Block):
 
         output.__qualname__ = f"Function[{getattr(fn, '__qualname__', 'fn')}].output"
         self.output = output
+
+
+class ScheduledGain(Block):
+    """A gain that moves exponentially from ``initial`` to ``final``: ``y = g(t) u``,
+    ``g(t) = final + (initial - final) exp(-t / tau)``.
+
+    A high gain first clears initial errors fast, a low one then keeps noise
+    out (the flux and resistance gains of ``systems.sensorless``). Linearized
+    at a time ``t``, it is the gain ``g(t)``; at ``t >> tau``, ``final``.
+
+    Parameters
+    ----------
+    initial, final : float
+        ``g(0)`` and ``g(inf)``.
+    tau : float
+        Time constant [s], > 0.
+    size : int
+        Width of ``u`` and ``y``.
+
+    Examples
+    --------
+    >>> g = ScheduledGain(20.0, 1.0, tau=0.5)
+    >>> import numpy as np; y = np.zeros(1)
+    >>> g.output(0.0, None, np.array([2.0]), g.p, y); float(y[0])
+    40.0
+    """
+
+    def __init__(self, initial: float, final: float, tau: float, size: int = 1) -> None:
+        who = "ScheduledGain"
+        n = positive_int(who, "size", size)
+        super().__init__(
+            inputs={"u": n},
+            outputs={"y": n},
+            params={
+                "initial": finite(who, "initial", initial),
+                "final": finite(who, "final", final),
+                "tau": positive(who, "tau", tau),
+            },
+        )
+
+    @staticmethod
+    def output(t, x, u, p, y):
+        g = p[1] + (p[0] - p[1]) * math.exp(-t / p[2])
+        for i in range(u.size):
+            y[i] = g * u[i]
+
+
+class TimeSwitch(Block):
+    """``y = u1`` before ``time``, ``u2`` from then on (e.g. a state-feedback warm-up).
+
+    The switch is on the stage time, like ``GradientEstimator(start=...)``:
+    a one-time event, so its O(dt) error in one step does not accumulate.
+
+    Parameters
+    ----------
+    time : float
+        Switching time [s], >= 0.
+    size : int
+        Width of each input and of ``y``.
+
+    Examples
+    --------
+    >>> [p.name for p in TimeSwitch(1.0).inputs]
+    ['u1', 'u2']
+    """
+
+    def __init__(self, time: float, size: int = 1) -> None:
+        n = positive_int("TimeSwitch", "size", size)
+        super().__init__(
+            inputs={"u1": n, "u2": n}, outputs={"y": n}, params={"time": nonnegative("TimeSwitch", "time", time)}
+        )
+
+    @staticmethod
+    def output(t, x, u, p, y):
+        n = y.size
+        off = 0 if t < p[0] - _TOL * (1.0 + p[0]) else n
+        for i in range(n):
+            y[i] = u[off + i]

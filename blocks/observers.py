@@ -150,9 +150,14 @@ class FluxObserver(Block):
 class KKLMomentumObserver(Block):
     """The KKL momentum observer of Prop. 4 (eq. 33).
 
-    ``z' = -(gamma_p / m) z + lam_hat^2 / (2k) - (gamma_p^2 / m) yv_hat - m g``,
+    ``z' = -(gamma_p / m) z + lam_hat^2 / (2k) + force - (gamma_p^2 / m) yv_hat - m g``,
     ``p_hat = z + gamma_p yv_hat``. With exact ``lam_hat`` and ``yv_hat``,
     ``z - (p - gamma_p yv)`` decays at ``gamma_p / m``.
+
+    ``force`` (0 in the paper) adds a known mean force: fed a flux estimate
+    without its probing ripple, ``lam_a``, the mean magnetic force is
+    ``lam_a^2 / (2k) + eps^2 <S^2> / (2k)`` (the ripple ``eps S`` squared
+    averages to ``eps^2 <S^2>``), so ``force = eps^2 <S^2> / (2k)``.
 
     Parameters
     ----------
@@ -162,6 +167,8 @@ class KKLMomentumObserver(Block):
         > 0.
     z0 : float
         Initial ``z``; ``p_hat(0) = z0 + gamma_p yv_hat(0)``.
+    force : float
+        A known extra mean force [N] (default 0).
 
     Examples
     --------
@@ -170,7 +177,7 @@ class KKLMomentumObserver(Block):
     1
     """
 
-    def __init__(self, params: BallParams, gamma_p: float, z0: float = 0.0) -> None:
+    def __init__(self, params: BallParams, gamma_p: float, z0: float = 0.0, force: float = 0.0) -> None:
         params = check_params("KKLMomentumObserver", params)
         super().__init__(
             inputs={"lam_hat": 1, "yv_hat": 1},
@@ -180,6 +187,7 @@ class KKLMomentumObserver(Block):
                 "g": params.g,
                 "k": params.k,
                 "gamma_p": positive("KKLMomentumObserver", "gamma_p", gamma_p),
+                "force": finite("KKLMomentumObserver", "force", force),
             },
             state="continuous",
             x0=[finite("KKLMomentumObserver", "z0", z0)],
@@ -194,7 +202,7 @@ class KKLMomentumObserver(Block):
     @staticmethod
     def derivative(t, x, u, p, dx):
         m, g, k, gp = p[0], p[1], p[2], p[3]
-        dx[0] = -(gp / m) * x[0] + u[0] * u[0] / (2.0 * k) - (gp * gp / m) * u[1] - m * g
+        dx[0] = -(gp / m) * x[0] + (u[0] * u[0] / (2.0 * k) + p[4]) - (gp * gp / m) * u[1] - m * g
 
 
 class LuenbergerMomentumObserver(Block):

@@ -185,18 +185,21 @@ class ClosedLoop(Diagram):
         self.params, self.tuning, self.mode = params, tuning, mode
         self.observers: list[str] = []
         self._dt_checks: list[Callable[[float], None]] = []
+        #: The signal at the plant's terminals (``"u.y"``, or the actuator's output when there is one).
+        self.applied = "u.y"
 
     def check_dt(self, dt: float) -> None:
         """Run every estimator's check of ``dt`` (the tuning's when none was registered)."""
         for check in self._dt_checks or [self.tuning.check_dt]:
             check(dt)
 
-    def add_observer(self, name: str, estimator: Diagram | Block) -> Diagram | Block:
-        """Add ``estimator`` as block ``name``, fed the loop's ``u.y`` and ``sensor.i_meas``.
+    def add_observer(self, name: str, estimator: Diagram | Block, voltage: str | None = None) -> Diagram | Block:
+        """Add ``estimator`` as block ``name``, fed the loop's voltage and ``sensor.i_meas``.
 
         Several estimators added this way see exactly the same measurements in
         one run; their outputs are addressed ``"<name>.q_hat"`` etc. They only
-        watch: the controller keeps its wiring.
+        watch: the controller keeps its wiring. ``voltage`` is the signal fed
+        to their ``u``: the applied voltage (:attr:`applied`, by default).
 
         Examples
         --------
@@ -208,7 +211,7 @@ class ClosedLoop(Diagram):
         """
         check_estimator(f"add_observer({name!r})", estimator)
         self.add(name, estimator)
-        self.connect("u.y", f"{name}.u")
+        self.connect(self.applied if voltage is None else voltage, f"{name}.u")
         self.connect("sensor.i_meas", f"{name}.i")
         self.observers.append(name)
         self._dt_checks.append(_dt_check(estimator, self.tuning))
@@ -221,8 +224,21 @@ class ClosedLoop(Diagram):
 
 
 def _common(
-    loop: ClosedLoop, P: BallParams, T: ObserverTuning, x0, noise, seed, quantum, noise_period, reference, estimator
+    loop: ClosedLoop,
+    P: BallParams,
+    T: ObserverTuning,
+    x0,
+    noise,
+    seed,
+    quantum,
+    noise_period,
+    reference,
+    estimator,
+    actuator: Block | Diagram | None = None,
+    voltage: str | None = None,
 ):
+    # actuator: a block "act" (u -> y) between the commanded voltage u.y and the plant;
+    # voltage: the signal the observer sees (the applied voltage by default)
     loop.add("ball", LevitatedBall(P, x0))
     loop.add("probe", ProbingSignal(T.A0, T.eps))
     loop.add("sensor", CurrentSensor(noise, seed, quantum, noise_period))
@@ -234,13 +250,19 @@ def _common(
     loop.add("u", Sum("++"))
     loop.connect("ball.i", "sensor.i")
     loop.connect("probe.s", "u.u2")
-    loop.connect("u.y", "ball.u")
-    loop.add_observer("obs", AdaptiveObserver(P, T) if estimator is None else estimator)
+    if actuator is None:
+        loop.connect("u.y", "ball.u")
+    else:
+        loop.add("act", actuator)
+        loop.connect("u.y", "act.u")
+        loop.connect("act.y", "ball.u")
+        loop.applied = "act.y"
+    loop.add_observer("obs", AdaptiveObserver(P, T) if estimator is None else estimator, voltage)
     for name in ("q", "lam", "p", "i"):
         loop.expose_output(name, f"ball.{name}")
     loop.expose_output("R", "R.y")
     loop.expose_output("i_meas", "sensor.i_meas")
-    loop.expose_output("u", "u.y")
+    loop.expose_output("u", loop.applied)
     loop.expose_output("u_C", "ctrl.u")
     loop.expose_output("q_ref", f"ref.{ref.outputs[0].name}")
     for name in ("q_hat", "yv_hat", "lam_hat", "p_hat", "R_hat"):

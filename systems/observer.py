@@ -42,6 +42,7 @@ from blocks.plant import check_params
 from .diagram import Diagram
 
 __all__ = [
+    "ProbingTiming",
     "ObserverTuning",
     "SIMULATION_TUNING",
     "EXPERIMENT_TUNING",
@@ -56,8 +57,66 @@ MIN_STEPS_PER_PERIOD = 20
 _TOL = 1e-6
 
 
+class ProbingTiming:
+    """What every probing-based tuning derives from ``A0``, ``eps``, ``n`` and ``start``: the delay,
+    the regressor's mean square, and the checks of a step size against them."""
+
+    @property
+    def d(self) -> float:
+        """The delay ``d = n eps`` [s]."""
+        return self.n * self.eps
+
+    @property
+    def t_start(self) -> float:
+        """When the virtual-output adaptation starts [s]: ``start``, or ``2d``."""
+        return 2.0 * self.d if self.start is None else self.start
+
+    @property
+    def mean_S2(self) -> float:
+        """``<S^2> = A0^2 / (8 pi^2)``, the mean of the squared regressor over a period."""
+        return self.A0**2 / (8.0 * math.pi**2)
+
+    def suggest_dt(self, dt: float) -> float:
+        """The largest ``eps / N``, ``N >= 20`` a whole number, not above ``dt``."""
+        N = max(MIN_STEPS_PER_PERIOD, math.ceil(self.eps / dt - _TOL))
+        return self.eps / N
+
+    def _dt_hint(self, dt: float) -> str:
+        good = self.suggest_dt(dt)
+        return f"; use dt = {good:.10g} s (eps / {round(self.eps / good)})"
+
+    def check_probing(self, dt: float, who: str | None = None, what: str = "the observer") -> None:
+        """Raise ``ValueError`` unless ``dt`` gives at least 20 steps per probing period ``eps``."""
+        who = type(self).__name__ if who is None else who
+        per = self.eps / dt
+        if per < MIN_STEPS_PER_PERIOD - _TOL:
+            raise ValueError(
+                f"{who}: dt = {dt:g} s gives {per:.4g} steps per probing period eps = {self.eps:g} s; "
+                f"{what} needs at least {MIN_STEPS_PER_PERIOD}{self._dt_hint(dt)}"
+            )
+
+    def check_dt(self, dt: float) -> None:
+        """Raise ``ValueError`` unless ``dt`` resolves the probing and the delays.
+
+        Requires at least 20 steps per probing period ``eps`` and ``d``, ``2d``
+        whole numbers of steps; the message suggests a valid ``dt`` (a whole
+        fraction of ``eps``).
+        """
+        who = type(self).__name__
+        dt = positive(f"{who}.check_dt", "dt", dt)
+        self.check_probing(dt)
+        hint = self._dt_hint(dt)
+        for name, value in (("d", self.d), ("2d", 2.0 * self.d)):
+            r = value / dt
+            if abs(r - round(r)) > _TOL * max(1.0, r):
+                raise ValueError(
+                    f"{who}: {name} = {value:g} s is {r:.6g} steps of dt = {dt:g} s; "
+                    f"it must be a whole number of steps{hint}"
+                )
+
+
 @dataclass(frozen=True)
-class ObserverTuning:
+class ObserverTuning(ProbingTiming):
     """Gains, probing and initial estimates of the adaptive observer.
 
     Parameters
@@ -139,21 +198,6 @@ class ObserverTuning:
             if getattr(self, name) is not None:
                 set_(self, name, positive(who, name, getattr(self, name)))
 
-    @property
-    def d(self) -> float:
-        """The delay ``d = n eps`` [s]."""
-        return self.n * self.eps
-
-    @property
-    def t_start(self) -> float:
-        """When the virtual-output adaptation starts [s]: ``start``, or ``2d``."""
-        return 2.0 * self.d if self.start is None else self.start
-
-    @property
-    def mean_S2(self) -> float:
-        """``<S^2> = A0^2 / (8 pi^2)``, the mean of the squared regressor over a period."""
-        return self.A0**2 / (8.0 * math.pi**2)
-
     def luenberger_gains(self, m: float) -> tuple[float, float]:
         """``(c1, c2)``, the given ones or the KKL-matched defaults for mass ``m``."""
         c1 = self.c1 if self.c1 is not None else 2.0 * self.gamma_p / m
@@ -163,42 +207,6 @@ class ObserverTuning:
     def with_(self, **changes) -> ObserverTuning:
         """A validated copy with some fields changed."""
         return replace(self, **changes)
-
-    def suggest_dt(self, dt: float) -> float:
-        """The largest ``eps / N``, ``N >= 20`` a whole number, not above ``dt``."""
-        N = max(MIN_STEPS_PER_PERIOD, math.ceil(self.eps / dt - _TOL))
-        return self.eps / N
-
-    def _dt_hint(self, dt: float) -> str:
-        good = self.suggest_dt(dt)
-        return f"; use dt = {good:.10g} s (eps / {round(self.eps / good)})"
-
-    def check_probing(self, dt: float, who: str = "ObserverTuning", what: str = "the observer") -> None:
-        """Raise ``ValueError`` unless ``dt`` gives at least 20 steps per probing period ``eps``."""
-        per = self.eps / dt
-        if per < MIN_STEPS_PER_PERIOD - _TOL:
-            raise ValueError(
-                f"{who}: dt = {dt:g} s gives {per:.4g} steps per probing period eps = {self.eps:g} s; "
-                f"{what} needs at least {MIN_STEPS_PER_PERIOD}{self._dt_hint(dt)}"
-            )
-
-    def check_dt(self, dt: float) -> None:
-        """Raise ``ValueError`` unless ``dt`` resolves the probing and the delays.
-
-        Requires at least 20 steps per probing period ``eps`` and ``d``, ``2d``
-        whole numbers of steps; the message suggests a valid ``dt`` (a whole
-        fraction of ``eps``).
-        """
-        dt = positive("ObserverTuning.check_dt", "dt", dt)
-        self.check_probing(dt)
-        hint = self._dt_hint(dt)
-        for name, value in (("d", self.d), ("2d", 2.0 * self.d)):
-            r = value / dt
-            if abs(r - round(r)) > _TOL * max(1.0, r):
-                raise ValueError(
-                    f"ObserverTuning: {name} = {value:g} s is {r:.6g} steps of dt = {dt:g} s; "
-                    f"it must be a whole number of steps{hint}"
-                )
 
 
 #: Section VI-A (simulations). Initial estimates are this project's choice (docs/paper.md).
