@@ -12,6 +12,8 @@ from .observer import EXPERIMENT_TUNING, SIMULATION_TUNING, AdaptiveObserver, Ob
 from .prop5 import MonolithicObserver, Prop5Observer
 from .result import Result
 from .schedule import Schedule
+from .sensorless import SENSORLESS_TUNING, SensorlessObserver, SensorlessTuning
+from .sensorless_loop import integral_gains, sensorless_loop
 from .simulate import EngineFallbackWarning, simulate
 from .sliding_window import (
     SLIDING_WINDOW_TUNING,
@@ -54,4 +56,9 @@ __all__ = [
     "SlidingWindowObserver",
     "SlidingWindowTuning",
     "SLIDING_WINDOW_TUNING",
+    "SensorlessObserver",
+    "SensorlessTuning",
+    "SENSORLESS_TUNING",
+    "sensorless_loop",
+    "integral_gains",
 ]
