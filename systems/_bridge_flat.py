@@ -10,6 +10,7 @@ python-control systems and ``control.interconnect``.
 from __future__ import annotations
 
 import functools
+import re
 
 import numpy as np
 import scipy.linalg
@@ -255,10 +256,17 @@ class FlatModel:
                 J[row, idx] = c
             return J
 
+        # the harmonic coordinates of one state (x, x_re1, x_im1) are quadrature sums of the same samples:
+        # each row is judged against the largest terms of its group, as the rounding of each is
+        stems = [re.sub(r"_(re|im)\d+(?=\[|$)", "", name) for name in self.state_names]
+        group = np.unique(stems, return_inverse=True)[1]
+
         def relative(J, X, r):
             # each row against the size of the terms that cancel in it
             scale = np.abs(J) @ np.abs(X)
-            scale = scale + 1e-12 * (scale.max() if scale.size else 0.0) + 1e-300
+            top = np.zeros(group.max() + 1 if group.size else 0)
+            np.maximum.at(top, group, scale)
+            scale = top[group] + 1e-12 * (scale.max() if scale.size else 0.0) + 1e-300
             return np.abs(r) / scale
 
         def newton(X, U, r, sub, iterations):
@@ -316,10 +324,12 @@ class FlatModel:
         if not worst <= 1e-8:
             k = int(np.argmax(worst_rows))
             what = self.state_names[k] + (" (a conserved combination)" if k in conserved_rows else "")
-            raise LinearizationError(
+            err = LinearizationError(
                 f"no equilibrium found near the initial state: relative residual {worst:.3g} in {what}; "
                 "pass the operating point x= explicitly"
             )
+            err.x = X  # the best point found, for a caller who judges the residual acceptable
+            raise err
         return X
 
 

@@ -329,6 +329,12 @@ def _central_jacobian(f, v: np.ndarray, message, row_groups=None, col_groups=Non
     jumps = np.abs(sides[1] - sides[0])
     terms = _group_max(np.abs(f0) + np.abs(J) @ np.abs(v), row_groups)
     slack = rtol * np.maximum(np.abs(sides[0]), np.abs(sides[1])) + 1e3 * eps * terms[:, None] / steps[None, :]
+    if row_groups is not None:
+        # the harmonics of one signal are quadrature sums of the same samples: each slope carries the
+        # rounding of its group's largest one (a first harmonic of a constant input is 0 only up to that)
+        top = np.zeros((row_groups.max() + 1, n))
+        np.maximum.at(top, row_groups, np.abs(J))
+        slack = slack + 1e3 * eps * top[row_groups]
     for j in np.flatnonzero(np.any(~(jumps <= slack), axis=0)):
         bad = np.flatnonzero(~(jumps[:, j] <= slack[:, j]))
         left2, right2, _ = slopes(j, 16.0 * steps[j])

@@ -1,0 +1,79 @@
+"""The flux-based sensorless loop through the bridge: the averaged equilibrium, its poles, the margins' cut.
+
+These exercise two rounding rules of the bridge that the loop needed: the harmonic coordinates of
+one signal are judged together (a first harmonic of a constant input is zero only up to the
+rounding of its group's largest term), in the kink test and in the equilibrium's residual.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from blocks import Constant, Integrator
+from systems import Diagram
+from systems.bridge import LinearizationError, linearize, operating_point
+from systems.sensorless import SENSORLESS_TUNING
+from systems.sensorless_loop import POLES, sensorless_loop
+
+T_LIN = 20.0  # the gain schedules are at their final values (exp(-40))
+
+
+@pytest.fixture(scope="module")
+def averaged():
+    ref = Constant(0.0)
+    sf = sensorless_loop("state-feedback", reference=ref)
+    op_sf = operating_point(sf, t=T_LIN, averaged=True)
+    ce = sensorless_loop("sensorless", reference=ref)
+    op_ce = operating_point(ce, t=T_LIN, averaged=True, guess=op_sf)
+    return sf, op_sf, ce, op_ce
+
+
+def test_averaged_sensorless_loop_has_an_equilibrium_at_the_reference(averaged):
+    _, _, _, op = averaged
+    # the integral action puts the averaged position estimate on the reference; the true position is
+    # within the ripple correction's residual (the helper test of FluxPosition bounds it by microns)
+    assert abs(op["obs.q_hat"]) < 1e-9
+    assert abs(op["ball.q"]) < 5e-6
+    assert op["obs.R_hat"] == pytest.approx(2.52, rel=1e-6)  # the resistance estimate is unbiased
+    assert abs(op["obs.lt"]) < 1e-9  # no flux error left
+
+
+def test_averaged_sensorless_loop_is_stable(averaged):
+    _, _, ce, op = averaged
+    ev = np.linalg.eigvals(linearize(ce, t=T_LIN, x=op.x, averaged=True).A)
+    # the WZOH's conserved moving integral sits at 0, its first-harmonic coordinates at +- j omega
+    moving = ev[np.abs(ev.real) > 1e-6]
+    assert moving.size == ev.size - 3
+    assert moving.real.max() < -0.05
+
+
+def test_state_feedback_poles_tend_to_the_design_as_the_probing_vanishes():
+    # the probing perturbs the averaged plant by O(A0^2); a triple root moves by its cube root
+    loop = sensorless_loop("state-feedback", reference=Constant(0.0), tuning=SENSORLESS_TUNING.with_(A0=0.05))
+    op = operating_point(loop, t=T_LIN, averaged=True)
+    ev = np.linalg.eigvals(linearize(loop, t=T_LIN, x=op.x, averaged=True).A)
+    ctrl = np.sort_complex(ev[(ev.real > -80) & (ev.real < -30) & (np.abs(ev.imag) < 30)])
+    assert ctrl.size == 4
+    # the characteristic polynomial's coefficients, relative: robust where the triple root is not
+    want = np.poly(POLES)
+    assert np.allclose(np.poly(ctrl).real, want, rtol=2e-2)
+
+
+def test_cut_loop_feeds_the_observer_what_it_is_told():
+    applied = sensorless_loop(cut=True, reference=Constant(0.0))
+    commanded = sensorless_loop(cut=True, reference=Constant(0.0), voltage="commanded")
+    assert [p.name for p in applied.inputs] == ["u_C_in"]
+    assert applied._fed["obs.u"] == "u.y"
+    assert commanded._fed["obs.u"] == "u_cmd.y"
+
+
+def test_no_equilibrium_error_keeps_the_best_point():
+    d = Diagram()
+    d.add("one", Constant(1.0))
+    d.add("int", Integrator())
+    d.connect("one.y", "int.u")
+    d.expose_output("y", "int.y")
+    with pytest.raises(LinearizationError, match="no equilibrium") as err:
+        operating_point(d, x="equilibrium")
+    assert err.value.x.shape == (1,)
