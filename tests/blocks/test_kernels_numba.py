@@ -17,6 +17,7 @@ from blocks import (
     LTI,
     SIMULATION_PARAMS,
     WZOH,
+    AdaptiveFlux,
     AlgebraicFlux,
     BacksteppingIntegral,
     Block,
@@ -24,12 +25,15 @@ from blocks import (
     CurrentSensor,
     Delay,
     DiscreteLTI,
+    FluxErrorGain,
     FluxObserver,
+    FluxPosition,
     Function,
     Gain,
     GaussianNoise,
     GradientEstimator,
     HighPass,
+    IntegralStateFeedback,
     Integrator,
     KKLMomentumObserver,
     LevitatedBall,
@@ -38,9 +42,11 @@ from blocks import (
     ProbingSignal,
     Product,
     Pulse,
+    ScheduledGain,
     Sine,
     Step,
     Sum,
+    TimeSwitch,
     UniformNoise,
     VirtualOutput,
     ZeroOrderHold,
@@ -80,6 +86,8 @@ EXAMPLES = {
     "WZOH": lambda: WZOH(0.02, size=2),
     "UniformNoise": lambda: UniformNoise(-1.0, 2.0, seed=12345, size=3),
     "GaussianNoise": lambda: GaussianNoise(0.5, seed=99, mean=1.0, size=3),
+    "ScheduledGain": lambda: ScheduledGain(20.0, 1.0, tau=0.5, size=2),
+    "TimeSwitch": lambda: TimeSwitch(0.2, size=2),
     # the levitated-ball library, with the parameter values of its docstrings
     "LevitatedBall": lambda: LevitatedBall(SIMULATION_PARAMS),
     "ProbingSignal": lambda: ProbingSignal(amplitude=1.0, eps=1 / 300, delay=0.01),
@@ -92,9 +100,14 @@ EXAMPLES = {
     "LuenbergerMomentumObserver": lambda: LuenbergerMomentumObserver(SIMULATION_PARAMS, c1=700.0, c2=1e4),
     "IDAPBC": lambda: IDAPBC(SIMULATION_PARAMS, Kp=200.7, alpha=33.4),
     "BacksteppingIntegral": lambda: BacksteppingIntegral(SIMULATION_PARAMS, Ki=1.0, gamma1=340.0, gamma2=3.0),
+    "IntegralStateFeedback": lambda: IntegralStateFeedback(SIMULATION_PARAMS, 220.0, 3401.0, 1119.0, 45349.0),
+    # the flux-based sensorless scheme (docs/sensorless.md)
+    "FluxPosition": lambda: FluxPosition(eps=0.01, db=5e-5, l=-5e-4),
+    "FluxErrorGain": lambda: FluxErrorGain(eps=0.01, l=-5e-4),
+    "AdaptiveFlux": lambda: AdaptiveFlux(SIMULATION_PARAMS, lam0=0.1, R0=2.0),
 }
 
-# times that visit both sides of the Step, Pulse and GradientEstimator switches
+# times that visit both sides of the Step, Pulse, TimeSwitch and GradientEstimator switches
 TIMES = (0.0, 0.07, 0.37, 1.234)
 
 
