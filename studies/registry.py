@@ -22,6 +22,10 @@ STUDIES: dict[str, tuple[str, str]] = {
     ),
     "bench": ("studies.bench", "engine speed: interpreted, compiled, hand-fused numba, python-control, batches"),
     "baselines": ("studies.baselines", "the new observer against the sliding-window observer, EKF and UKF"),
+    "sensorless": (
+        "studies.sensorless",
+        "a flux-based sensorless loop that holds the ball, against state feedback and the paper's design",
+    ),
 }
 
 

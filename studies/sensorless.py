@@ -1,0 +1,315 @@
+"""Study ``sensorless``: the flux-based sensorless loop (docs/sensorless.md) against state feedback
+and the paper's certainty-equivalence design, with robustness, the linear analysis and ablations.
+
+All runs: the paper's simulation plant (Table I) with ``R`` in ``resistances``,
+the 0 / -1 mm pulse reference of period 4 s (``systems.loops.pulse_reference``),
+``t_final`` = 10 s at ``dt`` = 1e-4 s (100 steps per probing period of the
+scheme, ``eps = 1/100``), the uniform 3 mA current noise drawn at a 10 kHz ADC
+rate (``noise_period`` = 1e-4 s) with seeds ``0 .. seeds - 1``.
+
+1. The scheme (``sensorless_loop()``), the same controller on the true states
+   (``mode="state-feedback"``) and the paper's design (``paper_loop("sensorless")``
+   with its published tuning, at ``dt = eps / 300`` of its own ``eps = 1/300``
+   and the same noise rate): whether the ball is held, tracking error
+   (RMS over the run and in the hold phases, maximum), the position-estimate
+   error in the hold phases, ``R_hat`` at the end, control effort ``u_C``.
+2. Robustness, each change alone, at ``R = 2.52``: ``A0 = 2 V``, doubled noise,
+   ``lam_hat(0) = 0.8, 1.2 lam_star`` with and without a 1 s state-feedback
+   warm-up, ``k`` off by +-10 % in the observer and the controller, the
+   observer fed ``u_C`` (without the probing), and an actuator whose gain is
+   0.9 with the observer fed the applied or the commanded voltage.
+3. The averaged closed loop through the python-control bridge: poles, and
+   margins with the loop cut at the controller output.
+4. Ablations, each removing one ingredient.
+
+A run that loses the ball (it reaches the magnet, which stops the run, or
+falls below ``lost_below``) is reported as lost, with when.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from blocks import SIMULATION_PARAMS, Gain
+from systems.loops import paper_loop, pulse_reference
+from systems.observer import SIMULATION_TUNING
+from systems.sensorless import SENSORLESS_TUNING
+from systems.sensorless_loop import POLES, integral_gains, sensorless_loop
+
+from .common import StudyContext, table
+from .paper_observer import error_stats, run_cached, steady_windows, window_mask
+from .paper_sensorless import loss
+
+P = SIMULATION_PARAMS
+T = SENSORLESS_TUNING
+RECORD = ["q", "q_ref", "q_hat", "lam", "lam_hat", "p", "p_hat", "R_hat", "u_C"]
+#: Each ablation: (label, what changes).
+ABLATIONS = {
+    "full design": {},
+    "no integral action": {"loop": {"integral": False}},
+    "no ripple correction db": {"tuning": {"ripple": False}},
+    "no gain schedule (L = L1 throughout)": {"tuning": {"schedule": False}},
+    "no gain schedule (L = L0 throughout)": {"tuning": {"schedule": False, "L1": T.L0}},
+    "no p_f filter (p_hat to the controller)": {"loop": {"filter_p": False}},
+    "position by demodulating y": {"tuning": {"position": "demod"}},
+}
+
+
+def build(spec: dict):
+    """The loop a run ``spec`` describes (see :func:`run` for the keys)."""
+    Pr = replace(P, R=spec["R"])
+    ref = pulse_reference()
+    if spec["design"] == "paper":
+        return paper_loop(
+            "sensorless",
+            params=Pr,
+            noise=spec["noise"],
+            noise_period=spec["noise_period"],
+            seed=spec["seed"],
+            reference=ref,
+        )
+    model = replace(Pr, k=P.k * spec.get("k_factor", 1.0))
+    tn = dict(spec.get("tuning", {}))
+    if "lam0_factor" in spec:
+        tn["lam0"] = spec["lam0_factor"] * model.flux_eq
+    actuator = Gain(spec["actuator_gain"]) if "actuator_gain" in spec else None
+    return sensorless_loop(
+        "sensorless" if spec["design"] == "scheme" else "state-feedback",
+        params=Pr,
+        tuning=T.with_(**tn),
+        model=model,
+        noise=spec["noise"],
+        noise_period=spec["noise_period"],
+        seed=spec["seed"],
+        reference=ref,
+        actuator=actuator,
+        **spec.get("loop", {}),
+    )
+
+
+def metrics(data: dict, windows, lost_below: float, R: float) -> dict:
+    """Held or lost, tracking and estimate errors [mm], ``R_hat`` at the end (and its error against
+    the plant's ``R``), control effort [V]."""
+    t = data["t"]
+    t_loss, how = loss(data, lost_below)
+    e = data["q"] - data["q_ref"]
+    hold = window_mask(t, windows)
+    out = {
+        "held": t_loss is None,
+        "how": how,
+        "t_loss": t_loss,
+        "track_rms": 1e3 * float(np.sqrt(np.mean(e**2))),
+        "track_max": 1e3 * float(np.max(np.abs(e))),
+        "uC_rms": float(np.sqrt(np.mean(data["u_C"] ** 2))),
+        "uC_peak": float(np.max(np.abs(data["u_C"]))),
+        "R_end": float(np.mean(data["R_hat"][t >= t[-1] - 0.5])),
+    }
+    out["R_err"] = abs(out["R_end"] - R)
+    if t_loss is None:
+        out["track_rms_hold"] = 1e3 * error_stats(e, hold)["rms"]
+        qe = error_stats(data["q_hat"] - data["q"], hold)
+        out["q_err_rms_hold"], out["q_err_max_hold"] = 1e3 * qe["rms"], 1e3 * qe["max"]
+    else:
+        out["track_rms_hold"] = out["q_err_rms_hold"] = out["q_err_max_hold"] = math.nan
+    return out
+
+
+def _mean(rows: list[dict], key: str) -> float:
+    v = [r[key] for r in rows if r[key] is not None and not (isinstance(r[key], float) and math.isnan(r[key]))]
+    return float(np.mean(v)) if v else math.nan
+
+
+def _worst(rows: list[dict], key: str) -> float:
+    v = [r[key] for r in rows if not math.isnan(r[key])]
+    return float(np.max(v)) if v else math.nan
+
+
+def summarize(label: str, rows: list[dict], extra: dict | None = None) -> dict:
+    """One table row over the seeds: held count, means (worst in brackets where it matters)."""
+    lost = [r for r in rows if not r["held"]]
+    when = ", ".join(f"{r['t_loss']:.3g} s" for r in lost[:3]) + (" ..." if len(lost) > 3 else "")
+    return {
+        "case": label,
+        **(extra or {}),
+        "held": f"{len(rows) - len(lost)}/{len(rows)}" + (f" (lost at {when}: {lost[0]['how']})" if lost else ""),
+        "track RMS [mm]": _mean(rows, "track_rms"),
+        "track RMS hold [mm]": _mean(rows, "track_rms_hold"),
+        "track max [mm]": _worst(rows, "track_max"),
+        "q_hat err RMS hold [mm]": _mean(rows, "q_err_rms_hold"),
+        "q_hat err max hold [mm]": _worst(rows, "q_err_max_hold"),
+        "R_hat end [Ohm]": _mean(rows, "R_end"),
+        "|R_hat - R| end [Ohm]": _mean(rows, "R_err"),
+        "u_C RMS [V]": _mean(rows, "uC_rms"),
+        "u_C peak [V]": _worst(rows, "uC_peak"),
+    }
+
+
+def run(ctx: StudyContext) -> None:
+    """Run the study into ``ctx`` (see the module docstring)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t_final = ctx.setting("t_final", 10.0)
+    dt = ctx.setting("dt", 1e-4)
+    noise = ctx.setting("noise", 0.003)
+    noise_period = ctx.setting("noise_period", 1e-4)
+    n_seeds = ctx.setting("seeds", 5)
+    resistances = ctx.setting("resistances", [1.8, 2.52, 3.6])
+    record_every = ctx.setting("record_every", 20)
+    engine = ctx.setting("engine", "auto")
+    lost_below = ctx.setting("lost_below", -P.c)
+    ss_window = ctx.setting("ss_window", 1.0)
+    paper_steps = ctx.setting("paper_steps_per_period", 300)
+    bridge = ctx.setting("linear_analysis", True)
+    pade = ctx.setting("pade_order", 5)
+    t_lin = ctx.setting("t_lin", 20.0)
+    seeds = list(range(n_seeds))
+    windows = steady_windows(t_final, 1.0, 4.0, ss_window)
+    T.check_dt(dt)
+    dt_paper = SIMULATION_TUNING.eps / paper_steps
+    every_paper = max(1, round(record_every * dt / dt_paper))
+
+    def one(spec: dict) -> dict:
+        spec = {"noise": noise, "noise_period": noise_period, **spec}
+        paper = spec["design"] == "paper"
+        step, every = (dt_paper, every_paper) if paper else (dt, record_every)
+        data = run_cached(
+            ctx, {"study": "sensorless", **spec}, lambda: build(spec), t_final, step, RECORD, every, engine
+        )
+        return {"data": data, **metrics(data, windows, lost_below, spec["R"])}
+
+    def sweep(base: dict, rs=None) -> dict[float, list[dict]]:
+        return {R: [one({**base, "R": R, "seed": s}) for s in seeds] for R in (rs or resistances)}
+
+    gains = integral_gains(P, POLES)
+    ctx.headline["gains"] = gains
+    ctx.write(
+        "Plant: Table I (simulation), `R` in "
+        + ", ".join(f"{R:g}" for R in resistances)
+        + f" Ohm. Reference: 0 / -1 mm pulse, period 4 s. {t_final:g} s runs at dt = {dt:g} s, current noise "
+        f"uniform +-{1e3 * noise:g} mA drawn every {1e3 * noise_period:g} ms, seeds {seeds}. Hold phases: the last "
+        f"{ss_window:g} s of each reference level after the first. A ball is lost when it reaches the magnet or falls "
+        f"below {1e3 * lost_below:g} mm.\n\n"
+        f"Scheme: A0 = {T.A0:g} V, eps = {T.eps:g} s, d = {T.d:g} s, gamma <S^2> = {T.rate:g} 1/s, L: {T.L0:g} -> "
+        f"{T.L1:g} (tau {T.tau:g} s), rho = L^2 / (4 i*^2) with i* = {T.i_star:g} A, gamma_p = {T.gamma_p:g}, "
+        f"p_f pole {T.a_pf:g} 1/s, R_hat(0) = {T.R0:g} Ohm, lam_hat(0) = lam_star.\n\n"
+        "Gains placing the averaged state-feedback poles at "
+        + ", ".join(f"{p:g}" for p in POLES)
+        + " (Ackermann on the averaged plant, `integral_gains`): "
+        + ", ".join(f"{k} = {v:.6g}" for k, v in gains.items())
+        + ".\n"
+    )
+
+    # 1. the scheme, state feedback with the same gains, the paper's design
+    designs = {
+        "scheme (sensorless)": {"design": "scheme"},
+        "state feedback, same gains": {"design": "state-feedback"},
+        "paper's design (CE IDA-PBC on the adaptive observer)": {"design": "paper"},
+    }
+    main = {label: sweep(base) for label, base in designs.items()}
+    rows = [summarize(label, runs, {"R [Ohm]": R}) for label, by_r in main.items() for R, runs in by_r.items()]
+    ctx.headline["main"] = rows
+    held_all = all(r["held"] for r in sum(main["scheme (sensorless)"].values(), []))
+    ctx.headline["scheme_held_every_run"] = held_all
+    ctx.write(
+        "## 1. The scheme, state feedback and the paper's design\n\n"
+        f"Means over {n_seeds} seeds (maxima for the `max` and `peak` columns). Tracking error `q - q_ref`; "
+        "`u_C` is the controller's voltage (the probing excluded). The paper's design runs with its own tuning "
+        f"(A0 = {SIMULATION_TUNING.A0:g} V, eps = 1/300 s) at dt = eps/{paper_steps}.\n\n" + table(rows)
+    )
+
+    fig, ax = plt.subplots(3, 1, figsize=(9, 9))
+    mid = 2.52 if 2.52 in resistances else resistances[0]
+    for label, style in zip(designs, ("C0-", "C2--", "C3-")):
+        d = main[label][mid][0]["data"]
+        for a in ax[:2]:
+            a.plot(d["t"], 1e3 * d["q"], style, lw=0.8, label=label)
+    d0 = main["scheme (sensorless)"][mid][0]["data"]
+    for a in ax[:2]:
+        a.plot(d0["t"], 1e3 * d0["q_ref"], "k:", lw=0.8, label="q_ref")
+        a.set_ylabel("q [mm]")
+    ax[0].set_ylim(-2.5, 5.5)
+    ax[0].legend(fontsize=7, loc="upper right")
+    ax[1].set_xlim(0.0, 0.5)
+    ax[1].set_ylim(-2.5, 5.5)
+    ax[1].set_title("first 0.5 s", fontsize=9)
+    for R in resistances:
+        d = main["scheme (sensorless)"][R][0]["data"]
+        ax[2].plot(d["t"], d["R_hat"], lw=0.8, label=f"R = {R:g} Ohm")
+        ax[2].axhline(R, color="0.6", lw=0.5)
+    ax[2].set_ylabel("R_hat [Ohm]")
+    ax[2].set_xlabel("t [s]")
+    ax[2].legend(fontsize=7)
+    ctx.figure(
+        fig,
+        "compare",
+        f"Position with the scheme, state feedback (same gains) and the paper's design, seed 0, R = {mid:g} Ohm "
+        "(the paper's design reaches the magnet within the first 0.2 s); below, R_hat of the scheme for each R.",
+    )
+
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    d = main["scheme (sensorless)"][mid][0]["data"]
+    ax.plot(d["t"], 1e3 * (d["q_hat"] - d["q"]), lw=0.6)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("q_hat - q [mm]")
+    ctx.figure(fig, "estimate", f"Position-estimate error of the scheme, seed 0, R = {mid:g} Ohm.")
+
+    # 2. robustness
+    lam_cases = {
+        f"lam_hat(0) = {f:g} lam_star" + (", 1 s warm-up" if w else ""): {
+            "lam0_factor": f,
+            **({"loop": {"warmup": 1.0}} if w else {}),
+        }
+        for f in (0.8, 1.2)
+        for w in (False, True)
+    }
+    robust_cases = {
+        "nominal": {},
+        "A0 = 2 V": {"tuning": {"A0": 2.0}},
+        "noise doubled (6 mA)": {"noise": 2 * noise},
+        **lam_cases,
+        "k +10 % in observer and controller": {"k_factor": 1.1},
+        "k -10 % in observer and controller": {"k_factor": 0.9},
+        "observer fed u_C (no probing)": {"loop": {"voltage": "u_C"}},
+        "actuator gain 0.9, observer fed applied": {"actuator_gain": 0.9},
+        "actuator gain 0.9, observer fed commanded": {"actuator_gain": 0.9, "loop": {"voltage": "commanded"}},
+    }
+    robust = {label: sweep({"design": "scheme", **change}, rs=[mid])[mid] for label, change in robust_cases.items()}
+    rrows = [summarize(label, runs) for label, runs in robust.items()]
+    ctx.headline["robustness"] = rrows
+    ctx.write(f"## 2. Robustness (R = {mid:g} Ohm, {n_seeds} seeds, one change each)\n\n" + table(rrows))
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for label in lam_cases:
+        d = robust[label][0]["data"]
+        ax.plot(d["t"], 1e3 * d["q"], lw=0.8, label=label)
+    ax.plot(d["t"], 1e3 * d["q_ref"], "k:", lw=0.8, label="q_ref")
+    ax.set_xlim(0.0, 4.0)
+    ax.set_ylim(-3.0, 5.5)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("q [mm]")
+    ax.legend(fontsize=7)
+    ctx.figure(fig, "initial_flux", "Initial flux errors with and without the 1 s state-feedback warm-up, seed 0.")
+
+    # 3. the linear analysis through the bridge
+    if bridge:
+        from .sensorless_linear import linear_analysis
+
+        ctx.write(linear_analysis(ctx, t_lin=t_lin, pade=pade))
+
+    # 4. ablations
+    abl = {label: sweep({"design": "scheme", **change}) for label, change in ABLATIONS.items()}
+    arows = [summarize(label, sum(by_r.values(), [])) for label, by_r in abl.items()]
+    ctx.headline["ablations"] = arows
+    ctx.write(
+        f"## 4. Ablations (each removes one ingredient; all R, {n_seeds} seeds each)\n\n"
+        "Without integral action the gains place the three poles at -60 (ki = 0). Without the schedule the "
+        "flux and resistance gains are constant at their final (or initial) values. Demodulating `y` feeds "
+        "Prop. 1's virtual-output estimate (gamma <S^2> = 100 1/s) to the controller and the momentum "
+        "observer instead of `x2f`; the flux error still comes from `x2f`.\n\n" + table(arows)
+    )

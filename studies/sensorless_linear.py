@@ -1,0 +1,126 @@
+"""The ``sensorless`` study's linear analysis: the averaged closed loops through the python-control bridge.
+
+The loops are noise-free with the constant reference 0, linearized about the
+first-harmonic averaged orbit (``linearize(..., averaged=True)``) at
+``t_lin``, where the gain schedules have reached ``L1``, ``rho1``. Margins:
+the loop cut between the controller's output and the voltage sum
+(``sensorless_loop(cut=True)``), ``L = -G`` from the frequency response over
+the slow band below the first-harmonic images at ``+- j omega``; the delay
+margin is the phase margin over the gain-crossover frequency.
+"""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+
+from blocks import SIMULATION_PARAMS, Constant
+from systems.bridge import linearize, operating_point
+from systems.sensorless import SENSORLESS_TUNING
+from systems.sensorless_loop import POLES, sensorless_loop
+
+from .common import StudyContext, table
+from .linear import damping, participation
+
+P, T = SIMULATION_PARAMS, SENSORLESS_TUNING
+
+
+def _fmt_pole(p: complex) -> str:
+    return f"{p.real:.4g}" + (f" +- {p.imag:.4g}j" if p.imag > 1e-9 else "")
+
+
+def slow_poles(lin, band: float) -> list[dict]:
+    """The poles with ``0 <= Im < band``, slowest first, with the state that participates most."""
+    rows = []
+    for p, who in sorted(participation(lin.A, lin.state_labels), key=lambda pw: -pw[0].real):
+        if 0.0 <= p.imag < band and abs(p) > 1e-6:
+            rows.append({"pole [1/s]": _fmt_pole(p), "damping": damping(p), "largest participation": who})
+    return rows
+
+
+def margins(loop, op, t_lin: float, pade: int, band: float) -> dict:
+    """Gain, phase and delay margins of ``loop`` (a cut loop) at the operating point ``op`` of the closed one."""
+    G = linearize(loop, t=t_lin, x=op.x, u=[op["ctrl.u"]], averaged=True, pade_order=pade, outputs=["u_C"])
+    L = -G
+    w = np.logspace(-1, math.log10(band), 4000)
+    resp = control.frd(L, w)
+    gms, pms, _, wpcs, wgcs, _ = control.stability_margins(resp, returnall=True)
+    gms, pms, wgcs = np.atleast_1d(gms), np.atleast_1d(pms), np.atleast_1d(wgcs)
+    down = [g for g in gms if g < 1.0]
+    up = [g for g in gms if g > 1.0]
+    j = int(np.argmin(np.abs(pms))) if pms.size else None
+    pm, wgc = (float(pms[j]), float(wgcs[j])) if j is not None else (math.nan, math.nan)
+    ol = np.linalg.eigvals(L.A)
+    return {
+        "gain margin down": max(down) if down else math.nan,
+        "gain margin up": min(up) if up else math.inf,
+        "phase margin [deg]": pm,
+        "w_gc [rad/s]": wgc,
+        "delay margin [ms]": 1e3 * math.radians(pm) / wgc if wgc > 0 and math.isfinite(pm) else math.nan,
+        "min |1 + L|": float(np.min(np.abs(1.0 + resp.frdata.ravel()))),
+        "open-loop unstable slow poles": int(sum((p.real > 1e-6) and abs(p.imag) < band for p in ol)),
+    }
+
+
+def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> str:
+    """Poles of the averaged state-feedback and sensorless loops and margins; the report section."""
+    band = math.pi / T.eps  # half the probing frequency [rad/s]
+    ref = Constant(0.0)
+    sf = sensorless_loop("state-feedback", reference=ref)
+    op_sf = operating_point(sf, t=t_lin, averaged=True, pade_order=pade)
+    lin_sf = linearize(sf, t=t_lin, x=op_sf.x, averaged=True, pade_order=pade)
+    ce = sensorless_loop("sensorless", reference=ref)
+    op_ce = operating_point(ce, t=t_lin, averaged=True, pade_order=pade, guess=op_sf)
+    lin_ce = linearize(ce, t=t_lin, x=op_ce.x, averaged=True, pade_order=pade)
+    sf_rows, ce_rows = slow_poles(lin_sf, band), slow_poles(lin_ce, band)
+    ev_ce = np.linalg.eigvals(lin_ce.A)
+    worst = max(ev_ce.real[np.abs(ev_ce.real) > 1e-6])  # the WZOH's conserved integral: 0 and +- j omega
+    small = {}
+    for A0 in (1.0, 0.1):
+        loop = sensorless_loop("state-feedback", reference=ref, tuning=T.with_(A0=A0))
+        op = operating_point(loop, t=t_lin, averaged=True, pade_order=pade)
+        ev = np.linalg.eigvals(linearize(loop, t=t_lin, x=op.x, averaged=True, pade_order=pade).A)
+        small[A0] = sorted((p for p in ev if -100 < p.real < -20 and 0 <= p.imag < 30), key=lambda p: p.real)
+    mrows = []
+    for voltage in ("applied", "commanded"):
+        cut = sensorless_loop("sensorless", reference=ref, cut=True, voltage=voltage)
+        mrows.append({"observer fed": voltage, **margins(cut, op_ce, t_lin, pade, band)})
+    cut_sf = sensorless_loop("state-feedback", reference=ref, cut=True)
+    mrows.append({"observer fed": "(state feedback)", **margins(cut_sf, op_sf, t_lin, pade, band)})
+    ctx.headline["linear"] = {
+        "state_feedback_poles": sf_rows,
+        "sensorless_poles": ce_rows,
+        "sensorless_max_real": float(worst),
+        "margins": mrows,
+    }
+    return (
+        f"## 3. The averaged closed loop through the bridge (t = {t_lin:g} s, Pade order {pade})\n\n"
+        f"Poles with 0 <= Im < {band:.0f} rad/s (half the probing frequency), the state of largest participation "
+        "beside each. The designed state-feedback set is " + ", ".join(f"{p:g}" for p in POLES) + "; the "
+        "observer's own: the flux/resistance pair at the double pole -L1/2 = "
+        f"{-T.L1 / 2:g}, the flux-error estimator at -gamma <S^2> = {-T.rate:g}, the KKL at -gamma_p/m = "
+        f"{-T.gamma_p / P.m:.4g}, the p_f filter at {-T.a_pf:g} 1/s.\n\n"
+        "**State feedback (observer watching):**\n\n" + table(sf_rows) + "\nThe designed triple pole at -60 is split "
+        "by the probing: the averaged plant couples to the first harmonic (the mean force and the flux ripple "
+        "depend on each other), an O(A0^2) change, and a triple root moves as its cube root. With A0 = 1 V the "
+        "controller poles are "
+        + ", ".join(_fmt_pole(p) for p in small[1.0])
+        + ", with A0 = 0.1 V "
+        + ", ".join(_fmt_pole(p) for p in small[0.1])
+        + ": the design is recovered as A0 -> 0.\n\n**Sensorless:**\n\n"
+        + table(ce_rows)
+        + f"\nAll poles in the left half-plane (largest real part {worst:.3g} 1/s; the WZOH's conserved integral, "
+        "at 0 and its first-harmonic images at +- j omega, excluded). They do **not** split into the state-feedback set and the observer set: the controller reads "
+        "the position `x2f = y / lam_hat`, whose error is `-x2 (lam_hat - lambda) / lam_hat`, and its output "
+        "carries components at the probing frequency (through `R_hat i`, `k2 x2f`, `k3 p_f`) that change the "
+        "flux ripple the flux error is read from, so the estimation errors are not autonomous.\n\n"
+        "**Margins, loop cut at the controller output** (the voltage `u_C` the controller would drive; the "
+        "observer fed the applied voltage `u_C_in + s` or the one it commanded, `u_C + s`):\n\n"
+        + table(mrows)
+        + "\nGain margins: the factors on the loop gain at which the loop loses stability, below and above 1 "
+        "(the plant is open-loop unstable, so a gain too low destabilizes too); the phase margin at the "
+        "gain crossover of least phase margin; the delay margin is that phase over its crossover frequency. "
+        "Participation labels are indicative: the Pade states of the delay lines share most modes.\n"
+    )
