@@ -175,9 +175,10 @@ def run(ctx: StudyContext) -> None:
     every_paper = max(1, round(record_every * dt / dt_paper))
 
     def one(spec: dict) -> dict:
-        spec = {"noise": noise, "noise_period": noise_period, **spec}
         paper = spec["design"] == "paper"
         step, every = (dt_paper, every_paper) if paper else (dt, record_every)
+        # the noise is held over whole steps: the paper's design draws it at the nearest multiple of its dt
+        spec = {"noise": noise, "noise_period": max(1, round(noise_period / step)) * step, **spec}
         data = run_cached(
             ctx, {"study": "sensorless", **spec}, lambda: build(spec), t_final, step, RECORD, every, engine
         )
