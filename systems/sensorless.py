@@ -267,4 +267,3 @@ class SensorlessObserver(Diagram):
     def check_dt(self, dt: float) -> None:
         """The tuning's check: 20 steps per probing period, ``d`` and ``2d`` whole steps."""
         self.tuning.check_dt(dt)
-
