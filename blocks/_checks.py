@@ -63,3 +63,18 @@ def seed(block: str, value) -> int:
     if isinstance(value, bool) or int(value) != value or not 0 <= value < 2**53:
         raise ValueError(f"{block}: seed must be an integer in [0, 2**53), got {value!r}")
     return int(value)
+
+
+def check_fields(obj, who: str, rules: dict, optional: dict | None = None) -> None:
+    """Check and normalize the fields of a frozen dataclass in place.
+
+    ``rules`` maps a checker ``check(who, name, value)`` (``positive``,
+    ``finite``, ...) to the field names it applies to; in ``optional`` a field
+    that is None stays None.
+    """
+    for may_be_none, table in ((False, rules), (True, optional or {})):
+        for check, names in table.items():
+            for name in names:
+                value = getattr(obj, name)
+                if not (may_be_none and value is None):
+                    object.__setattr__(obj, name, check(who, name, value))

@@ -36,7 +36,7 @@ from blocks import (
     VirtualOutput,
     project_below,
 )
-from blocks._checks import finite, negative, nonnegative, positive, positive_int
+from blocks._checks import check_fields, finite, negative, nonnegative, positive, positive_int
 from blocks.plant import check_params
 
 from .diagram import Diagram
@@ -181,22 +181,19 @@ class ObserverTuning(ProbingTiming):
 
     def __post_init__(self) -> None:
         who = "ObserverTuning"
-        set_ = object.__setattr__
-        for name in ("A0", "eps", "a", "gamma", "gamma_R", "gamma_lambda", "gamma_p"):
-            set_(self, name, positive(who, name, getattr(self, name)))
-        set_(self, "n", positive_int(who, "n", self.n))
-        set_(self, "l", negative(who, "l", self.l))
-        for name in ("q0", "R0", "p0"):
-            set_(self, name, finite(who, name, getattr(self, name)))
-        if self.lam0 is not None:
-            set_(self, "lam0", finite(who, "lam0", self.lam0))
-        if self.start is not None:
-            set_(self, "start", nonnegative(who, "start", self.start))
+        check_fields(
+            self,
+            who,
+            {
+                positive: ("A0", "eps", "a", "gamma", "gamma_R", "gamma_lambda", "gamma_p"),
+                positive_int: ("n",),
+                negative: ("l",),
+                finite: ("q0", "R0", "p0"),
+            },
+            {finite: ("lam0",), nonnegative: ("start",), positive: ("c1", "c2")},
+        )
         if self.momentum not in ("kkl", "luenberger"):
             raise ValueError(f"{who}: momentum must be 'kkl' or 'luenberger', got {self.momentum!r}")
-        for name in ("c1", "c2"):
-            if getattr(self, name) is not None:
-                set_(self, name, positive(who, name, getattr(self, name)))
 
     def luenberger_gains(self, m: float) -> tuple[float, float]:
         """``(c1, c2)``, the given ones or the KKL-matched defaults for mass ``m``."""

@@ -41,7 +41,7 @@ from blocks import (
     project_below,
     ripple_correction,
 )
-from blocks._checks import finite, negative, nonnegative, positive, positive_int
+from blocks._checks import check_fields, finite, negative, nonnegative, positive, positive_int
 from blocks.plant import check_params
 
 from .diagram import Diagram
@@ -126,17 +126,17 @@ class SensorlessTuning(ProbingTiming):
 
     def __post_init__(self) -> None:
         who = "SensorlessTuning"
-        set_ = object.__setattr__
-        for name in ("A0", "eps", "rate", "L0", "L1", "tau", "i_star", "gamma_p", "a_pf"):
-            set_(self, name, positive(who, name, getattr(self, name)))
-        set_(self, "n", positive_int(who, "n", self.n))
-        set_(self, "l", negative(who, "l", self.l))
-        for name in ("q0", "R0", "p0"):
-            set_(self, name, finite(who, name, getattr(self, name)))
-        if self.lam0 is not None:
-            set_(self, "lam0", positive(who, "lam0", self.lam0))
-        if self.start is not None:
-            set_(self, "start", nonnegative(who, "start", self.start))
+        check_fields(
+            self,
+            who,
+            {
+                positive: ("A0", "eps", "rate", "L0", "L1", "tau", "i_star", "gamma_p", "a_pf"),
+                positive_int: ("n",),
+                negative: ("l",),
+                finite: ("q0", "R0", "p0"),
+            },
+            {positive: ("lam0",), nonnegative: ("start",)},
+        )
         if self.position not in POSITIONS:
             raise ValueError(f"{who}: position must be one of {POSITIONS}, got {self.position!r}")
 

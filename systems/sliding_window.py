@@ -42,7 +42,7 @@ from blocks import (
     Sum,
     project_below,
 )
-from blocks._checks import finite, negative, nonnegative, positive, positive_int
+from blocks._checks import check_fields, finite, negative, nonnegative, positive, positive_int
 from blocks.plant import check_params
 
 from .diagram import Diagram
@@ -179,20 +179,17 @@ class SlidingWindowTuning:
     start: float | None = None
 
     def __post_init__(self) -> None:
-        who = "SlidingWindowTuning"
-        set_ = object.__setattr__
-        for name in ("A0", "eps", "alpha", "gamma", "gamma_p"):
-            set_(self, name, positive(who, name, getattr(self, name)))
-        set_(self, "n", positive_int(who, "n", self.n))
-        set_(self, "l", negative(who, "l", self.l))
-        for name in ("q0", "p0"):
-            set_(self, name, finite(who, name, getattr(self, name)))
-        if self.R is not None:
-            set_(self, "R", positive(who, "R", self.R))
-        if self.lam0 is not None:
-            set_(self, "lam0", finite(who, "lam0", self.lam0))
-        if self.start is not None:
-            set_(self, "start", nonnegative(who, "start", self.start))
+        check_fields(
+            self,
+            "SlidingWindowTuning",
+            {
+                positive: ("A0", "eps", "alpha", "gamma", "gamma_p"),
+                positive_int: ("n",),
+                negative: ("l",),
+                finite: ("q0", "p0"),
+            },
+            {positive: ("R",), finite: ("lam0",), nonnegative: ("start",)},
+        )
 
     @property
     def window(self) -> float:
