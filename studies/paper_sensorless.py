@@ -46,7 +46,6 @@ from blocks import (
     WZOH,
     Constant,
     CurrentSensor,
-    Function,
     LevitatedBall,
     ProbingSignal,
     Sum,
@@ -60,6 +59,7 @@ from systems.loops import (
     ClosedLoop,
     paper_loop,
     pulse_reference,
+    switched,
 )
 from systems.observer import SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
 
@@ -83,14 +83,6 @@ RECORD = ["q", "lam", "p", "q_ref", "u_C", "q_hat", "lam_hat", "p_hat", "R_hat"]
 _SIGNALS = ("lam", "q", "p", "i", "R")
 
 
-def _engage(t, u, p, y):
-    # u = (true lam, q, p, i, R, estimated lam, q, p, i, R), p = (t_engage,): the controller's inputs,
-    # the true ones before t_engage (state feedback) and the estimates after (certainty equivalence)
-    off = 0 if t < p[0] else 5
-    for j in range(5):
-        y[j] = u[j + off]
-
-
 def engaged_loop(
     t_engage: float,
     *,
@@ -107,8 +99,9 @@ def engaged_loop(
 
     The wiring of :func:`systems.loops.paper_loop` (plant ``ball``, probing
     ``probe``, ``sensor``, observer ``obs``, reference ``ref``, controller
-    ``ctrl``, ``u = u_C + s``) with a switch ``mix`` in front of the
-    controller's ``(lam, q, p, i, R)`` inputs; the same exposed outputs.
+    ``ctrl``, ``u = u_C + s``) with a switch ``sw_<signal>``
+    (:func:`systems.loops.switched`) in front of each of the controller's
+    ``(lam, q, p, i, R)`` inputs; the same exposed outputs.
     Before ``t_engage`` it is the state-feedback loop, after it the sensorless
     one of eq. 36 with the observer already running.
 
@@ -142,25 +135,19 @@ def engaged_loop(
     loop.add("ref", pulse_reference() if reference is None else reference)
     loop.add("R", Constant(P.R))
     loop.add("u", Sum("++"))
-    inputs = {f"{src}_{n}": 1 for src in ("true", "est") for n in _SIGNALS}
-    loop.add("mix", Function(_engage, inputs=inputs, outputs={n: 1 for n in _SIGNALS}, params={"t": t_engage}))
     loop.connect("ball.i", "sensor.i")
     loop.connect("sensor.i_meas", "obs.i")
     loop.connect("probe.s", "u.u2")
     loop.connect("u.y", "ball.u", "obs.u")
     loop.connect("ctrl.u", "u.u1")
     loop.connect("ref.y", "ctrl.q_ref")
-    for n in ("lam", "q", "p", "i"):
-        loop.connect(f"ball.{n}", f"mix.true_{n}")
-    loop.connect("R.y", "mix.true_R")
-    for n, src in zip(_SIGNALS, ("obs.lam_hat", "obs.q_hat", "obs.p_hat", "sensor.i_meas", "obs.R_hat")):
+    true = ("ball.lam", "ball.q", "ball.p", "ball.i", "R.y")
+    for n, before, src in zip(_SIGNALS, true, ("obs.lam_hat", "obs.q_hat", "obs.p_hat", "sensor.i_meas", "obs.R_hat")):
         if average_estimates and n in ("lam", "q", "p"):
             loop.add(f"avg_{n}", WZOH(tuning.eps))
             loop.connect(src, f"avg_{n}.u")
             src = f"avg_{n}.y"
-        loop.connect(src, f"mix.est_{n}")
-    for n in _SIGNALS:
-        loop.connect(f"mix.{n}", f"ctrl.{n}")
+        loop.connect(switched(loop, n, before, src, t_engage), f"ctrl.{n}")
     for n in ("q", "lam", "p", "i"):
         loop.expose_output(n, f"ball.{n}")
     loop.expose_output("R", "R.y")

@@ -40,6 +40,7 @@ from blocks import (
     ProbingSignal,
     Pulse,
     Sum,
+    TimeSwitch,
 )
 from blocks._checks import nonnegative
 from blocks.plant import check_params
@@ -70,6 +71,7 @@ __all__ = [
     "ESTIMATOR_OUTPUTS",
     "check_estimator",
     "check_probing_dt",
+    "switched",
 ]
 
 #: The ports an estimator needs to stand in for the adaptive observer.
@@ -149,6 +151,27 @@ def check_probing_dt(tuning: ObserverTuning, dt: float) -> None:
     >>> check_probing_dt(SIMULATION_TUNING, SIMULATION_TUNING.eps / 30)
     """
     tuning.check_probing(dt, "probing", "the loop")
+
+
+def switched(loop: Diagram, name: str, before: str, after: str, time: float | None) -> str:
+    """The signal to read: ``after``, or ``before`` until ``time`` through a switch ``sw_<name>``.
+
+    A :class:`blocks.TimeSwitch` per signal: a controller fed the true states
+    first (a warm-up, while the observer converges) and the estimates after.
+
+    Examples
+    --------
+    >>> from blocks import Constant
+    >>> d = Diagram(); _ = d.add("a", Constant(1.0)); _ = d.add("b", Constant(2.0))
+    >>> switched(d, "x", "a.y", "b.y", 0.5), switched(d, "z", "a.y", "b.y", None)
+    ('sw_x.y', 'b.y')
+    """
+    if time is None:
+        return after
+    loop.add(f"sw_{name}", TimeSwitch(time))
+    loop.connect(before, f"sw_{name}.u1")
+    loop.connect(after, f"sw_{name}.u2")
+    return f"sw_{name}.y"
 
 
 def _dt_check(estimator, tuning: ObserverTuning) -> Callable[[float], None]:

@@ -12,12 +12,12 @@ from collections.abc import Mapping, Sequence
 import control
 import numpy as np
 
-from blocks import SIMULATION_PARAMS, BallParams, Block, Constant, IntegralStateFeedback, Sum, TimeSwitch
+from blocks import SIMULATION_PARAMS, BallParams, Block, Constant, IntegralStateFeedback, Sum
 from blocks._checks import nonnegative
 from blocks.plant import check_params
 
 from .diagram import Diagram
-from .loops import ClosedLoop, _common, _gains, check_estimator
+from .loops import ClosedLoop, _common, _gains, check_estimator, switched
 from .sensorless import SENSORLESS_TUNING, SensorlessObserver, SensorlessTuning, _check_tuning
 
 __all__ = ["POLES", "POLES_NO_INTEGRAL", "VOLTAGES", "integral_gains", "averaged_plant", "sensorless_loop"]
@@ -74,16 +74,6 @@ def integral_gains(
         )
     K = np.atleast_2d(control.acker(A, B, poles)).ravel()
     return {"k1": K[0], "k2": K[1], "k3": K[2], "ki": K[3] if integral else 0.0}
-
-
-def _switched(loop: Diagram, name: str, before: str, after: str, warmup: float | None) -> str:
-    """The signal the controller reads: ``after``, or ``before`` until ``warmup`` through a switch."""
-    if warmup is None:
-        return after
-    loop.add(f"sw_{name}", TimeSwitch(warmup))
-    loop.connect(before, f"sw_{name}.u1")
-    loop.connect(after, f"sw_{name}.u2")
-    return f"sw_{name}.y"
 
 
 def sensorless_loop(
@@ -206,7 +196,7 @@ def sensorless_loop(
             "i": "sensor.i_meas",
             "R": "obs.R_hat",
         }
-        feeds = {name: _switched(loop, name, true[name], est[name], warmup) for name in est}
+        feeds = {name: switched(loop, name, true[name], est[name], warmup) for name in est}
     for name, src in feeds.items():
         loop.connect(src, f"ctrl.{name}")
     for name in ("lam_a", "p_f", "lt"):
