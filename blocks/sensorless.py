@@ -33,7 +33,7 @@ def ripple_correction(g: float, eps: float) -> float:
     Examples
     --------
     >>> round(ripple_correction(9.81, 0.01), 10)
-    4.97e-05
+    4.9698e-05
     """
     return positive("ripple_correction", "g", g) * positive("ripple_correction", "eps", eps) ** 2 / (2.0 * math.pi**2)
 

@@ -17,3 +17,23 @@ def test_architecture_examples_run():
 
     np.testing.assert_allclose(res["filt.y"], 2 * (1 - np.exp(-10 * res.t)), atol=1e-9)
     np.testing.assert_array_equal(res["filt.y"], 2 * res["filt.f.y"])
+
+
+def test_docstring_examples_run():
+    # every Examples section of the library is a doctest: an example that drifts from the code fails here
+    import doctest
+    import importlib
+    import pkgutil
+
+    root = Path(__file__).resolve().parents[1]
+    failed, attempted = [], 0
+    for pkg in ("blocks", "systems", "studies"):
+        for info in pkgutil.iter_modules([str(root / pkg)]):
+            if info.name == "__main__":
+                continue
+            module = importlib.import_module(f"{pkg}.{info.name}")
+            result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
+            attempted += result.attempted
+            if result.failed:
+                failed.append(module.__name__)
+    assert attempted > 50 and not failed, failed

@@ -6,7 +6,6 @@ their bounds are set against the analysis in each study's docstring, not against
 
 from __future__ import annotations
 
-import doctest
 import json
 import math
 
@@ -20,12 +19,6 @@ from systems.observer import SIMULATION_TUNING
 
 T = SIMULATION_TUNING
 DT = T.eps / 20
-
-
-def test_study_modules_doctests_pass():
-    for module in (paper_observer, paper_sensorless):
-        result = doctest.testmod(module)
-        assert result.attempted > 0 and result.failed == 0, module.__name__
 
 
 @pytest.fixture(scope="module")
