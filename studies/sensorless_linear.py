@@ -15,6 +15,7 @@ import math
 
 import control
 import numpy as np
+import scipy.optimize
 
 from blocks import SIMULATION_PARAMS, Constant
 from systems.bridge import linearize, operating_point
@@ -22,13 +23,19 @@ from systems.sensorless import SENSORLESS_TUNING
 from systems.sensorless_loop import POLES, sensorless_loop
 
 from .common import StudyContext, table
-from .linear import damping, participation
+from .linear import damping, lock_in, participation
 
 P, T = SIMULATION_PARAMS, SENSORLESS_TUNING
 
 
 def _fmt_pole(p: complex) -> str:
     return f"{p.real:.4g}" + (f" +- {p.imag:.4g}j" if p.imag > 1e-9 else "")
+
+
+def _slowest(lin, n: int, band: float) -> list[complex]:
+    ev = np.linalg.eigvals(lin.A)
+    ev = ev[(np.abs(ev.real) > 1e-6) & (ev.imag >= 0) & (ev.imag < band)]
+    return sorted(ev, key=lambda p: -p.real)[:n]
 
 
 def slow_poles(lin, band: float) -> list[dict]:
@@ -64,6 +71,48 @@ def margins(loop, op, t_lin: float, pade: int, band: float) -> dict:
     }
 
 
+def _damped(t, a, b, c, s, w):
+    return a + np.exp(-s * t) * (b * np.cos(w * t) + c * np.sin(w * t))
+
+
+def slow_decay(ctx: StudyContext, mode: str, t_end: float = 30.0, t_from: float = 3.0, dt: float = 1e-4) -> dict:
+    """The simulated decay of ``R_hat`` (noise-free, reference 0, ``R_hat(0) = 2``) after ``t_from``, fitted
+    by ``a + exp(-s t) (b cos w t + c sin w t)``: the slow observer pair seen in the nonlinear loop; and the
+    first and second harmonics of ``x2f`` in the last second (lock-in)."""
+
+    def compute():
+        res = sensorless_loop(mode, reference=Constant(0.0)).run(
+            t_end, dt, record=["R_hat", "obs.pos.x2f"], record_every=1
+        )
+        return {"t": res.t, "R_hat": res["R_hat"], "x2f": res["obs.pos.x2f"]}
+
+    data = ctx.cached({"study": "sensorless", "slow_decay": mode, "t_end": t_end, "dt": dt}, compute)
+    t, R = data["t"], data["R_hat"]
+    m = t >= t_from
+    best = None
+    for w0 in (0.05, 0.15, 0.3):  # a few starts: the fit of a slow pair is not convex in w
+        try:
+            p, _ = scipy.optimize.curve_fit(
+                _damped, t[m] - t_from, R[m], p0=(R[-1], R[m][0] - R[-1], 0.0, 0.4, w0), maxfev=20000
+            )
+        except RuntimeError:
+            continue
+        resid = float(np.sqrt(np.mean((_damped(t[m] - t_from, *p) - R[m]) ** 2)))
+        if best is None or resid < best[1]:
+            best = (p, resid)
+    last = t >= t_end - 1.0
+    h = [abs(lock_in(t[last], data["x2f"][last], k / T.eps)) for k in (1, 2)]
+    out = {"x2f first harmonic [m]": h[0], "x2f second harmonic [m]": h[1]}
+    if best is None:
+        return {**out, "fitted pole [1/s]": "fit failed"}
+    p, resid = best
+    return {
+        **out,
+        "fitted pole [1/s]": _fmt_pole(complex(-p[3], abs(p[4]))),
+        "fit residual / initial error": resid / abs(R[m][0] - p[0]),
+    }
+
+
 def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> str:
     """Poles of the averaged state-feedback and sensorless loops and margins; the report section."""
     band = math.pi / T.eps  # half the probing frequency [rad/s]
@@ -89,7 +138,16 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         mrows.append({"observer fed": voltage, **margins(cut, op_ce, t_lin, pade, band)})
     cut_sf = sensorless_loop("state-feedback", reference=ref, cut=True)
     mrows.append({"observer fed": "(state feedback)", **margins(cut_sf, op_sf, t_lin, pade, band)})
+    decay = [
+        {
+            "loop": mode,
+            "averaged model, slowest": ", ".join(_fmt_pole(p) for p in _slowest(lin, 2, band)),
+            **slow_decay(ctx, mode),
+        }
+        for mode, lin in (("state-feedback", lin_sf), ("sensorless", lin_ce))
+    ]
     ctx.headline["linear"] = {
+        "slow_decay": decay,
         "state_feedback_poles": sf_rows,
         "sensorless_poles": ce_rows,
         "sensorless_max_real": float(worst),
@@ -112,10 +170,22 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         + ": the design is recovered as A0 -> 0.\n\n**Sensorless:**\n\n"
         + table(ce_rows)
         + f"\nAll poles in the left half-plane (largest real part {worst:.3g} 1/s; the WZOH's conserved integral, "
-        "at 0 and its first-harmonic images at +- j omega, excluded). They do **not** split into the state-feedback set and the observer set: the controller reads "
-        "the position `x2f = y / lam_hat`, whose error is `-x2 (lam_hat - lambda) / lam_hat`, and its output "
-        "carries components at the probing frequency (through `R_hat i`, `k2 x2f`, `k3 p_f`) that change the "
-        "flux ripple the flux error is read from, so the estimation errors are not autonomous.\n\n"
+        "at 0 and its first-harmonic images at +- j omega, excluded). In the averaged model they do **not** split into the state-feedback set and the observer "
+        "set: there the flux-error estimate reads the first harmonics of the true position and flux, which the "
+        "controller's own output at the probing frequency drives (through `R_hat i`, `k2 x2f`, `k3 p_f`), so "
+        "the estimation errors are not autonomous.\n\n"
+        "**Check against the simulation: the model is wrong about the slow sensorless modes.** Noise-free "
+        "runs from `R_hat(0) = 2` with the reference at 0, 30 s; `R_hat` after 3 s fitted by a damped pair; the "
+        "harmonics of `x2f` over the last second by lock-in:\n\n" + table(decay) + "\nUnder state feedback "
+        "the simulated pair agrees with the averaged one to about 10 %. In the sensorless loop the simulation shows the same "
+        "pair, near the design's -L1/2 = -0.5, where the averaged model predicts two real poles far apart: "
+        "in the nonlinear loop the slow estimation errors do behave as if separated. The averaged model's "
+        "coupling is then an artefact of its truncation. A candidate (not verified) is what a first-harmonic "
+        f"model drops: the second harmonic of `x2f` ({decay[1]['x2f second harmonic [m]']:.2g} m in the last "
+        "second of the sensorless run, where the flux-error loop has driven the first to "
+        f"{decay[1]['x2f first harmonic [m]']:.2g} m) passes Lemma 1's `H_d - Z_2d` unattenuated (`Z_2d` "
+        "spans whole periods of it, `H_d` delays it by whole periods). The poles above are therefore reported, not relied on, for the sensorless loop; the "
+        "simulations of sections 1, 2 and 4 are the evidence.\n\n"
         "**Margins, loop cut at the controller output** (the voltage `u_C` the controller would drive; the "
         "observer fed the applied voltage `u_C_in + s` or the one it commanded, `u_C + s`):\n\n"
         + table(mrows)
