@@ -17,7 +17,8 @@ rate (``noise_period`` = 1e-4 s) with seeds ``0 .. seeds - 1``.
    ``lam_hat(0) = 0.8, 1.2 lam_star`` with and without a 1 s state-feedback
    warm-up, ``k`` off by +-10 % in the observer and the controller, the
    observer fed ``u_C`` (without the probing), and an actuator whose gain is
-   0.9 with the observer fed the applied or the commanded voltage.
+   0.9 with the observer fed the applied or the commanded voltage, and an actuator that
+   delays the whole voltage (the probing too) by 1 or 2 ms.
 3. The averaged closed loop through the python-control bridge: poles, and
    margins with the loop cut at the controller output.
 4. Ablations, each removing one ingredient.
@@ -33,7 +34,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from blocks import SIMULATION_PARAMS, Gain
+from blocks import SIMULATION_PARAMS, Delay, Gain
 from systems.loops import paper_loop, pulse_reference
 from systems.observer import SIMULATION_TUNING
 from systems.sensorless import SENSORLESS_TUNING
@@ -75,7 +76,11 @@ def build(spec: dict):
     tn = dict(spec.get("tuning", {}))
     if "lam0_factor" in spec:
         tn["lam0"] = spec["lam0_factor"] * model.flux_eq
-    actuator = Gain(spec["actuator_gain"]) if "actuator_gain" in spec else None
+    actuator = None
+    if "actuator_gain" in spec:
+        actuator = Gain(spec["actuator_gain"])
+    elif "actuator_delay" in spec:
+        actuator = Delay(spec["actuator_delay"], initial=Pr.R * Pr.current_eq(0.0))
     return sensorless_loop(
         "sensorless" if spec["design"] == "scheme" else "state-feedback",
         params=Pr,
@@ -141,7 +146,7 @@ def summarize(label: str, rows: list[dict], extra: dict | None = None) -> dict:
         "q_hat err RMS hold [mm]": _mean(rows, "q_err_rms_hold"),
         "q_hat err max hold [mm]": _worst(rows, "q_err_max_hold"),
         "R_hat end [Ohm]": _mean(rows, "R_end"),
-        "|R_hat - R| end [Ohm]": _mean(rows, "R_err"),
+        "abs(R_hat - R) end [Ohm]": _mean(rows, "R_err"),
         "u_C RMS [V]": _mean(rows, "uC_rms"),
         "u_C peak [V]": _worst(rows, "uC_peak"),
     }
@@ -279,6 +284,8 @@ def run(ctx: StudyContext) -> None:
         "observer fed u_C (no probing)": {"loop": {"voltage": "u_C"}},
         "actuator gain 0.9, observer fed applied": {"actuator_gain": 0.9},
         "actuator gain 0.9, observer fed commanded": {"actuator_gain": 0.9, "loop": {"voltage": "commanded"}},
+        "actuator delay 1 ms (probing delayed too), observer fed applied": {"actuator_delay": 1e-3},
+        "actuator delay 2 ms (probing delayed too), observer fed applied": {"actuator_delay": 2e-3},
     }
     robust = {label: sweep({"design": "scheme", **change}, rs=[mid])[mid] for label, change in robust_cases.items()}
     rrows = [summarize(label, runs) for label, runs in robust.items()]

@@ -17,7 +17,8 @@ import control
 import numpy as np
 import scipy.optimize
 
-from blocks import SIMULATION_PARAMS, Constant
+from blocks import SIMULATION_PARAMS, Constant, Delay
+from systems import Diagram, SimulationError, simulate
 from systems.bridge import linearize, operating_point
 from systems.sensorless import SENSORLESS_TUNING
 from systems.sensorless_loop import POLES, sensorless_loop
@@ -66,7 +67,7 @@ def margins(loop, op, t_lin: float, pade: int, band: float) -> dict:
         "phase margin [deg]": pm,
         "w_gc [rad/s]": wgc,
         "delay margin [ms]": 1e3 * math.radians(pm) / wgc if wgc > 0 and math.isfinite(pm) else math.nan,
-        "min |1 + L|": float(np.min(np.abs(1.0 + resp.frdata.ravel()))),
+        "min abs(1 + L)": float(np.min(np.abs(1.0 + resp.frdata.ravel()))),
         "open-loop unstable slow poles": int(sum((p.real > 1e-6) and abs(p.imag) < band for p in ol)),
     }
 
@@ -113,6 +114,30 @@ def slow_decay(ctx: StudyContext, mode: str, t_end: float = 30.0, t_from: float 
     }
 
 
+def delay_check(ctx: StudyContext, voltage: str, tau: float, t_end: float = 8.0, dt: float = 1e-4) -> str:
+    """Simulate the loop with a delay ``tau`` between the controller's output and the voltage sum (the
+    margins' cut closed through ``Delay(tau)``, noise-free, reference 0): ``"held"`` or when it was lost."""
+
+    def compute():
+        d = Diagram()
+        d.add("loop", sensorless_loop(cut=True, voltage=voltage))
+        d.add("lag", Delay(tau, initial=0.0))
+        d.connect("loop.u_C", "lag.u")
+        d.connect("lag.y", "loop.u_C_in")
+        try:
+            res = simulate(d, t_end, dt, record=["loop.q"], record_every=100)
+            return {"lost": np.nan, "q_max": np.max(np.abs(res["loop.q"][res.t > t_end - 2.0]))}
+        except SimulationError as err:
+            return {"lost": err.t, "q_max": np.nan}
+
+    key = {"study": "sensorless", "delay_check": voltage, "tau": tau, "t_end": t_end, "dt": dt}
+    out = ctx.cached(key, compute)
+    lost = float(out["lost"])
+    if math.isnan(lost):
+        return f"held ({t_end:g} s; max abs(q) {1e3 * float(out['q_max']):.3g} mm in the last 2 s)"
+    return f"lost at {lost:.3g} s"
+
+
 def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> str:
     """Poles of the averaged state-feedback and sensorless loops and margins; the report section."""
     band = math.pi / T.eps  # half the probing frequency [rad/s]
@@ -136,6 +161,19 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
     for voltage in ("applied", "commanded"):
         cut = sensorless_loop("sensorless", reference=ref, cut=True, voltage=voltage)
         mrows.append({"observer fed": voltage, **margins(cut, op_ce, t_lin, pade, band)})
+    checks = []
+    for row in mrows:
+        dm = row["delay margin [ms]"]
+        for factor in (0.9, 1.1, 2.0):
+            tau = round(factor * dm * 10) / 1e4  # whole steps of 0.1 ms
+            checks.append(
+                {
+                    "observer fed": row["observer fed"],
+                    "delay [ms]": 1e3 * tau,
+                    "model's delay margin [ms]": dm,
+                    "simulation": delay_check(ctx, row["observer fed"], tau),
+                }
+            )
     cut_sf = sensorless_loop("state-feedback", reference=ref, cut=True)
     mrows.append({"observer fed": "(state feedback)", **margins(cut_sf, op_sf, t_lin, pade, band)})
     decay = [
@@ -152,6 +190,7 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         "sensorless_poles": ce_rows,
         "sensorless_max_real": float(worst),
         "margins": mrows,
+        "delay_checks": checks,
     }
     return (
         f"## 3. The averaged closed loop through the bridge (t = {t_lin:g} s, Pade order {pade})\n\n"
@@ -192,5 +231,11 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         + "\nGain margins: the factors on the loop gain at which the loop loses stability, below and above 1 "
         "(the plant is open-loop unstable, so a gain too low destabilizes too); the phase margin at the "
         "gain crossover of least phase margin; the delay margin is that phase over its crossover frequency. "
-        "Participation labels are indicative: the Pade states of the delay lines share most modes.\n"
+        "Participation labels are indicative: the Pade states of the delay lines share most modes.\n\n"
+        "**The delay margins checked by simulation:** the cut closed through `Delay(tau)` (noise-free, "
+        "reference 0, from the usual start):\n\n" + table(checks) + "\nWhere the observer is fed the "
+        "applied voltage the simulation confirms the model's delay margin; fed the commanded one, the model is "
+        "pessimistic (it is the case whose slow modes the model gets wrong, above). An actuator that delays "
+        "the probing too is worse than either: it shifts the ripple against the observer's `S(t)` "
+        "(section 2's actuator rows, and docs/sensorless.md).\n"
     )
