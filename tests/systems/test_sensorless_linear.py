@@ -68,6 +68,7 @@ def test_cut_loop_feeds_the_observer_what_it_is_told():
     assert commanded._fed["obs.u"] == "u_cmd.y"
 
 
+@pytest.mark.filterwarnings("ignore::scipy.linalg.LinAlgWarning")  # the singular Jacobian of x' = 1 is the point
 def test_no_equilibrium_error_keeps_the_best_point():
     d = Diagram()
     d.add("one", Constant(1.0))
