@@ -37,3 +37,13 @@ def test_docstring_examples_run():
             if result.failed:
                 failed.append(module.__name__)
     assert attempted > 50 and not failed, failed
+
+
+def test_sensorless_example_runs_and_holds_the_ball():
+    doc = DOC.parent / "sensorless.md"
+    (block,) = re.findall(r"```python\n(.*?)```", doc.read_text(), flags=re.S)
+    namespace: dict = {}
+    exec(compile(block, str(doc), "exec"), namespace)  # noqa: S102
+    res = namespace["res"]
+    assert res.t[-1] == 10.0  # a lost ball would have stopped the run (magnet) ...
+    assert -3e-3 < res["q"].min() and res["q"].max() < 2e-3  # ... or shown here (the reference is 0 / -1 mm)
