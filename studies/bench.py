@@ -19,12 +19,14 @@
   ``batch_runs`` seeds of ``batch_t`` seconds (target 256 x 4 s <= 60 s on
   2 cores; a smaller batch is extrapolated linearly in runs and steps);
 * the interpreted engine's cost per step on a ~25-block generic diagram
-  (target <= 40 us);
+  (target <= 40 us), with what bounds it: its kernel calls per step, their
+  cost each, and the step cost with every kernel a no-op;
 * a cold compile and a warm start of the paper's loop, each in a fresh
   process (targets <= 15 s and <= 1 s),
 
 and writes them to ``out_dir/bench.json``. Timings are the best of a few
-repeats; on a shared machine they move by tens of percent.
+repeats, a reference and what is held to it run alternately; on a shared
+machine they move by tens of percent.
 """
 
 from __future__ import annotations
@@ -184,6 +186,51 @@ def generic25() -> Diagram:
     return d
 
 
+def _interpreted_bound(d: Diagram, steps: int, repeats: int) -> dict:
+    """What bounds the interpreted engine: kernel calls per step, and the step cost with every kernel a no-op.
+
+    The blocks of ``d`` get instance attributes (counting wrappers, then
+    no-ops) over their kernels for the measurement, removed afterwards.
+    """
+    from systems import Schedule
+
+    blocks = [leaf.block for leaf in Schedule.build(d).leaves]
+    kinds = [(b, k, k in vars(b), getattr(b, k)) for b in blocks for k in ("output", "derivative", "update", "guard")]
+    kinds = [entry for entry in kinds if entry[3] is not None]
+    calls = [0]
+
+    def counting(fn):
+        def wrapper(*args):
+            calls[0] += 1
+            return fn(*args)
+
+        return wrapper
+
+    def run():
+        simulate(d, steps * 1e-4, 1e-4, method="rk4", engine="interpreted")
+
+    t_full = _best(run, repeats) / steps
+    try:
+        for blk, kind, _, fn in kinds:
+            setattr(blk, kind, counting(fn))
+        run()
+        per_step = calls[0] / (steps + 1)
+        for blk, kind, _, _ in kinds:
+            setattr(blk, kind, lambda *args: 0.0)
+        t_noop = _best(run, repeats) / steps
+    finally:
+        for blk, kind, own, fn in kinds:
+            if own:  # an instance attribute of its own (Function.output)
+                setattr(blk, kind, fn)
+            else:
+                delattr(blk, kind)
+    return {
+        "interpreted25_rk4_kernel_calls_per_step": per_step,
+        "interpreted25_rk4_noop_kernels_us_per_step": t_noop * 1e6,
+        "interpreted25_rk4_us_per_kernel_call": (t_full - t_noop) / per_step * 1e6,
+    }
+
+
 def _best(fn, repeats: int) -> float:
     best = math.inf
     for _ in range(repeats):
@@ -191,6 +238,17 @@ def _best(fn, repeats: int) -> float:
         fn()
         best = min(best, time.perf_counter() - t0)
     return best
+
+
+def _best_pair(ref, fn, repeats: int) -> tuple[float, float]:
+    """Best times of ``ref`` and ``fn`` run alternately, so a change of the machine's load hits both."""
+    best = [math.inf, math.inf]
+    for _ in range(repeats):
+        for i, f in enumerate((ref, fn)):
+            t0 = time.perf_counter()
+            f()
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return best[0], best[1]
 
 
 def _control_chain():
@@ -287,8 +345,9 @@ def measure(out_dir: str | Path, **settings) -> dict:
     n_f = round(Tf / dtp)
     run_fused(loop, 100 * dtp, dtp, ev)  # compile the fused loop
     cl.simulate(100 * dtp, dtp, record=["q", "q_hat"], record_every=ev)
-    t_pf = _best(lambda: run_fused(loop, Tf, dtp, ev), R)
-    t_pc = _best(lambda: cl.simulate(Tf, dtp, record=["q", "q_hat"], record_every=ev), R)
+    t_pf, t_pc = _best_pair(
+        lambda: run_fused(loop, Tf, dtp, ev), lambda: cl.simulate(Tf, dtp, record=["q", "q_hat"], record_every=ev), R
+    )
     _, qf, qhf = run_fused(loop, Tf, dtp, ev)
     rp = cl.simulate(Tf, dtp, record=["q", "q_hat"], record_every=ev)
     res["paper_fused_steps"] = n_f
@@ -305,8 +364,7 @@ def measure(out_dir: str | Path, **settings) -> dict:
     fused = _fused()
     buf = np.zeros(n + 1)
     fused(10, dt, 0.05, buf)
-    t_fused = _best(lambda: fused(n, dt, 0.05, buf), R)
-    t_comp = _best(lambda: cd.simulate(T, dt, record=["ig.y"]), R)
+    t_fused, t_comp = _best_pair(lambda: fused(n, dt, 0.05, buf), lambda: cd.simulate(T, dt, record=["ig.y"]), R)
     rc = cd.simulate(T, dt, record=["ig.y"])
     res["chain_fused_us_per_step"] = t_fused / n * 1e6
     res["chain_compiled_us_per_step"] = t_comp / n * 1e6
@@ -364,6 +422,8 @@ def measure(out_dir: str | Path, **settings) -> dict:
         t = _best(lambda m=method: simulate(g25, steps * 1e-4, 1e-4, method=m, engine="interpreted"), R)
         res[f"interpreted25_{method}_us_per_step"] = t / steps * 1e6
 
+    res.update(_interpreted_bound(g25, steps, R))
+
     # 5. cold compile and warm start of the paper's loop in fresh processes
     with tempfile.TemporaryDirectory() as cache:
         cold = _compile_in_child(cache)
@@ -384,6 +444,11 @@ def measure(out_dir: str | Path, **settings) -> dict:
     ]
     for label, value, target in targets:
         print(f"{label:48s} {value:12.4g}   target {target}")
+    print(f"{'interpreted rk4: kernel calls per step':48s} {res['interpreted25_rk4_kernel_calls_per_step']:12.4g}")
+    print(f"{'interpreted rk4: us per kernel call':48s} {res['interpreted25_rk4_us_per_kernel_call']:12.4g}")
+    print(
+        f"{'interpreted rk4, every kernel a no-op [us/step]':48s} {res['interpreted25_rk4_noop_kernels_us_per_step']:12.4g}"
+    )
     print(f"{'paper loop: hand-fused [us/step]':48s} {res['paper_fused_us_per_step']:12.4g}")
     print(f"{'paper loop: compiled [us/step]':48s} {res['paper_compiled_vs_fused_us_per_step']:12.4g}")
     print(f"{'paper loop: fused equals compiled bit for bit':48s} {str(res['paper_fused_bitwise']):>12s}")
@@ -406,3 +471,29 @@ def run(ctx) -> None:
         "`input_output_response`). Shared cores make single timings move by tens of percent: compare ratios."
     )
     ctx.write(table(res["targets"]))
+    met = [t["what"].strip() for t in res["targets"] if _met(t["measured"], t["target"]) is True]
+    missed = [t["what"].strip() for t in res["targets"] if _met(t["measured"], t["target"]) is False]
+    ctx.write(f"Met in this run: {'; '.join(met) or 'none'}. Missed: {'; '.join(missed) or 'none'}.")
+    ctx.write(
+        "The compiled loop (generator version 5, docs/compiler.md) passes no reference counts, marks its "
+        "arrays noalias, addresses every port at a constant offset, skips outputs no block reads after "
+        "stage 0 and divides no integers per step. On the paper loop what remains against the hand-fused "
+        "loop is the trigonometry of the two probing blocks at stage 0 (both outputs are checked and may "
+        "be recorded there) and the stage derivatives going through memory (`kst`: the method is data, "
+        "so the stage loop is not unrolled). "
+        f"The interpreted engine makes {res['interpreted25_rk4_kernel_calls_per_step']:.0f} Python kernel "
+        f"calls per rk4 step on the 25 blocks at {res['interpreted25_rk4_us_per_kernel_call']:.2f} us each, "
+        f"and with every kernel a no-op its step still costs "
+        f"{res['interpreted25_rk4_noop_kernels_us_per_step']:.0f} us: either alone exceeds the 40 us target, "
+        "which per-block Python dispatch cannot meet (use the compiled engine)."
+    )
+
+
+def _met(value: float, target: str) -> bool | None:
+    """Whether ``value`` meets a target written ``"<= x"`` or ``">= x"``; None for no target."""
+    op, _, bound = target.partition(" ")
+    if op == "<=":
+        return value <= float(bound)
+    if op == ">=":
+        return value >= float(bound)
+    return None

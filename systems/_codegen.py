@@ -5,7 +5,10 @@ with every slice of the flat arrays written as a literal, so the only things a
 run passes in are data: parameters, states, step counts, periods, delay lengths
 and the recording plan. Kernels are module globals ``K0, K1, ...`` that the
 compiler fills with numba dispatchers before the first call; numba resolves
-them at compile time and links their code into the loop.
+them at compile time and LLVM inlines their code into the loop. What makes the
+loop fast (no reference counts, ``noalias`` arrays, constant-offset views, no
+unread outputs after stage 0, no integer division per step) is described in
+``docs/compiler.md``.
 """
 
 from __future__ import annotations
@@ -17,10 +20,140 @@ from blocks.base import _no_derivative, _no_output, _no_update
 from .schedule import Schedule
 
 #: Bump when the generated code changes meaning; part of every cache key.
-GENERATOR_VERSION = 4
+GENERATOR_VERSION = 5
+
+#: Options of the generated step loop (see docs/compiler.md, "What makes the loop fast"):
+#: ``_nrt=False``, the loop allocates nothing (every array is an argument) and needs no reference counts on the views it hands the kernels;
+#: ``error_model='numpy'``, a division by zero gives inf or nan as numpy does in the
+#: interpreted engine, and the finite check stops the run, instead of raising
+#: ZeroDivisionError; ``NoAliasCompiler``, the arrays are separate allocations.
+STEP_OPTIONS = "cache=True, nogil=True, _nrt=False, error_model='numpy', pipeline_class=NoAliasCompiler"
+
+
+def _noalias_compiler():
+    from numba.core.compiler import Compiler
+
+    class NoAliasCompiler(Compiler):
+        """numba's pipeline with ``flags.noalias``: every pointer argument of the step is ``noalias``.
+
+        True of the step loop: each of its arrays is a separate allocation
+        (``CompiledDiagram._single_args``) and the kernels only see views of
+        them. LLVM then keeps parameters and signals in registers across the
+        inlined kernels instead of reloading them after every store.
+        """
+
+        def __init__(self, typingctx, targetctx, library, args, return_type, flags, locals):
+            flags = flags.copy()
+            flags.noalias = True
+            super().__init__(typingctx, targetctx, library, args, return_type, flags, locals)
+
+    return NoAliasCompiler
+
+
+NoAliasCompiler = _noalias_compiler()
+
+
+def _intrinsics():
+    from numba.core import cgutils, types
+    from numba.core.imputils import impl_ret_borrowed
+    from numba.extending import intrinsic
+
+    f64 = types.Array(types.float64, 1, "C")
+
+    def make(context, builder, data, n):
+        intp = context.get_value_type(types.intp)
+        out = context.make_array(f64)(context, builder)
+        context.populate_array(
+            out,
+            data=data,
+            shape=cgutils.pack_array(builder, [intp(n)]),
+            strides=cgutils.pack_array(builder, [intp(8)]),
+            itemsize=intp(8),
+            meminfo=None,
+            parent=None,
+        )
+        return out
+
+    @intrinsic(prefer_literal=True)
+    def view(typingctx, arr, start, stop):
+        """``arr[start:stop]`` for literal bounds, with a constant offset and length.
+
+        numba's slicing clamps the bounds to the array's runtime length, so
+        every view would carry its own offset and length in registers (or
+        spilled to the stack). With constants LLVM addresses a port as
+        ``base + offset`` and unrolls the kernels' loops over it. The step
+        checks the array sizes first (status ``SHAPE``), so the bounds hold.
+        """
+        ok = arr == f64 and all(isinstance(v, types.IntegerLiteral) for v in (start, stop))
+        if not ok or not 0 <= start.literal_value <= stop.literal_value:
+            return None
+        lo, hi = start.literal_value, stop.literal_value
+
+        def codegen(context, builder, sig, args):
+            a = context.make_array(arr)(context, builder, args[0])
+            data = builder.gep(a.data, [context.get_constant(types.intp, lo)])
+            return impl_ret_borrowed(context, builder, f64, make(context, builder, data, hi - lo)._getvalue())
+
+        return f64(arr, start, stop), codegen
+
+    @intrinsic(prefer_literal=True)
+    def scratch(typingctx, size):
+        """A float64 array of literal ``size`` on the step's stack, for outputs nobody reads.
+
+        A kernel writing into it leaves the entries nothing reads afterwards
+        as dead stores, so LLVM drops their computation (the cosine of a
+        probing block whose only consumer takes the sine).
+        """
+        if not isinstance(size, types.IntegerLiteral) or size.literal_value < 1:
+            return None
+        n = size.literal_value
+
+        def codegen(context, builder, sig, args):
+            data = cgutils.alloca_once(builder, context.get_data_type(types.float64), size=n)
+            return make(context, builder, data, n)._getvalue()
+
+        return f64(size), codegen
+
+    f64_2d = types.Array(types.float64, 2, "C")
+
+    @intrinsic(prefer_literal=True)
+    def row(typingctx, arr, i, width, start, stop):
+        """``arr[i, start:stop]`` of a C-contiguous ``arr`` of literal ``width`` columns (checked by the step)."""
+        lits = (width, start, stop)
+        ok = arr == f64_2d and isinstance(i, types.Integer) and all(isinstance(v, types.IntegerLiteral) for v in lits)
+        if not ok or not 0 <= start.literal_value <= stop.literal_value <= width.literal_value:
+            return None
+        w, lo, hi = width.literal_value, start.literal_value, stop.literal_value
+
+        def codegen(context, builder, sig, args):
+            a = context.make_array(arr)(context, builder, args[0])
+            intp = context.get_value_type(types.intp)
+            i = context.cast(builder, args[1], sig.args[1], types.intp)
+            offset = builder.add(builder.mul(i, intp(w)), intp(lo))
+            data = builder.gep(a.data, [offset])
+            return impl_ret_borrowed(context, builder, f64, make(context, builder, data, hi - lo)._getvalue())
+
+        return f64(arr, i, width, start, stop), codegen
+
+    return view, scratch, row
+
+
+view, scratch, row = _intrinsics()
+
+
+def read_signals(sched: Schedule) -> set[int]:
+    """Indices of the signals some block reads: the sources of every input gather.
+
+    Nothing else looks at a signal after stage 0 of a step (the finite check,
+    the recording, the guards and ``u(t_k)`` of the discrete updates are all
+    taken there), so at the later stages an output outside this set needs
+    not be computed: both engines skip it (``docs/compiler.md``).
+    """
+    return {int(g) for leaf in sched.leaves for g in leaf.gather_src}
+
 
 # Status codes returned by the step loop (Python builds the error from them).
-OK, GUARD, DIVERGED = 0, 1, 2
+OK, GUARD, DIVERGED, SHAPE = 0, 1, 2, 3
 
 
 @dataclass
@@ -32,6 +165,7 @@ class Source:
     users: dict[int, list[str]] = field(default_factory=dict)  # kernel index -> leaf names using it
     guards: set[int] = field(default_factory=set)  # kernel indices that are guards (4 arguments)
     periods: list[str] = field(default_factory=list)  # leaf names, index i is per[i]
+    pruned: dict[str, list[int]] = field(default_factory=dict)  # leaf -> output entries skipped at stages > 0
 
 
 def _runs(dst, src) -> list[tuple[int, int, int]]:
@@ -58,6 +192,18 @@ def _copy(dst: str, src: str, pairs, pad: str) -> list[str]:
     return lines
 
 
+def _partial_sums(arr: str, n: int, pad: str) -> list[str]:
+    """Add ``arr[0:n]`` into the accumulators ``a0 .. a3``, entry ``i`` into ``a{i % 4}``."""
+    lines = []
+    if n >= 8:
+        lines += [f"{pad}for i in range(0, {n - n % 4}, 4):"]
+        lines += [f"{pad}    a{j} += {arr}[i + {j}]" for j in range(4)]
+        lines += [f"{pad}a{i % 4} += {arr}[{i}]" for i in range(n - n % 4, n)]
+    else:
+        lines += [f"{pad}a{i % 4} += {arr}[{i}]" for i in range(n)]
+    return lines
+
+
 def _sl(s: slice) -> str:
     return f"{s.start}:{s.stop}"
 
@@ -76,9 +222,11 @@ def generate(sched: Schedule) -> Source:
         return f"K{j}"
 
     NC, ND, NU, NS = sched.n_cont, sched.n_disc, sched.n_inputs, sched.n_signals
-    # Every kernel argument is a view made once before the loop: slicing inside
-    # it would cost a reference count pair per argument per call.
+    # Every kernel argument is a view made once before the loop, with a literal
+    # offset and length (``view``): LLVM addresses a port as base + constant.
     views: dict[str, str] = {}
+    scratches: dict[str, int] = {}  # stack arrays for outputs read in part, by name
+    read = read_signals(sched)
 
     def view(expr: str) -> str:
         if expr not in views:
@@ -111,7 +259,23 @@ def generate(sched: Schedule) -> Source:
         if fed:
             body += _copy("ub", "sig", (leaf.gather_dst, leaf.gather_src), "")
         if blk.output is not _no_output:
-            body.append(f"{kernel(blk.output, leaf.name)}(ts, {xv}, {uv}, {pv}, {yv})")
+            call = f"{kernel(blk.output, leaf.name)}(ts, {xv}, {uv}, {pv}, {{}})"
+            y0, ny = leaf.y.start, leaf.y.stop - leaf.y.start
+            used = [j for j in range(ny) if y0 + j in read]
+            if held or len(used) == ny:
+                body.append(call.format(yv))
+            else:
+                # at stages > 0 only what blocks read is needed: nothing, or the read entries
+                # through a stack scratch whose other entries LLVM then never computes
+                body += ["if s == 0:", f"    {call.format(yv)}"]
+                if used:
+                    sv = f"w{len(scratches)}"
+                    scratches[sv] = ny
+                    body += ["else:"]
+                    body += [f"    {sv}[{j}] = sig[{y0 + j}]" for j in range(ny)]  # as if it were sig
+                    body += [f"    {call.format(sv)}"]
+                    body += [f"    sig[{y0 + j}] = {sv}[{j}]" for j in used]
+                src.pruned[leaf.name] = [j for j in range(ny) if j not in used]
         if body:
             out_lines.append(f"{P}# {leaf.name} ({blk.kind})")
             if held:
@@ -121,7 +285,7 @@ def generate(sched: Schedule) -> Source:
                 out_lines += [f"{P}{b}" for b in body]
         if cont and blk.derivative is not _no_derivative:
             der_lines.append(
-                f"{P}{kernel(blk.derivative, leaf.name)}(ts, {xv}, {uv}, {pv}, {view(f'dx[{_sl(leaf.x)}]')})"
+                f"{P}{kernel(blk.derivative, leaf.name)}(ts, {xv}, {uv}, {pv}, row(kst, s, {NC}, {_sl(leaf.x).replace(':', ', ')}))"
             )
         if per is not None and blk.update is not _no_update:
             # the interpreted engine copies every entry of xn[leaf.x] back, written or not
@@ -157,7 +321,15 @@ def generate(sched: Schedule) -> Source:
         store_lines += [f"{P}o = doff[{j}] + (r{j} * S + s) * {n}"]
         store_lines += [f"{P}for i in range({n}):", f"{P}    dbuf[o + i] = ub[{s0} + i]"]
 
-    needs_ub0 = bool(upd_lines)
+    # u(t_k) for the discrete updates: only the inputs of blocks that have one
+    kept = sorted(
+        {
+            j
+            for leaf in sched.leaves
+            if leaf.kind == "discrete" and leaf.block.update is not _no_update
+            for j in range(leaf.u.start, leaf.u.stop)
+        }
+    )
     L = [
         f'"""Generated by systems.compiler (generator version {GENERATOR_VERSION}); do not edit."""',
         "",
@@ -166,26 +338,39 @@ def generate(sched: Schedule) -> Source:
         "import numpy as np",
         "from numba import njit",
         "",
+        "from systems._codegen import NoAliasCompiler, row, scratch, view",
+        "",
     ]
     L += [f"K{j} = None" for j in range(len(src.kernels))]
     L += [
         "",
         "",
-        "@njit(cache=True, nogil=True)",
+        f"@njit({STEP_OPTIONS})",
         "def step(k0, k1, n_steps, dt, a, b, c, P, xc, xd, sig, ub, xs, xn, ub0, kst,",
         "         per, dN, doff, dinit, dbuf, ridx, re, rec, n_rec):",
         "    S = b.size",
-        f"    dx = np.zeros({NC})",
     ]
-    L += [f"    {v} = {e}" for e, v in views.items()]
+    # The sizes are structure: checking them lets LLVM fold every view's length to a
+    # constant, so the kernels' loops over their ports unroll completely.
+    sizes = {"P": sched.n_params, "xc": NC, "xd": ND, "sig": NS, "ub": NU, "xs": NC, "xn": ND, "ub0": NU}
+    L += ["    if " + " or ".join(f"{n}.size != {v}" for n, v in sizes.items()) + f" or kst.shape != (S, {NC}):"]
+    L += [f"        return {SHAPE}, k0, n_rec, -1, 0.0"]
+    for e, v in views.items():
+        name, _, bounds = e[:-1].partition("[")
+        lo, _, hi = bounds.partition(":")
+        L.append(f"    {v} = view({name}, {lo}, {hi})")
+    L += [f"    {v} = scratch({n})" for v, n in scratches.items()]
+    # integer divisions are slow: k modulo each period, delay length and record_every are
+    # counters, wrapped at the end of every step (one division each per call, none per step)
+    counters = [(f"c{i}", f"per[{i}]") for i in range(len(src.periods))]
+    counters += [(f"r{j}", f"dN[{j}]") for j in range(len(sched.delays))] + [("cr", "re")]
+    L += [f"    {name} = k0 % {mod}" for name, mod in counters]
     L += [
         "    for k in range(k0, k1):",
         "        t = k * dt",
         "        last = k == n_steps",
     ]
-    # integer divisions are slow: one per period and per delay line and step, not per stage
-    L += [f"        h{i} = k % per[{i}] == 0" for i in range(len(src.periods))]
-    L += [f"        r{j} = k % dN[{j}]" for j in range(len(sched.delays))]
+    L += [f"        h{i} = c{i} == 0" for i in range(len(src.periods))]
     L += commit_lines
     L += [
         "        for s in range(1 if last else S):",
@@ -203,14 +388,13 @@ def generate(sched: Schedule) -> Source:
     L += [f"{P}if s == 0:"]
     L += guard_lines
     L += [
-        f"{P}    acc = 0.0",
-        f"{P}    for i in range({NS}):",
-        f"{P}        acc += sig[i]",
-        f"{P}    for i in range({NC}):",
-        f"{P}        acc += xc[i]",
-        f"{P}    for i in range({ND}):",
-        f"{P}        acc += xd[i]",
-        f"{P}    if not math.isfinite(acc):",
+        # a sum is finite unless some term is not (or it overflows, which the exact check below
+        # clears): the order does not matter, and four partial sums are no dependency chain
+        f"{P}    a0 = a1 = a2 = a3 = 0.0",
+        *_partial_sums("sig", NS, f"{P}    "),
+        *_partial_sums("xc", NC, f"{P}    "),
+        *_partial_sums("xd", ND, f"{P}    "),
+        f"{P}    if not math.isfinite((a0 + a1) + (a2 + a3)):",
         f"{P}        bad = False",
         f"{P}        for i in range({NS}):",
         f"{P}            bad = bad or not math.isfinite(sig[i])",
@@ -220,21 +404,18 @@ def generate(sched: Schedule) -> Source:
         f"{P}            bad = bad or not math.isfinite(xd[i])",
         f"{P}        if bad:",
         f"{P}            return {DIVERGED}, k, n_rec, -1, 0.0",
-        f"{P}    if k % re == 0:",
+        f"{P}    if cr == 0:",
         f"{P}        for i in range(ridx.size):",
         f"{P}            rec[n_rec, i] = sig[ridx[i]]",
         f"{P}        n_rec += 1",
         f"{P}    if last:",
         f"{P}        break",
     ]
-    if needs_ub0:
-        L += [f"{P}    for i in range({NU}):", f"{P}        ub0[i] = ub[i]"]
+    L += _copy("ub0", "ub", (kept, kept), f"{P}    ")
     L += store_lines
     if der_lines:
-        # dx stands for kst[s]; loading it first keeps entries a kernel leaves unwritten as they were
-        L += [f"{P}for i in range({NC}):", f"{P}    dx[i] = kst[s, i]"]
+        # straight into row s of kst, as the interpreted engine's views kst[s][leaf.x]
         L += der_lines
-        L += [f"{P}for i in range({NC}):", f"{P}    kst[s, i] = dx[i]"]
     L += [
         "        if not last:",
         "            for s in range(S):",
@@ -243,6 +424,8 @@ def generate(sched: Schedule) -> Source:
         "                    xc[i] += f * kst[s, i]",
     ]
     L += upd_lines
+    for name, mod in counters:
+        L += [f"        {name} += 1", f"        if {name} == {mod}:", f"            {name} = 0"]
     L += [
         f"    return {OK}, k1, n_rec, -1, 0.0",
         "",

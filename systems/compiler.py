@@ -159,7 +159,7 @@ def structure_key(src: _codegen.Source) -> str:
 
     h = hashlib.sha256()
     h.update(f"levitas-gen {_codegen.GENERATOR_VERSION} numba {numba.__version__} numpy {np.__version__} ".encode())
-    h.update(f"python {sys.version_info[:3]}\n".encode())
+    h.update(f"python {sys.version_info[:3]} kernels {sorted(_KERNEL_OPTIONS.items())}\n".encode())
     h.update(_module_source(_codegen.__name__))
     h.update(src.text.encode())
     for fn in src.kernels:
@@ -172,8 +172,11 @@ _modules: dict[str, types.ModuleType] = {}
 _dispatchers: dict[object, object] = {}
 
 
-#: Kernels are only called from the step loop: no Python or C entry points to build.
-_KERNEL_OPTIONS = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+#: Kernels are only called from the step loop: no Python or C entry points to build; no
+#: reference counting of the views they receive (an atomic increment and decrement per
+#: array argument and call, half the loop's time before generator version 5); numpy's
+#: error model, as the step loop's (``_codegen.STEP_OPTIONS``).
+_KERNEL_OPTIONS = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True, "_nrt": False, "error_model": "numpy"}
 
 
 def _jit(fn):
@@ -243,12 +246,29 @@ def _kernel_error(mod, src: _codegen.Source, sched: Schedule, exc: Exception) ->
             lines = [ln.strip() for ln in str(err).splitlines()]
             useful = [ln for ln in lines if ln and not ln.startswith(("Failed in", "During:", "File ", "^"))]
             first = useful[0] if useful else type(err).__name__
+            if _allocates(src.kernels[j], sig):
+                first = (
+                    "the kernel allocates arrays, and the compiled loop allocates nothing (no reference "
+                    "counting, _nrt=False); write into its output or parameter views instead"
+                )
             return NotCompilableError(
                 f"numba cannot compile the kernels of block(s) {', '.join(map(repr, names))} ({', '.join(kinds)}): "
                 f"{first}; use engine='interpreted'",
                 names,
             )
     return NotCompilableError(f"numba cannot compile the step loop: {exc}")
+
+
+def _allocates(fn, sig) -> bool:
+    """Whether ``fn`` compiles once numba's reference-counted allocation is allowed."""
+    from numba import njit
+
+    opts = {k: v for k, v in _KERNEL_OPTIONS.items() if k != "_nrt"}
+    try:
+        njit(fn, **opts).compile(sig)
+    except Exception:  # any failure: it fails for another reason too
+        return False
+    return True
 
 
 def _STEP_SIG() -> tuple:
@@ -379,6 +399,8 @@ class CompiledDiagram:
                     k0, k1, n, dt, a, b, c, P, xc, xd, sig, ub, xs, xn, ub0, kst, per, dN, doff, dinit, dbuf, ridx, re,
                     rec, n_rec,
                 )  # fmt: skip
+                if status == _codegen.SHAPE:  # _single_args sizes them from the same schedule
+                    raise RuntimeError(f"compiled step loop {self.key[:12]}: an array of the wrong size")
                 if status != _codegen.OK:
                     raise _error(plan, status, k, which, code, sig, xc, xd, ub, rec, n_rec, info)
                 if bar is not None:

@@ -26,6 +26,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from blocks.base import _no_derivative, _no_output
+
 from .diagram import Diagram
 from .errors import DiagramError, SimulationError
 from .methods import method as get_method
@@ -318,21 +320,29 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
     """The reference semantics of a run; ``systems._codegen`` replays it statement by statement.
 
     The loops are specialised at set-up (slices for contiguous copies, per
-    stage call lists, no zero Butcher coefficients) but do the same
-    floating-point operations in the same order as the plain formulation in
-    the module docstring.
+    stage call lists, no zero Butcher coefficients, no calls of empty kernels,
+    and after stage 0 no calls of blocks whose outputs no block reads:
+    ``_codegen.read_signals``) but do the same floating-point operations in the
+    same order as the plain formulation in the module docstring.
     """
+    from ._codegen import read_signals
+
     sched, m, dt = plan.sched, plan.method, plan.dt
     S = m.stages
-    sig = np.zeros(sched.n_signals)
+    NS, NC = sched.n_signals, sched.n_cont
+    # sig, xc and xd are views of one buffer: the finite check is then one sum (its order does
+    # not matter: a sum is finite unless a term is not or it overflows, which the exact search clears)
+    checked = np.zeros(NS + NC + sched.n_disc)
+    sig, xc, xd = checked[:NS], checked[NS : NS + NC], checked[NS + NC :]
+    xc[:], xd[:] = sched.initial_states()
     ub = np.zeros(sched.n_inputs)
-    xc, xd = sched.initial_states()
     xs = xc.copy()
     xn = xd.copy()
     ub0 = ub.copy()  # inputs at t_k, for the discrete updates at the end of the step
     kst = np.zeros((S, sched.n_cont))
     empty = np.zeros(0)
 
+    read = read_signals(sched)
     first_calls, later_calls, upd_calls, guards = [], [], [], []
     # unheld discrete outputs read their state at every stage, so x[k+1] computed at the end of a
     # hit step shows only from the next hit on: x[k] holds over the whole sample period
@@ -347,11 +357,16 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
         fed = leaf.gather_dst.size and blk.has_feedthrough()
         gd, gs = _gather(leaf.gather_dst, leaf.gather_src) if fed else (None, None)
         held = T if blk.hold_output else 0
+        out = None if blk.output is _no_output else blk.output
         # a held discrete output runs at stage 0 of its hits only
-        first_calls.append((blk.output, xv, uv, pv, yv, gd, gs, held))
-        if not held:
-            later_calls.append((blk.output, xv, uv, pv, yv, gd, gs))
-        if cont:
+        if out is not None or gd is not None:
+            first_calls.append((out, xv, uv, pv, yv, gd, gs, held))
+        # after stage 0 only outputs some block reads are needed (the check and the record are done)
+        if not any(j in read for j in range(leaf.y.start, leaf.y.stop)):
+            out = None
+        if not held and (out is not None or gd is not None):
+            later_calls.append((out, xv, uv, pv, yv, gd, gs))
+        if cont and blk.derivative is not _no_derivative:
             for s in range(S):
                 der_calls[s].append((blk.derivative, xv, uv, pv, kst[s][leaf.x]))
         elif T:
@@ -371,7 +386,9 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
     # xs = xc + sum_j (dt a_sj) k_j over the nonzero a_sj, in j order, as the plain loop does
     combos = [[(dt * m.a[s, j], kst[j]) for j in range(s) if m.a[s, j] != 0.0] for s in range(S)]
     weights = [(dt * m.b[s], kst[s]) for s in range(S)]
-    has_cont = sched.n_cont > 0
+    has_cont = NC > 0
+    tmp = np.zeros(NC)
+    mul, add = np.multiply, np.add
 
     re = plan.record_every
     rec = np.zeros((n_steps // re + 1, plan.record_index.size))
@@ -399,9 +416,14 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
         for s in range(1 if last else S):
             ts = t + c[s] * dt
             if has_cont:
-                xs[:] = xc
+                # the same roundings as xs = xc; xs += coef * kj, without the temporaries
+                base = xc
                 for coef, kj in combos[s]:
-                    xs += coef * kj
+                    mul(kj, coef, out=tmp)
+                    add(base, tmp, out=xs)
+                    base = xs
+                if base is xc:
+                    xs[:] = xc
             for _src, dst, N, buf, init in lines:
                 ub[dst] = buf[k % N, s] if k >= N else init
             if s == 0:
@@ -410,12 +432,14 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
                         continue
                     if gd is not None:
                         ub[gd] = sig[gs]
-                    fn(ts, xv, uv, pv, yv)
+                    if fn is not None:
+                        fn(ts, xv, uv, pv, yv)
             else:
                 for fn, xv, uv, pv, yv, gd, gs in later_calls:
                     if gd is not None:
                         ub[gd] = sig[gs]
-                    fn(ts, xv, uv, pv, yv)
+                    if fn is not None:
+                        fn(ts, xv, uv, pv, yv)
             if gdst is not None:
                 ub[gdst] = sig[gsrc]
             if s == 0:
@@ -430,7 +454,7 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
                             block=leaf.name,
                             result=part,
                         )
-                if not isfinite(sig.sum() + xc.sum() + xd.sum()):
+                if not isfinite(checked.sum()):
                     bad = _first_nonfinite(sched, sig, xc, xd, ub)
                     if bad is not None:
                         part = _result(plan, rec, n_rec, info)
@@ -457,7 +481,8 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
                 fn(ts, xv, uv, pv, dx)
         if not last:
             for coef, ks in weights:
-                xc += coef * ks
+                mul(ks, coef, out=tmp)
+                add(xc, tmp, out=xc)
             for fn, xv, uv, pv, xnv, T, now in upd_calls:
                 if k % T == 0:
                     fn(t, xv, uv, pv, xnv)

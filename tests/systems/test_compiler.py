@@ -34,6 +34,7 @@ from blocks import (
     LowPass,
     Pulse,
     Sine,
+    Step,
     Sum,
     UniformNoise,
     ZeroOrderHold,
@@ -361,3 +362,100 @@ def test_ball_at_magnet_stop_matches():
     assert str(ec) == str(ei) and "magnet" in str(ec) and ec.block == "ball"
     assert ec.t == ei.t and 0.0 < ec.t < 2.0
     assert_same(ei.result, ec.result)
+
+
+class TwoOut(Block):
+    """Two outputs of one kernel, ``a = sin(w t) + u`` and ``b = cos(w t) u``: the diagram reads only ``a``."""
+
+    def __init__(self) -> None:
+        super().__init__(inputs={"u": 1}, outputs={"a": 1, "b": 1}, params={"w": 7.0})
+
+    @staticmethod
+    def output(t, x, u, p, y):
+        y[0] = math.sin(p[0] * t) + u[0]
+        y[1] = math.cos(p[0] * t) * u[0]
+
+
+def _recip(t, u, p, y):
+    y[0] = 1.0 / u[0]
+
+
+def _pruned_diagram() -> Diagram:
+    d = Diagram()
+    d.add("two", TwoOut())
+    d.add("lp", LowPass(30.0))
+    d.add("lone", Sine(1.0, 4.0))  # read by nobody
+    d.add("step", Step(0.05, before=1.0, after=0.0))
+    d.add("recip", Function(_recip))  # read by nobody, and inf from t = 0.05 s on
+    d.connect("lp.y", "two.u")
+    d.connect("two.a", "lp.u")
+    d.connect("step.y", "recip.u")
+    return d
+
+
+def test_unread_outputs_are_skipped_after_stage_0(monkeypatch):
+    from systems import Schedule, _codegen
+
+    d = _pruned_diagram()
+    d.blocks["step"] = Step(10.0, before=1.0, after=0.0)  # no division by zero in this run
+    src = _codegen.generate(Schedule.build(d))
+    assert src.pruned == {"two": [1], "lone": [0], "recip": [0]}
+    runs = {}
+    for prune in (True, False):
+        if not prune:  # every signal counts as read: the loop of generator version 4
+            monkeypatch.setattr(_codegen, "read_signals", lambda sched: set(range(sched.n_signals)))
+        cd = compiler.compile(d)
+        assert bool(cd.src.pruned) == prune
+        runs[prune] = [simulate(d, 0.2, DT, engine=e) for e in ("interpreted", "compiled")] + [cd]
+    (pi, pc, cd_p), (ui, uc, cd_u) = runs[True], runs[False]
+    assert cd_p.key != cd_u.key
+    for res in (pc, ui, uc):
+        assert_same(pi, res, matmul=())
+    # the pruned outputs are still computed at stage 0, where they are recorded and checked
+    t = pc.t
+    np.testing.assert_array_equal(pc["lone.y"], np.array([math.sin(2 * math.pi * 4.0 * tk) for tk in t]))
+    lp = pc["lp.y"]
+    np.testing.assert_array_equal(pc["two.b"], np.array([math.cos(7.0 * tk) for tk in t]) * lp)
+    assert np.ptp(pc["two.b"]) > 0
+
+
+@pytest.mark.filterwarnings("ignore:divide by zero:RuntimeWarning")
+def test_division_by_zero_in_an_unread_output_diverges_alike():
+    d = _pruned_diagram()
+    errs = []
+    for engine in ("interpreted", "compiled"):
+        with pytest.raises(SimulationError) as info:  # not ZeroDivisionError: numba's error model is numpy's
+            simulate(d, 0.2, DT, engine=engine, record=["lp.y"])
+        errs.append(info.value)
+    ei, ec = errs
+    assert str(ec) == str(ei) and "diverged" in str(ec)
+    assert (ec.block, ec.port) == (ei.block, ei.port) == ("recip", "y") and ec.t == ei.t == pytest.approx(0.05)
+    assert_same(ei.result, ec.result, matmul=())
+
+
+def test_step_refuses_arrays_of_the_wrong_size(rich):
+    from systems import _codegen
+    from systems.simulate import Plan
+
+    d, cd = rich
+    plan = Plan(cd.sched, DT, "rk4", None, 1)
+    args = list(cd._single_args(plan, cd.sched.initial_params(), 10))
+    args[8] = np.zeros(cd.sched.n_signals + 1)  # sig: the views would no longer cover it
+    assert cd.step(0, 11, *args, 0)[0] == _codegen.SHAPE
+
+
+def _allocating(t, u, p, y):
+    z = np.zeros(2)  # a temporary array: the compiled loop has no allocator (no reference counts)
+    z[0] = u[0]
+    y[0] = 2.0 * z[0]
+
+
+def test_allocating_kernel_is_refused_by_name():
+    d = Diagram()
+    d.add("c", Constant(1.0))
+    d.add("tmp", Function(_allocating))
+    d.connect("c.y", "tmp.u")
+    with pytest.raises(compiler.NotCompilableError, match=r"'tmp' \(Function\): the kernel allocates") as info:
+        compiler.compile(d)
+    assert info.value.blocks == ["tmp"]
+    np.testing.assert_array_equal(simulate(d, 0.003, DT, engine="interpreted")["tmp.y"], 2.0)
