@@ -76,18 +76,20 @@ def _damped(t, a, b, c, s, w):
     return a + np.exp(-s * t) * (b * np.cos(w * t) + c * np.sin(w * t))
 
 
-def slow_decay(ctx: StudyContext, mode: str, t_end: float = 30.0, t_from: float = 3.0, dt: float = 1e-4) -> dict:
+def slow_decay(
+    ctx: StudyContext, mode: str, A0: float = T.A0, t_end: float = 30.0, t_from: float = 3.0, dt: float = 1e-4
+) -> dict:
     """The simulated decay of ``R_hat`` (noise-free, reference 0, ``R_hat(0) = 2``) after ``t_from``, fitted
     by ``a + exp(-s t) (b cos w t + c sin w t)``: the slow observer pair seen in the nonlinear loop; and the
     first and second harmonics of ``x2f`` in the last second (lock-in)."""
 
     def compute():
-        res = sensorless_loop(mode, reference=Constant(0.0)).run(
+        res = sensorless_loop(mode, reference=Constant(0.0), tuning=T.with_(A0=A0)).run(
             t_end, dt, record=["R_hat", "obs.pos.x2f"], record_every=1
         )
         return {"t": res.t, "R_hat": res["R_hat"], "x2f": res["obs.pos.x2f"]}
 
-    data = ctx.cached({"study": "sensorless", "slow_decay": mode, "t_end": t_end, "dt": dt}, compute)
+    data = ctx.cached({"study": "sensorless", "slow_decay": mode, "A0": A0, "t_end": t_end, "dt": dt}, compute)
     t, R = data["t"], data["R_hat"]
     m = t >= t_from
     best = None
@@ -176,13 +178,25 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
             )
     cut_sf = sensorless_loop("state-feedback", reference=ref, cut=True)
     mrows.append({"observer fed": "(state feedback)", **margins(cut_sf, op_sf, t_lin, pade, band)})
+    # the same check at a smaller probing: the harmonics a first-harmonic model drops shrink as A0^2
+    A0_small = 2.0
+    sf2 = sensorless_loop("state-feedback", reference=ref, tuning=T.with_(A0=A0_small))
+    op_sf2 = operating_point(sf2, t=t_lin, averaged=True, pade_order=pade)
+    ce2 = sensorless_loop("sensorless", reference=ref, tuning=T.with_(A0=A0_small))
+    op_ce2 = operating_point(ce2, t=t_lin, averaged=True, pade_order=pade, guess=op_sf2)
+    lin_ce2 = linearize(ce2, t=t_lin, x=op_ce2.x, averaged=True, pade_order=pade)
     decay = [
         {
             "loop": mode,
+            "A0 [V]": A0,
             "averaged model, slowest": ", ".join(_fmt_pole(p) for p in _slowest(lin, 2, band)),
-            **slow_decay(ctx, mode),
+            **slow_decay(ctx, mode, A0),
         }
-        for mode, lin in (("state-feedback", lin_sf), ("sensorless", lin_ce))
+        for mode, A0, lin in (
+            ("state-feedback", T.A0, lin_sf),
+            ("sensorless", T.A0, lin_ce),
+            ("sensorless", A0_small, lin_ce2),
+        )
     ]
     ctx.headline["linear"] = {
         "slow_decay": decay,
@@ -219,11 +233,13 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         "the simulated pair agrees with the averaged one to about 10 %. In the sensorless loop the simulation shows the same "
         "pair, near the design's -L1/2 = -0.5, where the averaged model predicts two real poles far apart: "
         "in the nonlinear loop the slow estimation errors do behave as if separated. The averaged model's "
-        "coupling is then an artefact of its truncation. A candidate (not verified) is what a first-harmonic "
-        f"model drops: the second harmonic of `x2f` ({decay[1]['x2f second harmonic [m]']:.2g} m in the last "
-        "second of the sensorless run, where the flux-error loop has driven the first to "
-        f"{decay[1]['x2f first harmonic [m]']:.2g} m) passes Lemma 1's `H_d - Z_2d` unattenuated (`Z_2d` "
-        "spans whole periods of it, `H_d` delays it by whole periods). The poles above are therefore reported, not relied on, for the sensorless loop; the "
+        "coupling does not show in the nonlinear loop. Its cause is not found. A first-harmonic model drops "
+        f"the second harmonic of `x2f` ({decay[1]['x2f second harmonic [m]']:.2g} m in the last second of the "
+        f"sensorless run, where the flux-error loop has driven the first to {decay[1]['x2f first harmonic [m]']:.2g}"
+        " m), which passes Lemma 1's `H_d - Z_2d` unattenuated; but such truncation errors shrink as A0^2, and at "
+        f"A0 = {A0_small:g} V the model is further off: it predicts an unstable pair where the simulation holds the "
+        "ball with the same slow decay (last row), so truncation alone does not explain it. The "
+        "poles above are therefore reported, not relied on, for the sensorless loop; the "
         "simulations of sections 1, 2 and 4 are the evidence.\n\n"
         "**Margins, loop cut at the controller output** (the voltage `u_C` the controller would drive; the "
         "observer fed the applied voltage `u_C_in + s` or the one it commanded, `u_C + s`):\n\n"
