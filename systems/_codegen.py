@@ -141,17 +141,6 @@ def _intrinsics():
 view, scratch, row = _intrinsics()
 
 
-def read_signals(sched: Schedule) -> set[int]:
-    """Indices of the signals some block reads: the sources of every input gather.
-
-    Nothing else looks at a signal after stage 0 of a step (the finite check,
-    the recording, the guards and ``u(t_k)`` of the discrete updates are all
-    taken there), so at the later stages an output outside this set needs
-    not be computed: both engines skip it (``docs/compiler.md``).
-    """
-    return {int(g) for leaf in sched.leaves for g in leaf.gather_src}
-
-
 # Status codes returned by the step loop (Python builds the error from them).
 OK, GUARD, DIVERGED, SHAPE = 0, 1, 2, 3
 
@@ -226,7 +215,7 @@ def generate(sched: Schedule) -> Source:
     # offset and length (``view``): LLVM addresses a port as base + constant.
     views: dict[str, str] = {}
     scratches: dict[str, int] = {}  # stack arrays for outputs read in part, by name
-    read = read_signals(sched)
+    read = sched.read_signals()
 
     def view(expr: str) -> str:
         if expr not in views:

@@ -292,6 +292,16 @@ class Schedule:
                     src.append(int(g))
         return np.array(dst, dtype=np.intp), np.array(src, dtype=np.intp)
 
+    def read_signals(self) -> set[int]:
+        """Indices of the signals some block reads: the sources of every input gather.
+
+        Nothing else looks at a signal after stage 0 of a step (the finite check,
+        the recording, the guards and ``u(t_k)`` of the discrete updates are all
+        taken there), so at the later stages an output outside this set needs
+        not be computed: both engines skip it (``docs/compiler.md``).
+        """
+        return {int(g) for leaf in self.leaves for g in leaf.gather_src}
+
     def check_connected(self) -> None:
         if self.unconnected:
             raise DiagramError(

@@ -322,11 +322,9 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
     The loops are specialised at set-up (slices for contiguous copies, per
     stage call lists, no zero Butcher coefficients, no calls of empty kernels,
     and after stage 0 no calls of blocks whose outputs no block reads:
-    ``_codegen.read_signals``) but do the same floating-point operations in the
+    ``Schedule.read_signals``) but do the same floating-point operations in the
     same order as the plain formulation in the module docstring.
     """
-    from ._codegen import read_signals
-
     sched, m, dt = plan.sched, plan.method, plan.dt
     S = m.stages
     NS, NC = sched.n_signals, sched.n_cont
@@ -342,7 +340,7 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
     kst = np.zeros((S, sched.n_cont))
     empty = np.zeros(0)
 
-    read = read_signals(sched)
+    read = sched.read_signals()
     first_calls, later_calls, upd_calls, guards = [], [], [], []
     # unheld discrete outputs read their state at every stage, so x[k+1] computed at the end of a
     # hit step shows only from the next hit on: x[k] holds over the whole sample period

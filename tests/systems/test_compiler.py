@@ -403,7 +403,7 @@ def test_unread_outputs_are_skipped_after_stage_0(monkeypatch):
     runs = {}
     for prune in (True, False):
         if not prune:  # every signal counts as read: the loop of generator version 4
-            monkeypatch.setattr(_codegen, "read_signals", lambda sched: set(range(sched.n_signals)))
+            monkeypatch.setattr(Schedule, "read_signals", lambda sched: set(range(sched.n_signals)))
         cd = compiler.compile(d)
         assert bool(cd.src.pruned) == prune
         runs[prune] = [simulate(d, 0.2, DT, engine=e) for e in ("interpreted", "compiled")] + [cd]
