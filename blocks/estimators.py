@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from ._checks import finite, nonnegative, positive
+from ._time import reached
 from .base import Block
 
 __all__ = ["GradientEstimator"]
@@ -59,4 +60,4 @@ class GradientEstimator(Block):
     @staticmethod
     def derivative(t, x, u, p, dx):
         # off strictly before `start`; a stage time equal to it up to rounding counts as on
-        dx[0] = 0.0 if t < p[1] - 1e-9 * (1.0 + p[1]) else p[0] * u[1] * (u[0] - u[1] * x[0])
+        dx[0] = p[0] * u[1] * (u[0] - u[1] * x[0]) if reached(t, p[1]) else 0.0

@@ -8,12 +8,10 @@ from collections.abc import Callable
 from numba.extending import register_jitable
 
 from ._checks import finite, nonnegative, positive, positive_int
+from ._time import reached
 from .base import Block
 
 __all__ = ["Gain", "Sum", "Product", "Function", "ScheduledGain", "TimeSwitch"]
-
-# A stage time equal to a switching time up to rounding counts as switched (as GradientEstimator's start).
-_TOL = 1e-9
 
 
 class Gain(Block):
@@ -185,6 +183,6 @@ class TimeSwitch(Block):
     @staticmethod
     def output(t, x, u, p, y):
         n = y.size
-        off = 0 if t < p[0] - _TOL * (1.0 + p[0]) else n
+        off = n if reached(t, p[0]) else 0
         for i in range(n):
             y[i] = u[off + i]

@@ -13,25 +13,25 @@ from __future__ import annotations
 import numpy as np
 from numba.extending import register_jitable
 
+from ._time import reached
 from .base import Block
 
 __all__ = ["Playback"]
 
-# A sample at t_j counts as reached from t_j - _TOL (1 + |t_j|) on: engine times
-# k dt and recorded times land on each other only up to rounding, and a held
-# replay must pick the sample recorded at the same step, not the one before.
-_TOL = 1e-9
-
 
 @register_jitable
 def _locate(t, ts, n):
-    """The last index ``j`` with ``t_j <= t`` (to ``_TOL``), -1 before the first sample."""
-    if t < ts[0] - _TOL * (1.0 + abs(ts[0])):
+    """The last index ``j`` with ``t_j <= t`` (``blocks._time.reached``), -1 before the first sample.
+
+    Engine times and recorded times land on each other only up to rounding, and a
+    held replay must pick the sample recorded at the same step, not the one before.
+    """
+    if not reached(t, ts[0]):
         return -1
     lo, hi = 0, n - 1  # invariant: t_lo is reached and the answer is in [lo, hi]
     while lo < hi:
         mid = (lo + hi + 1) // 2
-        if t >= ts[mid] - _TOL * (1.0 + abs(ts[mid])):
+        if reached(t, ts[mid]):
             lo = mid
         else:
             hi = mid - 1
@@ -131,7 +131,7 @@ class Playback(Block):
                 y[c] = vals[j * m + c]
             return
         w = (t - ts[j]) / (ts[j + 1] - ts[j])
-        w = min(max(w, 0.0), 1.0)  # t within _TOL before t_j counts as t_j
+        w = min(max(w, 0.0), 1.0)  # t within the tolerance of reached() before t_j counts as t_j
         for c in range(m):
             y[c] = vals[j * m + c] + w * (vals[(j + 1) * m + c] - vals[j * m + c])
 

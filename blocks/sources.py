@@ -15,13 +15,11 @@ import numpy as np
 
 from ._checks import finite, finite_array, in_range, nonnegative, positive
 from ._linalg import copy_into
+from ._time import TOL as _TOL
+from ._time import reached
 from .base import Block
 
 __all__ = ["Constant", "Step", "Pulse", "Sine"]
-
-# Switching instants land on a step boundary t = k dt only up to rounding;
-# this tolerance (relative to the times involved) puts them on the later side.
-_TOL = 1e-9
 
 
 class Constant(Block):
@@ -55,7 +53,7 @@ class Step(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        y[0] = p[2] if t >= p[0] - _TOL * (1.0 + abs(p[0])) else p[1]
+        y[0] = p[2] if reached(t, p[0]) else p[1]
 
 
 class Pulse(Block):
