@@ -78,3 +78,11 @@ def check_fields(obj, who: str, rules: dict, optional: dict | None = None) -> No
                 value = getattr(obj, name)
                 if not (may_be_none and value is None):
                     object.__setattr__(obj, name, check(who, name, value))
+
+
+def instance(who: str, name: str, value, cls: type, example: str):
+    """``value`` if it is a ``cls``, else a ``TypeError`` naming ``who``, ``name`` and a valid ``example``."""
+    if isinstance(value, cls):
+        return value
+    article = "an" if cls.__name__[0] in "AEIOU" else "a"
+    raise TypeError(f"{who}: {name} must be {article} {cls.__name__} (e.g. {example}), got {type(value).__name__}")

@@ -36,7 +36,7 @@ from blocks import (
     VirtualOutput,
     project_below,
 )
-from blocks._checks import check_fields, finite, negative, nonnegative, positive, positive_int
+from blocks._checks import check_fields, finite, instance, negative, nonnegative, positive, positive_int
 from blocks.plant import check_params
 
 from .diagram import Diagram
@@ -84,6 +84,10 @@ class ProbingTiming:
     def _dt_hint(self, dt: float) -> str:
         good = self.suggest_dt(dt)
         return f"; use dt = {good:.10g} s (eps / {round(self.eps / good)})"
+
+    def with_(self, **changes):
+        """A validated copy with some fields changed."""
+        return replace(self, **changes)
 
     def check_probing(self, dt: float, who: str | None = None, what: str = "the observer") -> None:
         """Raise ``ValueError`` unless ``dt`` gives at least 20 steps per probing period ``eps``."""
@@ -201,10 +205,6 @@ class ObserverTuning(ProbingTiming):
         c2 = self.c2 if self.c2 is not None else self.gamma_p**2 / m
         return c1, c2
 
-    def with_(self, **changes) -> ObserverTuning:
-        """A validated copy with some fields changed."""
-        return replace(self, **changes)
-
 
 #: Section VI-A (simulations). Initial estimates are this project's choice (docs/paper.md).
 SIMULATION_TUNING = ObserverTuning(
@@ -228,9 +228,7 @@ def _position(t, u, p, y):
 
 def check_tuning(who: str, tuning) -> ObserverTuning:
     """``tuning`` if it is an :class:`ObserverTuning`, else a clear ``TypeError``."""
-    if isinstance(tuning, ObserverTuning):
-        return tuning
-    raise TypeError(f"{who}: tuning must be an ObserverTuning (e.g. SIMULATION_TUNING), got {type(tuning).__name__}")
+    return instance(who, "tuning", tuning, ObserverTuning, "SIMULATION_TUNING")
 
 
 def initial_estimates(params: BallParams, tuning: ObserverTuning) -> dict[str, float]:

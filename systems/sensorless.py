@@ -19,7 +19,7 @@ signal).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from blocks import (
     WZOH,
@@ -41,7 +41,7 @@ from blocks import (
     project_below,
     ripple_correction,
 )
-from blocks._checks import check_fields, finite, negative, nonnegative, positive, positive_int
+from blocks._checks import check_fields, finite, instance, negative, nonnegative, positive, positive_int
 from blocks.plant import check_params
 
 from .diagram import Diagram
@@ -146,9 +146,14 @@ class SensorlessTuning(ProbingTiming):
         return self.rate / self.mean_S2
 
     @property
+    def L_initial(self) -> float:
+        """The flux gain at ``t = 0``: ``L0``, or ``L1`` when not scheduled."""
+        return self.L0 if self.schedule else self.L1
+
+    @property
     def rho0(self) -> float:
-        """Initial resistance gain ``L0^2 / (4 i_star^2)`` (``rho1`` when not scheduled)."""
-        return (self.L0 if self.schedule else self.L1) ** 2 / (4.0 * self.i_star**2)
+        """Initial resistance gain ``L_initial^2 / (4 i_star^2)``."""
+        return self.L_initial**2 / (4.0 * self.i_star**2)
 
     @property
     def rho1(self) -> float:
@@ -163,19 +168,13 @@ class SensorlessTuning(ProbingTiming):
         """The probing's mean extra force ``eps^2 <S^2> / (2k)`` [N] for the momentum observer."""
         return self.eps**2 * self.mean_S2 / (2.0 * k)
 
-    def with_(self, **changes) -> SensorlessTuning:
-        """A validated copy with some fields changed."""
-        return replace(self, **changes)
-
 
 #: The scheme of docs/sensorless.md: A0 = 5 V, eps = 1/100 s, d = eps, gains as designed there.
 SENSORLESS_TUNING = SensorlessTuning()
 
 
 def _check_tuning(who: str, tuning) -> SensorlessTuning:
-    if isinstance(tuning, SensorlessTuning):
-        return tuning
-    raise TypeError(f"{who}: tuning must be a SensorlessTuning (e.g. SENSORLESS_TUNING), got {type(tuning).__name__}")
+    return instance(who, "tuning", tuning, SensorlessTuning, "SENSORLESS_TUNING")
 
 
 class SensorlessObserver(Diagram):
@@ -230,7 +229,7 @@ class SensorlessObserver(Diagram):
         self.add("E", Product(2))
         self.add("e", GradientEstimator(T.gamma, 0.0, start=T.t_start))
         self.add("lt", FluxErrorGain(T.eps, T.l))
-        self.add("Llt", ScheduledGain(T.L0 if T.schedule else T.L1, T.L1, T.tau))
+        self.add("Llt", ScheduledGain(T.L_initial, T.L1, T.tau))
         self.add("rlt", ScheduledGain(T.rho0, T.rho1, T.tau))
         self.add("flux", AdaptiveFlux(P, lam0, T.R0))
         self.add("momentum", KKLMomentumObserver(P, T.gamma_p, z0=T.p0 - T.gamma_p * yv0, force=T.force(P.k)))

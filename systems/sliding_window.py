@@ -42,10 +42,11 @@ from blocks import (
     Sum,
     project_below,
 )
-from blocks._checks import check_fields, finite, negative, nonnegative, positive, positive_int
+from blocks._checks import check_fields, finite, instance, negative, nonnegative, positive, positive_int
 from blocks.plant import check_params
 
 from .diagram import Diagram
+from .observer import _position
 
 __all__ = ["SlidingWindowVirtualOutput", "SlidingWindowTuning", "SLIDING_WINDOW_TUNING", "SlidingWindowObserver"]
 
@@ -242,17 +243,8 @@ def _normalized(t, u, p, y):
     y[0] = u[0] / project_below(u[1], p[0])
 
 
-def _position(t, u, p, y):
-    # q_hat = c + yv_hat, p = (c,)
-    y[0] = p[0] + u[0]
-
-
 def check_sw_tuning(who: str, tuning) -> SlidingWindowTuning:
-    if not isinstance(tuning, SlidingWindowTuning):
-        raise TypeError(
-            f"{who}: tuning must be a SlidingWindowTuning (e.g. SLIDING_WINDOW_TUNING), got {type(tuning).__name__}"
-        )
-    return tuning
+    return instance(who, "tuning", tuning, SlidingWindowTuning, "SLIDING_WINDOW_TUNING")
 
 
 class SlidingWindowObserver(Diagram):
