@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import math
 
+import control
 import numpy as np
 
 from blocks import IDAPBC, SIMULATION_PARAMS, Constant, CurrentSensor, LevitatedBall, ProbingSignal, Sine, Sum
@@ -162,6 +163,37 @@ def _pole_rows(items) -> list[dict]:
     return rows
 
 
+def cut_margins(cut: Diagram, point, t_lin: float, pade: int, band: float) -> dict:
+    """Margins of the loop cut at the controller (input ``u_C_in``, output ``u_C``), averaged at ``point``.
+
+    ``L = -G`` from the frequency response (a transfer polynomial of tens of
+    states is numerically meaningless) over the slow band ``0.1 .. band``
+    rad/s, below the first-harmonic images at ``+- j omega``. Gain margins
+    below and above 1 (an open-loop unstable plant is lost with too low a gain
+    too), the phase margin at the crossover of least phase margin, the delay
+    margin that phase over its crossover, the least distance to -1.
+    """
+    G = linearize(cut, t=t_lin, x=point.x, u=[point["ctrl.u"]], averaged=True, pade_order=pade, outputs=["u_C"])
+    L = -G
+    resp = control.frd(L, np.logspace(-1, math.log10(band), 4000))
+    gms, pms, _, _, wgcs, _ = control.stability_margins(resp, returnall=True)
+    gms, pms, wgcs = np.atleast_1d(gms), np.atleast_1d(pms), np.atleast_1d(wgcs)
+    down = [g for g in gms if g < 1.0]
+    up = [g for g in gms if g > 1.0]
+    j = int(np.argmin(np.abs(pms))) if pms.size else None
+    pm, wgc = (float(pms[j]), float(wgcs[j])) if j is not None else (math.nan, math.nan)
+    ol = np.linalg.eigvals(L.A)
+    return {
+        "gain margin down": max(down) if down else math.nan,
+        "gain margin up": min(up) if up else math.inf,
+        "phase margin [deg]": pm,
+        "w_gc [rad/s]": wgc,
+        "delay margin [ms]": 1e3 * math.radians(pm) / wgc if wgc > 0 and math.isfinite(pm) else math.nan,
+        "min abs(1 + L)": float(np.min(np.abs(1.0 + resp.frdata.ravel()))),
+        "open-loop unstable slow poles": int(sum((p.real > 1e-6) and abs(p.imag) < band for p in ol)),
+    }
+
+
 def ce_growth(
     t_lin: float, pade: int, guess, tuning: ObserverTuning = T, params: dict | None = None
 ) -> tuple[float, np.ndarray]:
@@ -210,7 +242,6 @@ def outcome(run: dict, q_min: float = -5e-3) -> str:
 
 def run(ctx: StudyContext) -> None:
     """Run the study into ``ctx`` (see the module docstring)."""
-    import control
     import matplotlib
 
     matplotlib.use("Agg")
@@ -414,28 +445,10 @@ def run(ctx: StudyContext) -> None:
             }
         )
     ctx.headline["certainty_equivalence"] = ce_rows
-    margins = []
-    for mode, point in (("state-feedback", op), ("sensorless", op_ce)):
-        cut = reference_loop(mode, cut=True)
-        u_eq = point["ctrl.u"]
-        G = linearize(cut, t=t_lin, x=point.x, u=[u_eq], averaged=True, pade_order=pade, outputs=["u_C"])
-        L = -G
-        # from the frequency response (a 60-state transfer polynomial is numerically meaningless), over the
-        # slow band below the first-harmonic images at +- j omega
-        wgrid = np.logspace(-1, math.log10(omega / 2), 4000)
-        gm, pm, sm, wpc, wgc = control.stability_margins(control.frd(L, wgrid))[:5]
-        ol = np.linalg.eigvals(L.A)
-        margins.append(
-            {
-                "loop": mode,
-                "gain margin": gm,
-                "phase margin [deg]": pm,
-                "stability margin": sm,
-                "w_pc [rad/s]": wpc,
-                "w_gc [rad/s]": wgc,
-                "open-loop unstable slow poles": int(sum((p.real > 1e-6) and abs(p.imag) < omega / 2 for p in ol)),
-            }
-        )
+    margins = [
+        {"loop": mode, **cut_margins(reference_loop(mode, cut=True), point, t_lin, pade, omega / 2)}
+        for mode, point in (("state-feedback", op), ("sensorless", op_ce))
+    ]
     ctx.headline["margins"] = margins
     ctx.write(
         "## 4. Certainty equivalence (sensorless loop), averaged\n\n"

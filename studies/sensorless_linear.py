@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 
-import control
 import numpy as np
 import scipy.optimize
 
@@ -24,7 +23,7 @@ from systems.sensorless import SENSORLESS_TUNING
 from systems.sensorless_loop import POLES, sensorless_loop
 
 from .common import StudyContext, table
-from .linear import damping, lock_in, participation
+from .linear import cut_margins, damping, lock_in, participation
 
 P, T = SIMULATION_PARAMS, SENSORLESS_TUNING
 
@@ -46,30 +45,6 @@ def slow_poles(lin, band: float) -> list[dict]:
         if 0.0 <= p.imag < band and abs(p) > 1e-6:
             rows.append({"pole [1/s]": _fmt_pole(p), "damping": damping(p), "largest participation": who})
     return rows
-
-
-def margins(loop, op, t_lin: float, pade: int, band: float) -> dict:
-    """Gain, phase and delay margins of ``loop`` (a cut loop) at the operating point ``op`` of the closed one."""
-    G = linearize(loop, t=t_lin, x=op.x, u=[op["ctrl.u"]], averaged=True, pade_order=pade, outputs=["u_C"])
-    L = -G
-    w = np.logspace(-1, math.log10(band), 4000)
-    resp = control.frd(L, w)
-    gms, pms, _, wpcs, wgcs, _ = control.stability_margins(resp, returnall=True)
-    gms, pms, wgcs = np.atleast_1d(gms), np.atleast_1d(pms), np.atleast_1d(wgcs)
-    down = [g for g in gms if g < 1.0]
-    up = [g for g in gms if g > 1.0]
-    j = int(np.argmin(np.abs(pms))) if pms.size else None
-    pm, wgc = (float(pms[j]), float(wgcs[j])) if j is not None else (math.nan, math.nan)
-    ol = np.linalg.eigvals(L.A)
-    return {
-        "gain margin down": max(down) if down else math.nan,
-        "gain margin up": min(up) if up else math.inf,
-        "phase margin [deg]": pm,
-        "w_gc [rad/s]": wgc,
-        "delay margin [ms]": 1e3 * math.radians(pm) / wgc if wgc > 0 and math.isfinite(pm) else math.nan,
-        "min abs(1 + L)": float(np.min(np.abs(1.0 + resp.frdata.ravel()))),
-        "open-loop unstable slow poles": int(sum((p.real > 1e-6) and abs(p.imag) < band for p in ol)),
-    }
 
 
 def _damped(t, a, b, c, s, w):
@@ -162,7 +137,7 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
     mrows = []
     for voltage in ("applied", "commanded"):
         cut = sensorless_loop("sensorless", reference=ref, cut=True, voltage=voltage)
-        mrows.append({"observer fed": voltage, **margins(cut, op_ce, t_lin, pade, band)})
+        mrows.append({"observer fed": voltage, **cut_margins(cut, op_ce, t_lin, pade, band)})
     checks = []
     for row in mrows:
         dm = row["delay margin [ms]"]
@@ -177,7 +152,7 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
                 }
             )
     cut_sf = sensorless_loop("state-feedback", reference=ref, cut=True)
-    mrows.append({"observer fed": "(state feedback)", **margins(cut_sf, op_sf, t_lin, pade, band)})
+    mrows.append({"observer fed": "(state feedback)", **cut_margins(cut_sf, op_sf, t_lin, pade, band)})
     # the same check at a smaller probing: the harmonics a first-harmonic model drops shrink as A0^2
     A0_small = 2.0
     sf2 = sensorless_loop("state-feedback", reference=ref, tuning=T.with_(A0=A0_small))
