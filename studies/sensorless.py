@@ -122,14 +122,18 @@ def metrics(data: dict, windows, lost_below: float, R: float) -> dict:
     return out
 
 
+def _over(rows: list[dict], key: str, reduce) -> float:
+    """``reduce`` of ``key`` over the runs where it is defined (a lost run has no hold-phase numbers)."""
+    v = [r[key] for r in rows if not math.isnan(r[key])]
+    return float(reduce(v)) if v else math.nan
+
+
 def _mean(rows: list[dict], key: str) -> float:
-    v = [r[key] for r in rows if r[key] is not None and not (isinstance(r[key], float) and math.isnan(r[key]))]
-    return float(np.mean(v)) if v else math.nan
+    return _over(rows, key, np.mean)
 
 
 def _worst(rows: list[dict], key: str) -> float:
-    v = [r[key] for r in rows if not math.isnan(r[key])]
-    return float(np.max(v)) if v else math.nan
+    return _over(rows, key, np.max)
 
 
 def summarize(label: str, rows: list[dict], extra: dict | None = None) -> dict:
