@@ -20,7 +20,7 @@ from blocks.base import _no_derivative, _no_output, _no_update
 from .schedule import Schedule
 
 #: Bump when the generated code changes meaning; part of every cache key.
-GENERATOR_VERSION = 5
+GENERATOR_VERSION = 6
 
 #: Options of the generated step loop (see docs/compiler.md, "What makes the loop fast"):
 #: ``_nrt=False``, the loop allocates nothing (every array is an argument) and needs no reference counts on the views it hands the kernels;
@@ -193,6 +193,11 @@ def _partial_sums(arr: str, n: int, pad: str) -> list[str]:
     return lines
 
 
+def _indent(lines: list[str], levels: int) -> list[str]:
+    pad = "    " * levels
+    return [pad + line for line in lines]
+
+
 def _sl(s: slice) -> str:
     return f"{s.start}:{s.stop}"
 
@@ -222,12 +227,16 @@ def generate(sched: Schedule) -> Source:
             views[expr] = f"v{len(views)}"
         return views[expr]
 
-    out_lines: list[str] = []
+    # stage 0 and the later stages are generated apart: each body holds only its own calls,
+    # so no branch on the stage is left in the loop and LLVM schedules each straight through
+    first_lines: list[str] = []
+    later_lines: list[str] = []
     der_lines: list[str] = []
     upd_lines: list[str] = []
     commit_lines: list[str] = []
     guard_lines: list[str] = []
-    P = "    " * 3
+    P = ""  # stage bodies are indented where they are placed (_indent)
+    U = "    " * 2  # the discrete updates, once per step
     for i, leaf in enumerate(sched.leaves):
         blk = leaf.block
         cont = leaf.kind == "continuous"
@@ -244,47 +253,49 @@ def generate(sched: Schedule) -> Source:
             per = len(src.periods)
             src.periods.append(leaf.name)
         held = per is not None and blk.hold_output
-        body = []
-        if fed:
-            body += _copy("ub", "sig", (leaf.gather_dst, leaf.gather_src), "")
+        gather = _copy("ub", "sig", (leaf.gather_dst, leaf.gather_src), "") if fed else []
+        first, later = list(gather), [] if held else list(gather)
         if blk.output is not _no_output:
             call = f"{kernel(blk.output, leaf.name)}(ts, {xv}, {uv}, {pv}, {{}})"
+            first.append(call.format(yv))
             y0, ny = leaf.y.start, leaf.y.stop - leaf.y.start
             used = [j for j in range(ny) if y0 + j in read]
-            if held or len(used) == ny:
-                body.append(call.format(yv))
+            if held:
+                pass
+            elif len(used) == ny:
+                later.append(call.format(yv))
             else:
-                # at stages > 0 only what blocks read is needed: nothing, or the read entries
+                # after stage 0 only what blocks read is needed: nothing, or the read entries
                 # through a stack scratch whose other entries LLVM then never computes
-                body += ["if s == 0:", f"    {call.format(yv)}"]
                 if used:
                     sv = f"w{len(scratches)}"
                     scratches[sv] = ny
-                    body += ["else:"]
-                    body += [f"    {sv}[{j}] = sig[{y0 + j}]" for j in range(ny)]  # as if it were sig
-                    body += [f"    {call.format(sv)}"]
-                    body += [f"    sig[{y0 + j}] = {sv}[{j}]" for j in used]
+                    later += [f"{sv}[{j}] = sig[{y0 + j}]" for j in range(ny)]  # as if it were sig
+                    later += [call.format(sv)]
+                    later += [f"sig[{y0 + j}] = {sv}[{j}]" for j in used]
                 src.pruned[leaf.name] = [j for j in range(ny) if j not in used]
-        if body:
-            out_lines.append(f"{P}# {leaf.name} ({blk.kind})")
+        for lines, body, pad in ((first_lines, first, P), (later_lines, later, P)):
+            if not body:
+                continue
+            lines.append(f"{pad}# {leaf.name} ({blk.kind})")
             if held:
-                out_lines.append(f"{P}if s == 0 and h{per}:")
-                out_lines += [f"{P}    {b}" for b in body]
+                lines.append(f"{pad}if h{per}:")
+                lines += [f"{pad}    {b}" for b in body]
             else:
-                out_lines += [f"{P}{b}" for b in body]
+                lines += [f"{pad}{b}" for b in body]
         if cont and blk.derivative is not _no_derivative:
             der_lines.append(
                 f"{P}{kernel(blk.derivative, leaf.name)}(ts, {xv}, {uv}, {pv}, row(kst, s, {NC}, {_sl(leaf.x).replace(':', ', ')}))"
             )
         if per is not None and blk.update is not _no_update:
             # the interpreted engine copies every entry of xn[leaf.x] back, written or not
-            upd_lines.append(f"{P}if h{per}:")
+            upd_lines.append(f"{U}if h{per}:")
             upd_lines.append(
-                f"{P}    {kernel(blk.update, leaf.name)}(t, {xv}, {view(f'ub0[{_sl(leaf.u)}]')}, {pv}, {view(f'xn[{_sl(leaf.x)}]')})"
+                f"{U}    {kernel(blk.update, leaf.name)}(t, {xv}, {view(f'ub0[{_sl(leaf.u)}]')}, {pv}, {view(f'xn[{_sl(leaf.x)}]')})"
             )
             xr = range(leaf.x.start, leaf.x.stop)
             if blk.hold_output:
-                upd_lines += _copy("xd", "xn", (xr, xr), P + "    ")
+                upd_lines += _copy("xd", "xn", (xr, xr), U + "    ")
             elif xr:
                 # unheld outputs read the state at every stage: x[k+1] shows from the next hit on
                 commit_lines.append(f"        if h{per} and k > 0:")
@@ -292,9 +303,9 @@ def generate(sched: Schedule) -> Source:
         if blk.guard is not None:
             g = kernel(blk.guard, leaf.name)
             src.guards.add(int(g[1:]))
-            guard_lines.append(f"{P}    code = {g}(t, {xv}, {uv}, {pv})")
-            guard_lines.append(f"{P}    if code != 0:")
-            guard_lines.append(f"{P}        return {GUARD}, k, n_rec, {i}, float(code)")
+            guard_lines.append(f"code = {g}(t, {xv}, {uv}, {pv})")
+            guard_lines.append("if code != 0:")
+            guard_lines.append(f"    return {GUARD}, k, n_rec, {i}, float(code)")
 
     gdst, gsrc = (a.tolist() for a in sched.late_gather())
     load_lines, store_lines = [], []
@@ -361,56 +372,51 @@ def generate(sched: Schedule) -> Source:
     ]
     L += [f"        h{i} = c{i} == 0" for i in range(len(src.periods))]
     L += commit_lines
-    L += [
-        "        for s in range(1 if last else S):",
-        "            ts = t + c[s] * dt",
-        f"            for i in range({NC}):",
-        "                xs[i] = xc[i]",
-        "            for j in range(s):",
-        "                if a[s, j] != 0.0:",
-        "                    f = dt * a[s, j]",
-        f"                    for i in range({NC}):",
-        "                        xs[i] += f * kst[j, i]",
-    ]
-    L += load_lines + out_lines
-    L += _copy("ub", "sig", (gdst, gsrc), P)
-    L += [f"{P}if s == 0:"]
-    L += guard_lines
-    L += [
+    check = [
         # a sum is finite unless some term is not (or it overflows, which the exact check below
         # clears): the order does not matter, and four partial sums are no dependency chain
-        f"{P}    a0 = a1 = a2 = a3 = 0.0",
-        *_partial_sums("sig", NS, f"{P}    "),
-        *_partial_sums("xc", NC, f"{P}    "),
-        *_partial_sums("xd", ND, f"{P}    "),
-        f"{P}    if not math.isfinite((a0 + a1) + (a2 + a3)):",
-        f"{P}        bad = False",
-        f"{P}        for i in range({NS}):",
-        f"{P}            bad = bad or not math.isfinite(sig[i])",
-        f"{P}        for i in range({NC}):",
-        f"{P}            bad = bad or not math.isfinite(xc[i])",
-        f"{P}        for i in range({ND}):",
-        f"{P}            bad = bad or not math.isfinite(xd[i])",
-        f"{P}        if bad:",
-        f"{P}            return {DIVERGED}, k, n_rec, -1, 0.0",
-        f"{P}    if cr == 0:",
-        f"{P}        for i in range(ridx.size):",
-        f"{P}            rec[n_rec, i] = sig[ridx[i]]",
-        f"{P}        n_rec += 1",
-        f"{P}    if last:",
-        f"{P}        break",
+        "a0 = a1 = a2 = a3 = 0.0",
+        *_partial_sums("sig", NS, ""),
+        *_partial_sums("xc", NC, ""),
+        *_partial_sums("xd", ND, ""),
+        "if not math.isfinite((a0 + a1) + (a2 + a3)):",
+        "    bad = False",
+        f"    for i in range({NS}):",
+        "        bad = bad or not math.isfinite(sig[i])",
+        f"    for i in range({NC}):",
+        "        bad = bad or not math.isfinite(xc[i])",
+        f"    for i in range({ND}):",
+        "        bad = bad or not math.isfinite(xd[i])",
+        "    if bad:",
+        f"        return {DIVERGED}, k, n_rec, -1, 0.0",
+        "if cr == 0:",
+        "    for i in range(ridx.size):",
+        "        rec[n_rec, i] = sig[ridx[i]]",
+        "    n_rec += 1",
     ]
-    L += _copy("ub0", "ub", (kept, kept), f"{P}    ")
-    L += store_lines
-    if der_lines:
-        # straight into row s of kst, as the interpreted engine's views kst[s][leaf.x]
-        L += der_lines
+    late_gather = _copy("ub", "sig", (gdst, gsrc), "")
+    # stage 0: the stage state is x_k; then the checks, the record and u(t_k), all at t_k
+    stage0 = ["s = 0", "ts = t + c[0] * dt", f"for i in range({NC}):", "    xs[i] = xc[i]"]
+    stage0 += load_lines + first_lines + late_gather + guard_lines + check + ["if last:", "    break"]
+    stage0 += _copy("ub0", "ub", (kept, kept), "") + store_lines + der_lines
+    # stages 1 .. S-1; derivatives straight into row s of kst, as the interpreted engine's kst[s][leaf.x]
+    later = [
+        "ts = t + c[s] * dt",
+        f"for i in range({NC}):",
+        "    xs[i] = xc[i]",
+        "for j in range(s):",
+        "    if a[s, j] != 0.0:",
+        "        f = dt * a[s, j]",
+        f"        for i in range({NC}):",
+        "            xs[i] += f * kst[j, i]",
+    ]
+    later += load_lines + later_lines + late_gather + store_lines + der_lines
+    L += _indent(stage0, 2) + ["        for s in range(1, S):"] + _indent(later, 3)
     L += [
-        "        if not last:",
-        "            for s in range(S):",
-        "                f = dt * b[s]",
-        f"                for i in range({NC}):",
-        "                    xc[i] += f * kst[s, i]",
+        "        for s in range(S):",
+        "            f = dt * b[s]",
+        f"            for i in range({NC}):",
+        "                xc[i] += f * kst[s, i]",
     ]
     L += upd_lines
     for name, mod in counters:
