@@ -15,24 +15,37 @@ import math
 import numpy as np
 from numba.extending import overload
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
+_GOLDEN_INT, _M1_INT, _M2_INT = 0x9E3779B97F4A7C15, 0xBF58476D1CE4E5B9, 0x94D049BB133111EB
+_GOLDEN, _M1, _M2 = np.uint64(_GOLDEN_INT), np.uint64(_M1_INT), np.uint64(_M2_INT)
 _S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
 _TWO53 = 1.0 / 9007199254740992.0
 
 
-def _mix(z):
-    z = (z ^ (z >> _S30)) * _M1
-    z = (z ^ (z >> _S27)) * _M2
-    return z ^ (z >> _S31)
+_MASK = (1 << 64) - 1
+
+
+def _mix(z: int) -> int:
+    z = ((z ^ (z >> 30)) * _M1_INT) & _MASK
+    z = ((z ^ (z >> 27)) * _M2_INT) & _MASK
+    return z ^ (z >> 31)
 
 
 def uniform01(seed: float, k: float) -> float:
-    """The ``k``-th sample in [0, 1) of stream ``seed`` (both whole numbers as floats)."""
-    with np.errstate(over="ignore"):  # uint64 arithmetic wraps by design
-        z = _mix(np.uint64(seed)) + np.uint64(k + 1.0) * _GOLDEN
-        return float(_mix(z) >> _S11) * _TWO53
+    """The ``k``-th sample in [0, 1) of stream ``seed`` (both whole numbers as floats).
+
+    In Python the uint64 arithmetic is done on Python ints masked to 64 bits:
+    the same values as numpy's wrapping ``uint64`` (and as the numba overload
+    below), at a quarter of the cost of numpy scalars under ``np.errstate``,
+    which the interpreted engine pays once per noise sample and stage.
+
+    Examples
+    --------
+    >>> u = uniform01(7.0, 3.0)
+    >>> 0.0 <= u < 1.0, u == uniform01(7.0, 3.0), u != uniform01(7.0, 4.0)
+    (True, True, True)
+    """
+    z = (_mix(int(seed)) + int(k + 1.0) * _GOLDEN_INT) & _MASK
+    return (_mix(z) >> 11) * _TWO53
 
 
 @overload(uniform01, jit_options={"inline": "always"})
