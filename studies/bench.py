@@ -18,9 +18,10 @@
   the compiled step cost, compiled against interpreted, and a batch of
   ``batch_runs`` seeds of ``batch_t`` seconds (target 256 x 4 s <= 60 s on
   2 cores; a smaller batch is extrapolated linearly in runs and steps);
-* the interpreted engine's cost per step on a ~25-block generic diagram
-  (target <= 40 us), with what bounds it: its kernel calls per step, their
-  cost each, and the step cost with every kernel a no-op;
+* the interpreted engine's cost per rk4 step on the paper's loop (target
+  <= 40 us) and on a 25-block generic diagram, with what bounds it: its kernel
+  calls per step, their cost each, the step cost with every kernel a no-op,
+  and the floor of that many calls of the cheapest kernel (``_interpreted_bound``);
 * a cold compile and a warm start of the paper's loop, each in a fresh
   process (targets <= 15 s and <= 1 s),
 
@@ -186,8 +187,16 @@ def generic25() -> Diagram:
     return d
 
 
-def _interpreted_bound(d: Diagram, steps: int, repeats: int) -> dict:
-    """What bounds the interpreted engine: kernel calls per step, and the step cost with every kernel a no-op.
+def _interpreted_bound(d: Diagram, steps: int, dt: float, repeats: int) -> dict:
+    """What bounds the interpreted rk4 engine on ``d``: its kernel calls, their cost, and two floors.
+
+    * ``calls_per_step``: Python kernel calls per step, counted;
+    * ``us_per_call``: (full step - step with every kernel a no-op) / calls;
+    * ``noop_us_per_step``: the step with every kernel a no-op (the engine's own work);
+    * ``floor_us_per_step``: ``calls_per_step`` calls of the cheapest kernel there is,
+      ``LowPass.derivative`` (``dx[0] = p[0] * (u[0] - x[0])``), on one-element numpy
+      arrays, from a prebuilt list with nothing else in the loop: what any engine calling
+      the blocks' kernels from Python pays at the least, whatever its own overhead.
 
     The blocks of ``d`` get instance attributes (counting wrappers, then
     no-ops) over their kernels for the measurement, removed afterwards.
@@ -207,7 +216,7 @@ def _interpreted_bound(d: Diagram, steps: int, repeats: int) -> dict:
         return wrapper
 
     def run():
-        simulate(d, steps * 1e-4, 1e-4, method="rk4", engine="interpreted")
+        simulate(d, steps * dt, dt, method="rk4", engine="interpreted", record=[])
 
     t_full = _best(run, repeats) / steps
     try:
@@ -224,10 +233,21 @@ def _interpreted_bound(d: Diagram, steps: int, repeats: int) -> dict:
                 setattr(blk, kind, fn)
             else:
                 delattr(blk, kind)
+
+    one = [np.zeros(1) for _ in range(4)]
+    batch = [(LowPass.derivative, *one)] * round(per_step)
+
+    def floor():
+        for _ in range(200):
+            for fn, x, u, p, dx in batch:
+                fn(0.0, x, u, p, dx)
+
     return {
-        "interpreted25_rk4_kernel_calls_per_step": per_step,
-        "interpreted25_rk4_noop_kernels_us_per_step": t_noop * 1e6,
-        "interpreted25_rk4_us_per_kernel_call": (t_full - t_noop) / per_step * 1e6,
+        "us_per_step": t_full * 1e6,
+        "calls_per_step": per_step,
+        "noop_us_per_step": t_noop * 1e6,
+        "us_per_call": (t_full - t_noop) / per_step * 1e6,
+        "floor_us_per_step": _best(floor, repeats) / 200 * 1e6,
     }
 
 
@@ -398,7 +418,6 @@ def measure(out_dir: str | Path, **settings) -> dict:
     res["paper_compiled_us_per_step"] = t_loop / n_p * 1e6
     short = 0.01
     ri = simulate(loop, short, dtp, engine="interpreted")
-    t_int = _best(lambda: simulate(loop, short, dtp, engine="interpreted", record=["q"]), 1)
     rcl = cl.simulate(short, dtp)
     worst = 0.0
     for name in ri.signals:
@@ -406,7 +425,8 @@ def measure(out_dir: str | Path, **settings) -> dict:
         if not np.array_equal(a, b):
             worst = max(worst, float(np.max(np.abs(a - b) / np.maximum(np.abs(a), 1e-300))))
     res["paper_compiled_vs_interpreted_max_rel"] = worst
-    res["paper_interpreted_us_per_step"] = t_int / round(short / dtp) * 1e6
+    for key, value in _interpreted_bound(loop, 300, dtp, R).items():
+        res[f"paper_interpreted_{key}"] = value
     runs, tb = int(cfg["batch_runs"]), float(cfg["batch_t"])
     t0 = time.perf_counter()
     simulate_batch(loop, tb, dtp, seeds=range(runs), record=["q", "q_hat"], record_every=30, on_error="keep")
@@ -418,11 +438,12 @@ def measure(out_dir: str | Path, **settings) -> dict:
     # 4. the interpreted engine on 25 blocks
     g25 = generic25()
     steps = 300
-    for method in ("euler", "heun", "rk4"):
-        t = _best(lambda m=method: simulate(g25, steps * 1e-4, 1e-4, method=m, engine="interpreted"), R)
+    for method in ("euler", "heun"):  # rk4: in the bound below
+        t = _best(lambda m=method: simulate(g25, steps * 1e-4, 1e-4, method=m, engine="interpreted", record=[]), R)
         res[f"interpreted25_{method}_us_per_step"] = t / steps * 1e6
 
-    res.update(_interpreted_bound(g25, steps, R))
+    for key, value in _interpreted_bound(g25, steps, 1e-4, R).items():
+        res[f"interpreted25_rk4_{key}"] = value
 
     # 5. cold compile and warm start of the paper's loop in fresh processes
     with tempfile.TemporaryDirectory() as cache:
@@ -437,18 +458,23 @@ def measure(out_dir: str | Path, **settings) -> dict:
         ("speed-up over python-control, block for block", res["compiled_over_control_speedup"], ">= 1000"),
         ("  ... over one hand-written python-control system", res["compiled_over_control_one_system_speedup"], "-"),
         ("256 runs x 4 s of the paper loop [s]", res["batch_256x4s_s_extrapolated"], "<= 60"),
-        ("interpreted, 25 blocks, rk4 [us/step]", res["interpreted25_rk4_us_per_step"], "<= 40"),
-        ("interpreted, 25 blocks, euler [us/step]", res["interpreted25_euler_us_per_step"], "<= 40"),
+        ("interpreted, paper loop, rk4 [us/step]", res["paper_interpreted_us_per_step"], "<= 40"),
+        (
+            "  ... its floor: its kernel calls at the cheapest kernel's cost",
+            res["paper_interpreted_floor_us_per_step"],
+            "-",
+        ),
+        ("  ... 25 generic blocks, rk4 [us/step]", res["interpreted25_rk4_us_per_step"], "-"),
+        ("  ... 25 generic blocks, euler [us/step]", res["interpreted25_euler_us_per_step"], "-"),
         ("cold compile of the paper loop [s]", res["cold_compile_s"], "<= 15"),
         ("warm start of the paper loop [s]", res["warm_start_s"], "<= 1"),
     ]
     for label, value, target in targets:
         print(f"{label:48s} {value:12.4g}   target {target}")
-    print(f"{'interpreted rk4: kernel calls per step':48s} {res['interpreted25_rk4_kernel_calls_per_step']:12.4g}")
-    print(f"{'interpreted rk4: us per kernel call':48s} {res['interpreted25_rk4_us_per_kernel_call']:12.4g}")
-    print(
-        f"{'interpreted rk4, every kernel a no-op [us/step]':48s} {res['interpreted25_rk4_noop_kernels_us_per_step']:12.4g}"
-    )
+    for label, pre in (("paper loop", "paper_interpreted"), ("25 blocks", "interpreted25_rk4")):
+        print(f"{'interpreted rk4, ' + label + ': kernel calls per step':48s} {res[pre + '_calls_per_step']:12.4g}")
+        print(f"{'  ... us per kernel call':48s} {res[pre + '_us_per_call']:12.4g}")
+        print(f"{'  ... every kernel a no-op [us/step]':48s} {res[pre + '_noop_us_per_step']:12.4g}")
     print(f"{'paper loop: hand-fused [us/step]':48s} {res['paper_fused_us_per_step']:12.4g}")
     print(f"{'paper loop: compiled [us/step]':48s} {res['paper_compiled_vs_fused_us_per_step']:12.4g}")
     print(f"{'paper loop: fused equals compiled bit for bit':48s} {str(res['paper_fused_bitwise']):>12s}")
@@ -474,18 +500,25 @@ def run(ctx) -> None:
     met = [t["what"].strip() for t in res["targets"] if _met(t["measured"], t["target"]) is True]
     missed = [t["what"].strip() for t in res["targets"] if _met(t["measured"], t["target"]) is False]
     ctx.write(f"Met in this run: {'; '.join(met) or 'none'}. Missed: {'; '.join(missed) or 'none'}.")
+    p = {k[len("paper_interpreted_") :]: v for k, v in res.items() if k.startswith("paper_interpreted_")}
     ctx.write(
-        "The compiled loop (generator version 5, docs/compiler.md) passes no reference counts, marks its "
-        "arrays noalias, addresses every port at a constant offset, skips outputs no block reads after "
-        "stage 0 and divides no integers per step. On the paper loop what remains against the hand-fused "
-        "loop is the trigonometry of the two probing blocks at stage 0 (both outputs are checked and may "
-        "be recorded there) and the stage derivatives going through memory (`kst`: the method is data, "
-        "so the stage loop is not unrolled). "
-        f"The interpreted engine makes {res['interpreted25_rk4_kernel_calls_per_step']:.0f} Python kernel "
-        f"calls per rk4 step on the 25 blocks at {res['interpreted25_rk4_us_per_kernel_call']:.2f} us each, "
-        f"and with every kernel a no-op its step still costs "
-        f"{res['interpreted25_rk4_noop_kernels_us_per_step']:.0f} us: either alone exceeds the 40 us target, "
-        "which per-block Python dispatch cannot meet (use the compiled engine)."
+        "The compiled loop (generator version 6, docs/compiler.md) passes no reference counts, marks its "
+        "arrays noalias, addresses every port at a constant offset, generates stage 0 and the later stages "
+        "apart (no branch on the stage inside them), skips outputs no block reads after stage 0 and divides "
+        "no integers per step. On the paper loop what remains against the hand-fused loop is memory "
+        "traffic: every output, input copy, stage state and derivative is stored into arrays the caller "
+        "sees (`sig`, `ub`, `xs`, `kst`), where the fused loop keeps them in registers; it makes as many "
+        "libm calls per step (docs/compiler.md, with the perf profile and the variants tried)."
+    )
+    ctx.write(
+        f"The interpreted engine misses its target by construction. On the paper loop it makes "
+        f"{p['calls_per_step']:.0f} Python kernel calls per rk4 step at {p['us_per_call']:.2f} us each, and "
+        f"with every kernel a no-op its step still costs {p['noop_us_per_step']:.0f} us. The floor: the "
+        f"same number of calls of the cheapest kernel in the library (`LowPass.derivative`, one multiply "
+        f"and one subtract on one-element numpy arrays) from a prebuilt list, with nothing else in the "
+        f"loop, take {p['floor_us_per_step']:.0f} us. An engine that calls the blocks' numpy kernels from "
+        "Python cannot go below that, however little it does itself; long runs belong to the compiled "
+        'engine (`engine="auto"` picks it).'
     )
 
 
