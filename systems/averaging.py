@@ -21,6 +21,10 @@ periodic orbit and its linearization the averaged model. No block class is
 special-cased; a block may return an analytic surrogate from ``averaged()``,
 which then replaces its kernels. The derivation for the paper's estimator is
 in ``docs/linearization.md``.
+
+``harmonics=H`` keeps harmonics ``1 .. H`` the same way
+(``x_h' = 2 < f e^{-j h theta} > - j h w x_h``, delays ``e^{-j h w d} Pade(d)``),
+for loops whose slow modes the first harmonic alone gets wrong.
 """
 
 from __future__ import annotations
@@ -40,19 +44,30 @@ __all__ = ["QUADRATURE_POINTS", "harmonic_name", "common_period", "surrogate", "
 #: coefficients of polynomial kernels of degree < M - 1 in the harmonics.
 QUADRATURE_POINTS = 16
 
-_SUFFIX = ("", "_re1", "_im1")
-
 
 def harmonic_name(name: str, k: int) -> str:
-    """The name of harmonic coordinate ``k`` (0 mean, 1 Re, 2 Im of the first harmonic) of signal ``name``.
+    """The name of harmonic coordinate ``k`` of signal ``name``: 0 the mean, ``2h - 1`` / ``2h`` Re / Im of harmonic ``h``.
 
     Examples
     --------
-    >>> harmonic_name("q", 0), harmonic_name("q", 1), harmonic_name("u[2]", 2)
-    ('q', 'q_re1', 'u_im1[2]')
+    >>> harmonic_name("q", 0), harmonic_name("q", 1), harmonic_name("u[2]", 2), harmonic_name("q", 3)
+    ('q', 'q_re1', 'u_im1[2]', 'q_re2')
     """
     stem, br, idx = name.partition("[")
-    return f"{stem}{_SUFFIX[k]}{br}{idx}"
+    suffix = "" if k == 0 else f"_{'im' if k % 2 == 0 else 're'}{(k + 1) // 2}"
+    return f"{stem}{suffix}{br}{idx}"
+
+
+def _coordinate_label(k: int) -> str:
+    if k == 0:
+        return "mean"
+    h = (k + 1) // 2
+    return f"{'Im' if k % 2 == 0 else 'Re'} harmonic {h}"
+
+
+def quadrature_points(harmonics: int) -> int:
+    """Samples per period for a model of ``harmonics`` harmonics: ``QUADRATURE_POINTS`` per harmonic."""
+    return QUADRATURE_POINTS * harmonics
 
 
 def surrogate(path: str, block: Block) -> Block:
@@ -98,20 +113,28 @@ def common_period(kernels: dict[str, Kernel]) -> float | None:
     return T
 
 
-def _harmonic_kernel(kernel: Kernel, omega: float, M: int):
-    """``(Y, dX) = f(t, X, U)`` in harmonic coordinates, by quadrature of ``kernel`` over one period."""
+def _harmonic_kernel(kernel: Kernel, omega: float, M: int, H: int = 1):
+    """``(Y, dX) = f(t, X, U)`` in harmonic coordinates, by quadrature of ``kernel`` over one period.
+
+    ``X = (x0, x1r, x1i, ..., xHr, xHi)`` blockwise, ``U`` likewise; harmonic
+    ``h`` obeys ``xh' = 2 < f e^{-j h theta} > - j h w xh``.
+    """
     theta = 2.0 * np.pi * np.arange(M) / M
-    cos, sin = np.cos(theta)[:, None], np.sin(theta)[:, None]
     n, W, r = kernel.n_states, kernel.width, kernel.n_out
     T = 2.0 * np.pi / omega
     periodic = kernel.time_periodic
     out, der, p = kernel.output, kernel.derivative, kernel.p
-    cos1, sin1 = cos[:, 0] * (2.0 / M), sin[:, 0] * (-2.0 / M)
+    cos = [np.cos(h * theta)[:, None] for h in range(1, H + 1)]
+    sin = [np.sin(h * theta)[:, None] for h in range(1, H + 1)]
+    # analysis rows: Re and Im of 2 < v e^{-j h theta} >
+    ana = [(c[:, 0] * (2.0 / M), s[:, 0] * (-2.0 / M)) for c, s in zip(cos, sin)]
 
     def evaluate(t, X, U):
-        xr, xi = X[n : 2 * n], X[2 * n :]
-        xs = X[:n] + cos * xr - sin * xi  # (M, n): the state along one period
-        us = U[:W] + cos * U[W : 2 * W] - sin * U[2 * W :]
+        xs, us = X[:n], U[:W]  # (M, n), (M, W): the state and the inputs along one period
+        for h in range(H):
+            a, b = 1 + 2 * h, 2 + 2 * h
+            xs = xs + cos[h] * X[a * n : b * n] - sin[h] * X[b * n : (b + 1) * n]
+            us = us + cos[h] * U[a * W : b * W] - sin[h] * U[b * W : (b + 1) * W]
         ys = np.zeros((M, r))
         fs = np.zeros((M, n))
         t0 = T * math.floor(t / T) if periodic else t
@@ -120,85 +143,98 @@ def _harmonic_kernel(kernel: Kernel, omega: float, M: int):
             out(tk, xs[k], us[k], p, ys[k])
             if n:
                 der(tk, xs[k], us[k], p, fs[k])
-        Y = np.concatenate([ys.mean(axis=0), cos1 @ ys, sin1 @ ys])
-        F = np.concatenate([fs.mean(axis=0), cos1 @ fs + omega * xi, sin1 @ fs - omega * xr])
-        return Y, F
+        Y, F = [ys.mean(axis=0)], [fs.mean(axis=0)]
+        for h, (c, s) in enumerate(ana):
+            w = (h + 1) * omega
+            xr, xi = X[(1 + 2 * h) * n : (2 + 2 * h) * n], X[(2 + 2 * h) * n : (3 + 2 * h) * n]
+            Y += [c @ ys, s @ ys]
+            F += [c @ fs + w * xi, s @ fs - w * xr]
+        return np.concatenate(Y), np.concatenate(F)
 
     return evaluate
 
 
-def harmonic_leaf(path: str, block: Block, kernel: Kernel, pade_order: int, omega: float, M: int) -> LeafModel:
-    """The first-harmonic model of one leaf: coordinates (mean, Re, Im) of every port, state and delay line.
+def harmonic_leaf(
+    path: str, block: Block, kernel: Kernel, pade_order: int, omega: float, M: int, harmonics: int = 1
+) -> LeafModel:
+    """The averaged model of one leaf: coordinates (mean, Re and Im of each harmonic) of every port, state and delay line.
 
-    Model inputs ``U = (u0, u1r, u1i)`` over the ports, kernel input
-    ``(u0, u1r, u1i)`` over ports then delayed copies, state
-    ``(x0, x1r, x1i, z0, zr, zi)`` with ``z`` the Pade states of the delayed
-    copies (mean, then the envelope's real and imaginary parts).
+    With ``K = 2 harmonics + 1`` coordinates per scalar: model inputs
+    ``U = (u0, u1r, u1i, u2r, ...)`` over the ports, kernel input likewise
+    over ports then delayed copies, state ``(x0, x1r, x1i, ..., z0, z1r, ...)``
+    with ``z`` the Pade states of the delayed copies (mean, then the
+    envelopes' real and imaginary parts).
     """
+    H = int(harmonics)
+    if H < 1:
+        raise ValueError(f"harmonics must be an integer >= 1, got {harmonics!r}")
+    K = 2 * H + 1
     _, n_p = port_offsets(block)
     chans = delay_channels(block, pade_order)
     nd, W = len(chans), kernel.width
     nz = sum(c.A.shape[0] for c in chans)
-    Az = np.zeros((3 * nz, 3 * nz))
-    Bz = np.zeros((3 * nz, 3 * n_p))
-    Cz = np.zeros((3 * nd, 3 * nz))
-    Dz = np.zeros((3 * nd, 3 * n_p))
-    z_init = np.zeros(3 * nz)
+    Az = np.zeros((K * nz, K * nz))
+    Bz = np.zeros((K * nz, K * n_p))
+    Cz = np.zeros((K * nd, K * nz))
+    Dz = np.zeros((K * nd, K * n_p))
+    z_init = np.zeros(K * nz)
     o = 0
     for c, ch in enumerate(chans):
         q = ch.A.shape[0]
-        rot_c, rot_s = math.cos(omega * ch.delay), math.sin(omega * ch.delay)
-        zs = [slice(k * nz + o, k * nz + o + q) for k in range(3)]
-        for k in range(3):
+        zs = [slice(k * nz + o, k * nz + o + q) for k in range(K)]
+        for k in range(K):
             Az[zs[k], zs[k]] = ch.A
             Bz[zs[k], k * n_p + ch.src] = ch.B[:, 0]
         z_init[zs[0]] = -np.linalg.solve(ch.A, ch.B[:, 0]) * ch.initial
-        # mean: Pade(d); envelope: e^{-j w d} Pade(d), re/im mixed by the carrier's phase
+        # mean: Pade(d); envelope of harmonic h: e^{-j h w d} Pade(d), re/im mixed by the carrier's phase
         Cz[c, zs[0]] = ch.C[0]
         Dz[c, ch.src] = ch.D[0, 0]
-        Cz[nd + c, zs[1]], Cz[nd + c, zs[2]] = rot_c * ch.C[0], rot_s * ch.C[0]
-        Dz[nd + c, n_p + ch.src], Dz[nd + c, 2 * n_p + ch.src] = rot_c * ch.D[0, 0], rot_s * ch.D[0, 0]
-        Cz[2 * nd + c, zs[2]], Cz[2 * nd + c, zs[1]] = rot_c * ch.C[0], -rot_s * ch.C[0]
-        Dz[2 * nd + c, 2 * n_p + ch.src], Dz[2 * nd + c, n_p + ch.src] = rot_c * ch.D[0, 0], -rot_s * ch.D[0, 0]
+        for h in range(1, H + 1):
+            re, im = 2 * h - 1, 2 * h
+            rot_c, rot_s = math.cos(h * omega * ch.delay), math.sin(h * omega * ch.delay)
+            Cz[re * nd + c, zs[re]], Cz[re * nd + c, zs[im]] = rot_c * ch.C[0], rot_s * ch.C[0]
+            Dz[re * nd + c, re * n_p + ch.src] = rot_c * ch.D[0, 0]
+            Dz[re * nd + c, im * n_p + ch.src] = rot_s * ch.D[0, 0]
+            Cz[im * nd + c, zs[im]], Cz[im * nd + c, zs[re]] = rot_c * ch.C[0], -rot_s * ch.C[0]
+            Dz[im * nd + c, im * n_p + ch.src] = rot_c * ch.D[0, 0]
+            Dz[im * nd + c, re * n_p + ch.src] = -rot_s * ch.D[0, 0]
         o += q
-    port_pos = np.concatenate([k * W + np.arange(n_p) for k in range(3)])
-    delay_pos = np.concatenate([k * W + n_p + np.arange(nd) for k in range(3)])
+    port_pos = np.concatenate([k * W + np.arange(n_p) for k in range(K)])
+    delay_pos = np.concatenate([k * W + n_p + np.arange(nd) for k in range(K)])
     ft1 = port_feedthrough(block)
     if nd:
         reads = _probe_delay_feedthrough(kernel, n_p, n_p + np.arange(nd))
         through = np.zeros(n_p, dtype=bool)
         through[[ch.src for ch in chans if ch.D[0, 0] != 0.0]] = True
         ft1[np.ix_(reads, through)] = True
-    ft = np.tile(ft1, (3, 3))  # harmonics mix through any nonlinearity
+    ft = np.tile(ft1, (K, K))  # harmonics mix through any nonlinearity
     in_names, out_names, in_coord, out_coord = [], [], {}, {}
-    for k in range(3):
+    for k in range(K):
         for ip in block.inputs:
             for i in range(ip.size):
                 in_coord[(ip.name, i, k)] = len(in_names)
                 in_names.append(harmonic_name(ip.name if ip.size == 1 else f"{ip.name}[{i}]", k))
-    for k in range(3):
+    for k in range(K):
         for op in block.outputs:
             for i in range(op.size):
                 out_coord[(op.name, i, k)] = len(out_names)
                 out_names.append(harmonic_name(op.name if op.size == 1 else f"{op.name}[{i}]", k))
     ks = list(kernel.state_names)
     zn = [n for ch in chans for n in ch.state_names(pade_order)]
-    states = [harmonic_name(s, k) for k in range(3) for s in ks] + [harmonic_name(s, k) for k in range(3) for s in zn]
-    x_init = np.concatenate([kernel.x0, np.zeros(2 * kernel.n_states), z_init])
-    delay_labels = [
-        f"{ch.label} ({('mean', 'Re 1st harmonic', 'Im 1st harmonic')[k]})" for k in range(3) for ch in chans
-    ]
+    states = [harmonic_name(s, k) for k in range(K) for s in ks] + [harmonic_name(s, k) for k in range(K) for s in zn]
+    x_init = np.concatenate([kernel.x0, np.zeros((K - 1) * kernel.n_states), z_init])
+    delay_labels = [f"{ch.label} ({_coordinate_label(k)})" for k in range(K) for ch in chans]
     W_labels = []
-    for k in range(3):
+    for k in range(K):
         W_labels += [f"input {harmonic_name(n, k)}" for n in in_names[:n_p]]
         W_labels += delay_labels[k * nd : (k + 1) * nd]
     # W_labels follows the kernel-u layout (mean ports, mean delayed, re ports, re delayed, ...)
     return LeafModel(
         path=path,
         kind=block.kind,
-        kernel=_harmonic_kernel(kernel, omega, M),
-        nk=3 * kernel.n_states,
-        uk_width=3 * W,
+        kernel=_harmonic_kernel(kernel, omega, M, H),
+        nk=K * kernel.n_states,
+        uk_width=K * W,
         port_pos=port_pos,
         delay_pos=delay_pos,
         Az=Az,
@@ -215,10 +251,10 @@ def harmonic_leaf(path: str, block: Block, kernel: Kernel, pade_order: int, omeg
         in_coord=in_coord,
         out_coord=out_coord,
         input_labels=W_labels,
-        state_labels=[f"state {harmonic_name(s, k)}" for k in range(3) for s in ks],
-        state_harmonic=np.concatenate([np.repeat([0, 1, 2], kernel.n_states), np.repeat([0, 1, 2], nz)]),
-        col_groups=np.concatenate([np.tile(np.arange(kernel.n_states), 3), kernel.n_states + np.tile(np.arange(W), 3)]),
+        state_labels=[f"state {harmonic_name(s, k)}" for k in range(K) for s in ks],
+        state_harmonic=np.concatenate([np.repeat(np.arange(K), kernel.n_states), np.repeat(np.arange(K), nz)]),
+        col_groups=np.concatenate([np.tile(np.arange(kernel.n_states), K), kernel.n_states + np.tile(np.arange(W), K)]),
         row_groups=np.concatenate(
-            [np.tile(np.arange(kernel.n_states), 3), kernel.n_states + np.tile(np.arange(kernel.n_out), 3)]
+            [np.tile(np.arange(kernel.n_states), K), kernel.n_states + np.tile(np.arange(kernel.n_out), K)]
         ),
     )

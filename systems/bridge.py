@@ -23,7 +23,7 @@ from blocks import Block
 
 from ._bridge_flat import FlatModel
 from ._bridge_leaf import LinearizationError, check_pade_order, continuous_kernel, plain_leaf, scalar_names
-from .averaging import QUADRATURE_POINTS, common_period, harmonic_leaf, harmonic_name, surrogate
+from .averaging import common_period, harmonic_leaf, harmonic_name, quadrature_points, surrogate
 from .diagram import Diagram, _split
 from .errors import DiagramError
 from .schedule import Schedule
@@ -71,11 +71,16 @@ class _Models:
     periodic: list[str] = field(default_factory=list)
 
 
-def _models(diagram, pade_order: int, averaged: bool, params: Mapping | None) -> _Models:
+def _models(diagram, pade_order: int, averaged: bool, params: Mapping | None, harmonics: int = 1) -> _Models:
     from .simulate import _params
 
     d = _as_diagram(diagram)
     order = check_pade_order(pade_order)
+    if isinstance(harmonics, bool) or int(harmonics) != harmonics or harmonics < 1:
+        raise ValueError(
+            f"harmonics must be an integer >= 1 (the harmonics an averaged model keeps), got {harmonics!r}"
+        )
+    H = int(harmonics)
     sched = Schedule.build(d)
     P = _params(sched, params)
     kernels = {}
@@ -102,8 +107,8 @@ def _models(diagram, pade_order: int, averaged: bool, params: Mapping | None) ->
         if omega is None:
             models[leaf.name] = plain_leaf(leaf.name, k.block, k, order)
         else:
-            models[leaf.name] = harmonic_leaf(leaf.name, k.block, k, order, omega, QUADRATURE_POINTS)
-    flat = FlatModel(d, models, harmonics=1 if omega is None else 3)
+            models[leaf.name] = harmonic_leaf(leaf.name, k.block, k, order, omega, quadrature_points(H), H)
+    flat = FlatModel(d, models, harmonics=1 if omega is None else 2 * H + 1)
     return _Models(d, sched, flat, models, omega is not None, omega, periodic)
 
 
@@ -212,6 +217,7 @@ def to_control(
     pade_order: int = 5,
     *,
     averaged: bool = False,
+    harmonics: int = 1,
     params: Mapping[str, object] | None = None,
     name: str | None = None,
 ):
@@ -240,6 +246,9 @@ def to_control(
         Export the first-harmonic averaged system instead (``systems.averaging``):
         each signal ``v`` is three signals ``v``, ``v_re1``, ``v_im1`` (mean and
         first harmonic); the exposed inputs and outputs are the means.
+    harmonics : int
+        Averaged only: the harmonics kept, >= 1; ``harmonics=2`` adds ``v_re2``,
+        ``v_im2``, and so on (``docs/linearization.md``, "More harmonics").
     params : mapping, optional
         Parameter overrides ``{"block.param": value}``, as in ``simulate``.
     name : str, optional
@@ -269,13 +278,17 @@ def to_control(
     >>> sys.state_labels
     ['f.x']
     """
-    m = _models(diagram, pade_order, averaged, params)
-    n_harm = 3 if m.averaged else 1
-    return _interconnect(m.diagram, "", m.leaves, n_harm, 1, name)
+    m = _models(diagram, pade_order, averaged, params, harmonics)
+    return _interconnect(m.diagram, "", m.leaves, m.flat.harmonics, 1, name)
 
 
 def initial_state(
-    diagram: Diagram | Block, pade_order: int = 5, *, averaged: bool = False, params: Mapping | None = None
+    diagram: Diagram | Block,
+    pade_order: int = 5,
+    *,
+    averaged: bool = False,
+    harmonics: int = 1,
+    params: Mapping | None = None,
 ) -> np.ndarray:
     """The state of ``to_control(diagram, pade_order, averaged=...)`` at which a simulation starts.
 
@@ -290,7 +303,7 @@ def initial_state(
     >>> x0.size, round(float(to_control(dl, pade_order=2).output(0.0, x0, [2.0])[0]), 12)
     (2, 2.0)
     """
-    m = _models(diagram, pade_order, averaged, params)
+    m = _models(diagram, pade_order, averaged, params, harmonics)
     return np.concatenate([mod.x_init for mod in m.flat.models]) if m.flat.models else np.zeros(0)
 
 
@@ -429,6 +442,7 @@ def operating_point(
     averaged: bool = False,
     pade_order: int = 5,
     *,
+    harmonics: int = 1,
     params: Mapping | None = None,
     guess=None,
 ) -> OperatingPoint:
@@ -446,7 +460,7 @@ def operating_point(
     >>> round(op["f.y"], 12)
     3.0
     """
-    m = _models(diagram, pade_order, averaged, params)
+    m = _models(diagram, pade_order, averaged, params, harmonics)
     X, w = _point(m, float(t), x, u, guess)
     return _point_record(m, float(t), X, w)
 
@@ -459,6 +473,7 @@ def linearize(
     averaged: bool = False,
     pade_order: int = 5,
     *,
+    harmonics: int = 1,
     params: Mapping | None = None,
     outputs: Sequence[str] | None = None,
     guess=None,
@@ -493,6 +508,10 @@ def linearize(
         Linearize the first-harmonic averaged model (``systems.averaging``):
         states ``s``, ``s_re1``, ``s_im1`` per state; inputs and outputs the means.
         Without time-periodic blocks it is the plain linearization.
+    harmonics : int
+        Averaged only: the harmonics kept (1: the first-harmonic model); a loop
+        whose slow modes come from products of harmonics needs 2 or more
+        (``docs/linearization.md``, "More harmonics").
     pade_order : int
         Order of the Pade approximants of delays, >= 1.
     params : mapping, optional
@@ -533,7 +552,7 @@ def linearize(
     >>> float(lin.A[0, 0]), lin.state_labels
     (-3.0, ['i.x'])
     """
-    m = _models(diagram, pade_order, averaged, params)
+    m = _models(diagram, pade_order, averaged, params, harmonics)
     t = float(t)
     _warn_periodic(m, t)
     fm = m.flat

@@ -23,7 +23,7 @@ from blocks import (
 )
 from systems import Diagram, DiagramError, paper_loop, simulate
 from systems._bridge_leaf import continuous_kernel
-from systems.averaging import QUADRATURE_POINTS, harmonic_leaf
+from systems.averaging import QUADRATURE_POINTS, harmonic_leaf, quadrature_points
 from systems.bridge import linearize, operating_point, to_control
 
 EPS, A0, N, GAMMA = 1 / 300, 1.0, 10, 3.89e3  # Table I
@@ -270,3 +270,62 @@ def test_averaged_without_periodic_blocks_is_the_plain_linearization():
     a, b = linearize(d, averaged=True), linearize(d)
     np.testing.assert_array_equal(a.A, b.A)
     assert a.state_labels == b.state_labels == ["f.x"]
+
+
+# -- more harmonics ------------------------------------------------------------------------------
+
+
+def _leaf2(name, blk):
+    return harmonic_leaf(name, blk, continuous_kernel(name, blk, blk.p), 5, W, quadrature_points(2), harmonics=2)
+
+
+def test_two_harmonic_leaf_is_exact_on_a_product():
+    leaf = _leaf2("prod", Product(2))
+    a = [0.3, 0.2 - 0.5j, -0.4 + 0.1j]  # mean, first, second harmonic of input 1
+    b = [-1.1, 0.7 + 0.4j, 0.25 - 0.6j]
+    # coordinates: means, then (Re, Im) of harmonic 1, then of harmonic 2, each over the two ports
+    U = np.array([a[0], b[0], a[1].real, b[1].real, a[1].imag, b[1].imag, a[2].real, b[2].real, a[2].imag, b[2].imag])
+    y0, y1r, y1i, y2r, y2i = leaf.output(0.0, np.zeros(0), U)
+    # Re(x e^{j h t}) Re(z e^{j k t}) = Re(x z e^{j (h + k) t}) / 2 + Re(x conj(z) e^{j (h - k) t}) / 2
+    mean = a[0] * b[0] + ((a[1] * np.conj(b[1])).real + (a[2] * np.conj(b[2])).real) / 2
+    first = a[0] * b[1] + b[0] * a[1] + (np.conj(a[1]) * b[2] + a[2] * np.conj(b[1])) / 2
+    second = a[0] * b[2] + b[0] * a[2] + a[1] * b[1] / 2
+    assert y0 == pytest.approx(mean, abs=1e-15)
+    assert y1r + 1j * y1i == pytest.approx(first, abs=1e-15)
+    assert y2r + 1j * y2i == pytest.approx(second, abs=1e-15)
+
+
+def _harmonic_gain(leaf, s, h):
+    """Complex gain from harmonic ``h``'s input envelope (its Re drives) to the output's harmonic ``h``."""
+    A, B, C, D = leaf.jacobian(0.0, np.zeros(leaf.n_states), np.zeros(leaf.n_in))
+    G = C @ np.linalg.solve(s * np.eye(A.shape[0]) - A, B) + D
+    re, im = 2 * h - 1, 2 * h
+    return G[re, re] + 1j * G[im, re]
+
+
+def test_second_harmonic_of_lowpass_and_delay():
+    lp = _leaf2("lp", LowPass(500.0))
+    d = 0.37 * EPS + 2 * EPS
+    dl = _leaf2("dl", Delay(d))
+    for Om in (0.0, 30.0, 200.0):
+        s = 1j * Om
+        for h in (1, 2):
+            # an LTI block's harmonic h sees it at s + j h w; a delay turns harmonic h's carrier by h w d
+            assert _harmonic_gain(lp, s, h) == pytest.approx(500 / (s + 1j * h * W + 500), rel=1e-9)
+            err = abs(_harmonic_gain(dl, s, h) - np.exp(-(s + 1j * h * W) * d))
+            assert err <= 1.1 * _pade_remainder(5, Om * d) + 1e-12, (Om, h)
+
+
+def test_one_harmonic_is_the_default_and_harmonics_are_checked():
+    lp = LowPass(5.0)
+    d = Diagram()
+    d.add("p", ProbingSignal(A0, EPS))
+    d.add("f", lp)
+    d.connect("p.s", "f.u")
+    one = to_control(d, averaged=True)
+    assert one.nstates == 3 * to_control(d).nstates
+    assert to_control(d, averaged=True, harmonics=3).nstates == 7 * to_control(d).nstates
+    assert "f.x_re3" in to_control(d, averaged=True, harmonics=3).state_labels
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="harmonics must be an integer >= 1"):
+            linearize(d, averaged=True, harmonics=bad)

@@ -78,3 +78,25 @@ def test_no_equilibrium_error_keeps_the_best_point():
     with pytest.raises(LinearizationError, match="no equilibrium") as err:
         operating_point(d, x="equilibrium")
     assert err.value.x.shape == (1,)
+
+
+def _slow_ce_poles(A0: float, harmonics: int) -> np.ndarray:
+    tuning = SENSORLESS_TUNING.with_(A0=A0)
+    ref = Constant(0.0)
+    kw = {"t": T_LIN, "averaged": True, "harmonics": harmonics}
+    op_sf = operating_point(sensorless_loop("state-feedback", reference=ref, tuning=tuning), **kw)
+    ce = sensorless_loop("sensorless", reference=ref, tuning=tuning)
+    op = operating_point(ce, guess=op_sf, **kw)
+    ev = np.linalg.eigvals(linearize(ce, x=op.x, **kw).A)
+    ev = ev[(np.abs(ev.real) > 1e-6) & (np.abs(ev) < 30)]  # below the harmonics' images at +- j h omega
+    return ev[np.argsort(-ev.real)]
+
+
+def test_second_harmonics_decide_the_slow_sensorless_modes():
+    # the simulated loop at A0 = 2 V holds the ball with R_hat decaying at about -0.47 1/s
+    # (studies/sensorless_linear.py fits it); the first-harmonic model calls it unstable
+    assert _slow_ce_poles(2.0, 1).real.max() > 1.0
+    two, three = _slow_ce_poles(2.0, 2), _slow_ce_poles(2.0, 3)
+    # with two harmonics the slow pair sits near the design's -L1 / 2 = -0.5; a third changes it by < 1e-3
+    assert two.real.max() < 0 and np.all(np.abs(two[:2] + 0.5) < 0.1)
+    assert np.allclose(two[:2], three[:2], atol=1e-3)
