@@ -163,7 +163,7 @@ def _pole_rows(items) -> list[dict]:
     return rows
 
 
-def cut_margins(cut: Diagram, point, t_lin: float, pade: int, band: float) -> dict:
+def cut_margins(cut: Diagram, point, t_lin: float, pade: int, band: float, harmonics: int = 1) -> dict:
     """Margins of the loop cut at the controller (input ``u_C_in``, output ``u_C``), averaged at ``point``.
 
     ``L = -G`` from the frequency response (a transfer polynomial of tens of
@@ -171,9 +171,19 @@ def cut_margins(cut: Diagram, point, t_lin: float, pade: int, band: float) -> di
     rad/s, below the first-harmonic images at ``+- j omega``. Gain margins
     below and above 1 (an open-loop unstable plant is lost with too low a gain
     too), the phase margin at the crossover of least phase margin, the delay
-    margin that phase over its crossover, the least distance to -1.
+    margin that phase over its crossover, the least distance to -1. ``harmonics``: those the averaged
+    model keeps (``point`` must come from a model with as many).
     """
-    G = linearize(cut, t=t_lin, x=point.x, u=[point["ctrl.u"]], averaged=True, pade_order=pade, outputs=["u_C"])
+    G = linearize(
+        cut,
+        t=t_lin,
+        x=point.x,
+        u=[point["ctrl.u"]],
+        averaged=True,
+        pade_order=pade,
+        outputs=["u_C"],
+        harmonics=harmonics,
+    )
     L = -G
     resp = control.frd(L, np.logspace(-1, math.log10(band), 4000))
     gms, pms, _, _, wgcs, _ = control.stability_margins(resp, returnall=True)

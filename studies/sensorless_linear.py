@@ -1,8 +1,12 @@
 """The ``sensorless`` study's linear analysis: the averaged closed loops through the python-control bridge.
 
 The loops are noise-free with the constant reference 0, linearized about the
-first-harmonic averaged orbit (``linearize(..., averaged=True)``) at
-``t_lin``, where the gain schedules have reached ``L1``, ``rho1``. Margins:
+averaged orbit (``linearize(..., averaged=True, harmonics=HARMONICS)``) at
+``t_lin``, where the gain schedules have reached ``L1``, ``rho1``. The
+first-harmonic model (``harmonics=1``) gets the slow sensorless modes wrong:
+the scheme's position estimate multiplies first harmonics, and the second
+harmonics it makes feed back into the mean; two harmonics are needed, and
+three change the slow poles by less than 1e-3 1/s (``HARMONICS_CHECK``). Margins:
 the loop cut between the controller's output and the voltage sum
 (``sensorless_loop(cut=True)``), ``L = -G`` from the frequency response over
 the slow band below the first-harmonic images at ``+- j omega``; the delay
@@ -26,6 +30,8 @@ from .common import StudyContext, table
 from .linear import cut_margins, damping, lock_in, participation
 
 P, T = SIMULATION_PARAMS, SENSORLESS_TUNING
+#: Harmonics of the averaged models of this study, and the count they are checked against.
+HARMONICS, HARMONICS_CHECK = 2, 3
 
 
 def _fmt_pole(p: complex) -> str:
@@ -115,29 +121,69 @@ def delay_check(ctx: StudyContext, voltage: str, tau: float, t_end: float = 8.0,
     return f"lost at {lost:.3g} s"
 
 
+def _averaged(mode: str, t_lin: float, pade: int, harmonics: int, A0: float = T.A0, guess=None):
+    """The averaged operating point and linearization of ``sensorless_loop(mode)`` at the reference 0."""
+    loop = sensorless_loop(mode, reference=Constant(0.0), tuning=T.with_(A0=A0))
+    kw = {"t": t_lin, "averaged": True, "pade_order": pade, "harmonics": harmonics}
+    op = operating_point(loop, guess=guess, **kw)
+    return op, linearize(loop, x=op.x, **kw)
+
+
+def _margin_verdict(checks: list[dict]) -> str:
+    """Whether the simulations at 0.9 and 1.1 times each model delay margin bracket it, in a sentence."""
+    verdicts = []
+    for voltage in dict.fromkeys(c["observer fed"] for c in checks):
+        rows = [c for c in checks if c["observer fed"] == voltage]
+        below, above = rows[0]["simulation"].startswith("held"), rows[1]["simulation"].startswith("lost")
+        verdicts.append(
+            f"fed the {voltage} voltage, the simulation "
+            + (
+                "confirms the model's delay margin (held at 0.9 times it, lost at 1.1 times)"
+                if below and above
+                else "does not bracket the model's delay margin"
+            )
+        )
+    return "; ".join(verdicts).capitalize() + "."
+
+
 def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> str:
     """Poles of the averaged state-feedback and sensorless loops and margins; the report section."""
     band = math.pi / T.eps  # half the probing frequency [rad/s]
     ref = Constant(0.0)
-    sf = sensorless_loop("state-feedback", reference=ref)
-    op_sf = operating_point(sf, t=t_lin, averaged=True, pade_order=pade)
-    lin_sf = linearize(sf, t=t_lin, x=op_sf.x, averaged=True, pade_order=pade)
-    ce = sensorless_loop("sensorless", reference=ref)
-    op_ce = operating_point(ce, t=t_lin, averaged=True, pade_order=pade, guess=op_sf)
-    lin_ce = linearize(ce, t=t_lin, x=op_ce.x, averaged=True, pade_order=pade)
+    H = HARMONICS
+    op_sf, lin_sf = _averaged("state-feedback", t_lin, pade, H)
+    op_ce, lin_ce = _averaged("sensorless", t_lin, pade, H, guess=op_sf)
     sf_rows, ce_rows = slow_poles(lin_sf, band), slow_poles(lin_ce, band)
     ev_ce = np.linalg.eigvals(lin_ce.A)
-    worst = max(ev_ce.real[np.abs(ev_ce.real) > 1e-6])  # the WZOH's conserved integral: 0 and +- j omega
+    # the slow band, without the WZOH's conserved integral at 0
+    worst = max(ev_ce.real[(np.abs(ev_ce.real) > 1e-6) & (np.abs(ev_ce.imag) < band)])
+    images = []  # outside the band: the images of the slow modes at +- j h omega, against the Pade order
+    for order in (3, 5, 7, 9):
+        lin_o = lin_ce
+        if order != pade:
+            _, lin_o = _averaged("sensorless", t_lin, order, H, guess=_averaged("state-feedback", t_lin, order, H)[0])
+        pw = [(p, who) for p, who in participation(lin_o.A, lin_o.state_labels) if abs(p.real) > 1e-6]
+        inside = [p for p, _ in pw if abs(p.imag) < band]
+        p_out, who = max(((p, w) for p, w in pw if abs(p.imag) >= band), key=lambda pw: pw[0].real)
+        images.append(
+            {
+                "Pade order": order,
+                "slowest in the band": ", ".join(_fmt_pole(p) for p in _slowest(lin_o, 2, band)),
+                "largest Re in the band": max(p.real for p in inside),
+                "largest Re outside": p_out.real,
+                "at Im [rad/s]": abs(p_out.imag),
+                "largest participation": who,
+            }
+        )
     small = {}
     for A0 in (1.0, 0.1):
-        loop = sensorless_loop("state-feedback", reference=ref, tuning=T.with_(A0=A0))
-        op = operating_point(loop, t=t_lin, averaged=True, pade_order=pade)
-        ev = np.linalg.eigvals(linearize(loop, t=t_lin, x=op.x, averaged=True, pade_order=pade).A)
+        _, lin = _averaged("state-feedback", t_lin, pade, H, A0=A0)
+        ev = np.linalg.eigvals(lin.A)
         small[A0] = sorted((p for p in ev if -100 < p.real < -20 and 0 <= p.imag < 30), key=lambda p: p.real)
     mrows = []
     for voltage in ("applied", "commanded"):
         cut = sensorless_loop("sensorless", reference=ref, cut=True, voltage=voltage)
-        mrows.append({"observer fed": voltage, **cut_margins(cut, op_ce, t_lin, pade, band)})
+        mrows.append({"observer fed": voltage, **cut_margins(cut, op_ce, t_lin, pade, band, H)})
     checks = []
     for row in mrows:
         dm = row["delay margin [ms]"]
@@ -152,33 +198,36 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
                 }
             )
     cut_sf = sensorless_loop("state-feedback", reference=ref, cut=True)
-    mrows.append({"observer fed": "(state feedback)", **cut_margins(cut_sf, op_sf, t_lin, pade, band)})
-    # the same check at a smaller probing: the harmonics a first-harmonic model drops shrink as A0^2
+    mrows.append({"observer fed": "(state feedback)", **cut_margins(cut_sf, op_sf, t_lin, pade, band, H)})
+    # the slow modes with one, HARMONICS and HARMONICS_CHECK harmonics, against the simulation, at the
+    # study's probing and at a smaller one
     A0_small = 2.0
-    sf2 = sensorless_loop("state-feedback", reference=ref, tuning=T.with_(A0=A0_small))
-    op_sf2 = operating_point(sf2, t=t_lin, averaged=True, pade_order=pade)
-    ce2 = sensorless_loop("sensorless", reference=ref, tuning=T.with_(A0=A0_small))
-    op_ce2 = operating_point(ce2, t=t_lin, averaged=True, pade_order=pade, guess=op_sf2)
-    lin_ce2 = linearize(ce2, t=t_lin, x=op_ce2.x, averaged=True, pade_order=pade)
-    decay = [
-        {
-            "loop": mode,
-            "A0 [V]": A0,
-            "averaged model, slowest": ", ".join(_fmt_pole(p) for p in _slowest(lin, 2, band)),
-            **slow_decay(ctx, mode, A0),
-        }
-        for mode, A0, lin in (
-            ("state-feedback", T.A0, lin_sf),
-            ("sensorless", T.A0, lin_ce),
-            ("sensorless", A0_small, lin_ce2),
-        )
-    ]
+    decay, first_cuts = [], {}
+    for mode, A0 in (("state-feedback", T.A0), ("sensorless", T.A0), ("sensorless", A0_small)):
+        row = {"loop": mode, "A0 [V]": A0}
+        for h in (1, H, HARMONICS_CHECK):
+            if h == H and A0 == T.A0:
+                lin = lin_sf if mode == "state-feedback" else lin_ce
+            else:
+                guess = _averaged("state-feedback", t_lin, pade, h, A0=A0)[0] if mode == "sensorless" else None
+                op, lin = _averaged(mode, t_lin, pade, h, A0=A0, guess=guess)
+                if h == 1 and mode == "sensorless" and A0 == T.A0:
+                    first_cuts = {"op": op}
+            row[f"{h}-harmonic model, slowest"] = ", ".join(_fmt_pole(p) for p in _slowest(lin, 2, band))
+        decay.append({**row, **slow_decay(ctx, mode, A0)})
+    first = {}
+    for voltage in ("applied", "commanded"):
+        cut = sensorless_loop("sensorless", reference=ref, cut=True, voltage=voltage)
+        first[voltage] = cut_margins(cut, first_cuts["op"], t_lin, pade, band, 1)["delay margin [ms]"]
     ctx.headline["linear"] = {
+        "harmonics": H,
         "slow_decay": decay,
         "state_feedback_poles": sf_rows,
         "sensorless_poles": ce_rows,
         "sensorless_max_real": float(worst),
+        "images": images,
         "margins": mrows,
+        "first_harmonic_delay_margins_ms": first,
         "delay_checks": checks,
     }
     return (
@@ -197,25 +246,30 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         + ", ".join(_fmt_pole(p) for p in small[0.1])
         + ": the design is recovered as A0 -> 0.\n\n**Sensorless:**\n\n"
         + table(ce_rows)
-        + f"\nAll poles in the left half-plane (largest real part {worst:.3g} 1/s; the WZOH's conserved integral, "
-        "at 0 and its first-harmonic images at +- j omega, excluded). In the averaged model they do **not** split into the state-feedback set and the observer "
-        "set: there the flux-error estimate reads the first harmonics of the true position and flux, which the "
-        "controller's own output at the probing frequency drives (through `R_hat i`, `k2 x2f`, `k3 p_f`), so "
-        "the estimation errors are not autonomous.\n\n"
-        "**Check against the simulation: the model is wrong about the slow sensorless modes.** Noise-free "
-        "runs from `R_hat(0) = 2` with the reference at 0, 30 s; `R_hat` after 3 s fitted by a damped pair; the "
-        "harmonics of `x2f` over the last second by lock-in:\n\n" + table(decay) + "\nUnder state feedback "
-        "the simulated pair agrees with the averaged one to about 10 %. In the sensorless loop the simulation shows the same "
-        "pair, near the design's -L1/2 = -0.5, where the averaged model predicts two real poles far apart: "
-        "in the nonlinear loop the slow estimation errors do behave as if separated. The averaged model's "
-        "coupling does not show in the nonlinear loop. Its cause is not found. A first-harmonic model drops "
-        f"the second harmonic of `x2f` ({decay[1]['x2f second harmonic [m]']:.2g} m in the last second of the "
-        f"sensorless run, where the flux-error loop has driven the first to {decay[1]['x2f first harmonic [m]']:.2g}"
-        " m), which passes Lemma 1's `H_d - Z_2d` unattenuated; but such truncation errors shrink as A0^2, and at "
-        f"A0 = {A0_small:g} V the model is further off: it predicts an unstable pair where the simulation holds the "
-        "ball with the same slow decay (last row), so truncation alone does not explain it. The "
-        "poles above are therefore reported, not relied on, for the sensorless loop; the "
-        "simulations of sections 1, 2 and 4 are the evidence.\n\n"
+        + f"\nAll poles of the band in the left half-plane (largest real part {worst:.3g} 1/s; the WZOH's conserved "
+        "integral at 0 excluded). Outside the band sit the images of the slow modes at +- j h omega, h up to "
+        f"{H}: in an exact model each Floquet exponent appears at every image, in a truncated one the images "
+        "carry the truncation and the delay approximants' error. Against the Pade order of the delay lines:"
+        "\n\n" + table(images) + "\nThe slow poles do not move with the order. The largest real part outside "
+        "the band changes sign with it. It sits near 2 omega, in the second-harmonic coordinates of the "
+        "flux/resistance estimator and the WZOH (participation labels are indicative). That pair is not a "
+        "mode of the loop: a second harmonic growing at that rate would show in `x2f` within seconds, and "
+        "the simulated second harmonic of `x2f` stays at the 1e-8 m level (below).\n\n"
+        f"**How many harmonics.** The model above keeps {H} harmonics of every signal. The first-harmonic model "
+        "(the usual dynamic-phasor truncation) gets the slow sensorless modes wrong. The scheme's position estimate "
+        "`x2f = y / lam_hat + eps S db / lam_a` and the flux-error estimate multiply first harmonics: the "
+        "products have second harmonics, which the next product with a first harmonic brings back to the mean. "
+        "That path is of the same order as the first-harmonic terms the scheme is built on, whatever A0, so it "
+        "does not shrink with the probing. Noise-free runs from `R_hat(0) = 2`, reference 0, 30 s; `R_hat` after "
+        "3 s fitted by a damped pair; the harmonics of `x2f` over the last second by lock-in:\n\n"
+        + table(decay)
+        + f"\nWith one harmonic the model puts the sensorless loop's slowest poles far apart and, at A0 = "
+        f"{A0_small:g} V, predicts an unstable pair where the simulation holds the ball. With {H} harmonics the "
+        "slow modes sit near the design's -L1/2 = -0.5 in both cases, as the simulated decay does, and "
+        f"{HARMONICS_CHECK} harmonics change them by less than 1e-3 1/s. Under state feedback the number of "
+        "harmonics barely matters: the position is measured, not demodulated. The remaining gap to the "
+        "simulated decay (two real poles in the model, a lightly damped pair in the fit) is within what "
+        "the fit of a 30 s run resolves: both characteristic polynomials have a sum of roots near -1.\n\n"
         "**Margins, loop cut at the controller output** (the voltage `u_C` the controller would drive; the "
         "observer fed the applied voltage `u_C_in + s` or the one it commanded, `u_C + s`):\n\n"
         + table(mrows)
@@ -224,9 +278,9 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         "gain crossover of least phase margin; the delay margin is that phase over its crossover frequency. "
         "Participation labels are indicative: the Pade states of the delay lines share most modes.\n\n"
         "**The delay margins checked by simulation:** the cut closed through `Delay(tau)` (noise-free, "
-        "reference 0, from the usual start):\n\n" + table(checks) + "\nWhere the observer is fed the "
-        "applied voltage the simulation confirms the model's delay margin; fed the commanded one, the model is "
-        "pessimistic (it is the case whose slow modes the model gets wrong, above). An actuator that delays "
+        "reference 0, from the usual start):\n\n" + table(checks) + "\n" + _margin_verdict(checks) + " The "
+        "first-harmonic model gave "
+        f"{first['applied']:.3g} ms (applied) and {first['commanded']:.3g} ms (commanded). An actuator that delays "
         "the probing too is worse than either: it shifts the ripple against the observer's `S(t)` "
         "(section 2's actuator rows, and docs/sensorless.md).\n"
     )
