@@ -455,6 +455,26 @@ def run(ctx: StudyContext) -> None:
             }
         )
     ctx.headline["certainty_equivalence"] = ce_rows
+    # is the instability the first-harmonic truncation's? the same loop keeping more harmonics
+    band = (pade - 1) / (2 * T.d)
+    harm_rows = []
+    for h in (1, 2, 3):
+        kw = {"t": t_lin, "averaged": True, "pade_order": pade, "u": [0.0], "harmonics": h}
+        start = op_ce if h == 1 else operating_point(ce, guess=operating_point(sf, **kw), **kw)
+        ev = np.linalg.eigvals(linearize(ce, x=start.x, **kw).A)
+        unstable = sorted(
+            (p for p in ev if abs(p.imag) < band and p.imag >= 0 and p.real > 1e-6), key=lambda p: -p.real
+        )
+        harm_rows.append(
+            {
+                "harmonics": h,
+                "unstable poles in band": len(unstable),
+                "largest two [1/s]": ", ".join(
+                    f"{p.real:.4g}" + (f" +- {p.imag:.4g}j" if p.imag > 1e-9 else "") for p in unstable[:2]
+                ),
+            }
+        )
+    ctx.headline["certainty_equivalence_harmonics"] = harm_rows
     margins = [
         {"loop": mode, **cut_margins(reference_loop(mode, cut=True), point, t_lin, pade, omega / 2)}
         for mode, point in (("state-feedback", op), ("sensorless", op_ce))
@@ -463,6 +483,9 @@ def run(ctx: StudyContext) -> None:
     ctx.write(
         "## 4. Certainty equivalence (sensorless loop), averaged\n\n"
         + table(ce_rows)
+        + "\nThe same loop keeping more harmonics (`harmonics=`; the flux-based scheme of the `sensorless` "
+        "study needs two for its slow modes): the fast unstable pair is not a truncation effect.\n\n"
+        + table(harm_rows)
         + "\nLoop gain at the controller output (loop cut between `ctrl.u` and the voltage sum):\n\n"
         + table(margins)
         + "\nWith open-loop unstable poles (the levitated ball itself), the margins alone do not decide "

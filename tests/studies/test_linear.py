@@ -160,6 +160,15 @@ def test_certainty_equivalence_is_unstable_when_averaged(study):
     assert ce["max Re (all slow)"] > 0
     sf, sl = h["margins"]
     assert sf["loop"] == "state-feedback" and sf["open-loop unstable slow poles"] >= 1
+    # not a first-harmonic artifact: with two and three harmonics the fast unstable pair stays
+    # (about +100 and +70 1/s) within 10 % of the first-harmonic one
+    rows = h["certainty_equivalence_harmonics"]
+    assert [r["harmonics"] for r in rows] == [1, 2, 3]
+    first = [float(v) for v in rows[0]["largest two [1/s]"].split(", ")]
+    for r in rows:
+        assert r["unstable poles in band"] >= 2
+        fast = [float(v) for v in r["largest two [1/s]"].split(", ")]
+        assert np.allclose(fast, first, rtol=0.1)
 
 
 def test_helpers():
