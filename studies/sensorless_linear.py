@@ -93,6 +93,7 @@ def slow_decay(
     return {
         **out,
         "fitted pole [1/s]": _fmt_pole(complex(-p[3], abs(p[4]))),
+        "_fit": complex(-p[3], abs(p[4])),
         "fit residual / initial error": resid / abs(R[m][0] - p[0]),
     }
 
@@ -213,8 +214,17 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
                 op, lin = _averaged(mode, t_lin, pade, h, A0=A0, guess=guess)
                 if h == 1 and mode == "sensorless" and A0 == T.A0:
                     first_cuts = {"op": op}
-            row[f"{h}-harmonic model, slowest"] = ", ".join(_fmt_pole(p) for p in _slowest(lin, 2, band))
-        decay.append({**row, **slow_decay(ctx, mode, A0)})
+            slowest = _slowest(lin, 2, band)
+            row[f"{h}-harmonic model, slowest"] = ", ".join(_fmt_pole(p) for p in slowest)
+            if h == H:
+                pair = (slowest[0], slowest[0].conjugate()) if slowest[0].imag > 1e-9 else tuple(slowest)
+        fit = slow_decay(ctx, mode, A0)
+        if "_fit" in fit:
+            # the slow pair's characteristic polynomial s^2 - sum s + product, model against fit
+            f = fit.pop("_fit")
+            row[f"{H}-harmonic sum / fit's"] = (pair[0] + pair[1]).real / (2 * f.real)
+            row[f"{H}-harmonic product / fit's"] = (pair[0] * pair[1]).real / abs(f) ** 2
+        decay.append({**row, **fit})
     first = {}
     for voltage in ("applied", "commanded"):
         cut = sensorless_loop("sensorless", reference=ref, cut=True, voltage=voltage)
@@ -267,9 +277,11 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         f"{A0_small:g} V, predicts an unstable pair where the simulation holds the ball. With {H} harmonics the "
         "slow modes sit near the design's -L1/2 = -0.5 in both cases, as the simulated decay does, and "
         f"{HARMONICS_CHECK} harmonics change them by less than 1e-3 1/s. Under state feedback the number of "
-        "harmonics barely matters: the position is measured, not demodulated. The remaining gap to the "
-        "simulated decay (two real poles in the model, a lightly damped pair in the fit) is within what "
-        "the fit of a 30 s run resolves: both characteristic polynomials have a sum of roots near -1.\n\n"
+        "harmonics barely matters: the position is measured, not demodulated. What remains between the "
+        f"{H}-harmonic model and the fits (two real poles against a lightly damped pair) is, in the "
+        "coefficients of the pair's characteristic polynomial, of the same size in the sensorless loop as "
+        "under state feedback (the sum and product columns, 7-12 % in all three rows), where nothing is "
+        "demodulated: the error the averaged model makes anyway, not the truncation's.\n\n"
         "**Margins, loop cut at the controller output** (the voltage `u_C` the controller would drive; the "
         "observer fed the applied voltage `u_C_in + s` or the one it commanded, `u_C + s`):\n\n"
         + table(mrows)
