@@ -15,19 +15,20 @@ margin is the phase margin over the gain-crossover frequency.
 
 from __future__ import annotations
 
+import cmath
 import math
 
 import numpy as np
 import scipy.optimize
 
-from blocks import SIMULATION_PARAMS, Constant, Delay
+from blocks import SIMULATION_PARAMS, Constant, Delay, Gain, Sine
 from systems import Diagram, SimulationError, simulate
 from systems.bridge import linearize, operating_point
 from systems.sensorless import SENSORLESS_TUNING
 from systems.sensorless_loop import POLES, sensorless_loop
 
 from .common import StudyContext, table
-from .linear import cut_margins, damping, lock_in, participation
+from .linear import cut_margins, damping, error_db_deg, lock_in, participation
 
 P, T = SIMULATION_PARAMS, SENSORLESS_TUNING
 #: Harmonics of the averaged models of this study, and the count they are checked against.
@@ -130,6 +131,50 @@ def _averaged(mode: str, t_lin: float, pade: int, harmonics: int, A0: float = T.
     return op, linearize(loop, x=op.x, **kw)
 
 
+def frequency_check(
+    ctx: StudyContext,
+    t_lin: float,
+    pade: int,
+    freqs=(0.3, 1.0, 3.0, 10.0, 30.0),
+    amp: float = 1e-4,
+    t_sim: float = 16.0,
+    dt: float = 1e-4,
+) -> list[dict]:
+    """``q / r`` of the sensorless loop: simulated (a tone of ``amp`` m on the reference, lock-in over the
+    last whole periods of the last 6 s), and the error of the one- and ``HARMONICS``-harmonic models."""
+    models = {}
+    for h in (1, HARMONICS):
+        kw = {"t": t_lin, "averaged": True, "pade_order": pade, "harmonics": h, "u": [0.0]}
+        guess = operating_point(sensorless_loop("state-feedback", reference=Gain(1.0)), **kw)
+        loop = sensorless_loop("sensorless", reference=Gain(1.0))
+        models[h] = linearize(loop, x=operating_point(loop, guess=guess, **kw).x, outputs=["q"], **kw)
+    rows = []
+    for f in freqs:
+
+        def compute(f=f):
+            top = Diagram()
+            top.add("tone", Sine(amp, f))
+            top.add("loop", sensorless_loop("sensorless", reference=Gain(1.0)))
+            top.connect("tone.y", "loop.r")
+            res = simulate(top, t_sim, dt, record=["tone.y", "loop.q"], record_every=5)
+            return {"t": res.t, "r": res["tone.y"], "q": res["loop.q"]}
+
+        run = ctx.cached({"study": "sensorless", "q_over_r": f, "amp": amp, "t_sim": t_sim, "dt": dt}, compute)
+        keep = run["t"] >= t_sim - max(1, math.floor(6.0 * f)) / f
+        tk = run["t"][keep]
+        Q = lock_in(tk, run["q"][keep], f) / lock_in(tk, run["r"][keep], f)
+        row = {
+            "f [Hz]": f,
+            "simulated gain [dB]": 20 * math.log10(abs(Q)),
+            "phase [deg]": math.degrees(cmath.phase(Q)),
+        }
+        for h, G in models.items():
+            db, deg = error_db_deg(Q, complex(G(2j * math.pi * f)))
+            row[f"{h}-harmonic model: error [dB]"], row[f"{h}-harmonic: [deg]"] = db, deg
+        rows.append(row)
+    return rows
+
+
 def _margin_verdict(checks: list[dict]) -> str:
     """Whether the simulations at 0.9 and 1.1 times each model delay margin bracket it, in a sentence."""
     verdicts = []
@@ -229,8 +274,11 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
     for voltage in ("applied", "commanded"):
         cut = sensorless_loop("sensorless", reference=ref, cut=True, voltage=voltage)
         first[voltage] = cut_margins(cut, first_cuts["op"], t_lin, pade, band, 1)["delay margin [ms]"]
+    freq = frequency_check(ctx, t_lin, pade)
+    worst_h = max(max(abs(r[f"{H}-harmonic model: error [dB]"]), abs(r[f"{H}-harmonic: [deg]"])) for r in freq)
     ctx.headline["linear"] = {
         "harmonics": H,
+        "q_over_r": freq,
         "slow_decay": decay,
         "state_feedback_poles": sf_rows,
         "sensorless_poles": ce_rows,
@@ -282,6 +330,13 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         "coefficients of the pair's characteristic polynomial, of the same size in the sensorless loop as "
         "under state feedback (the sum and product columns, 7-12 % in all three rows), where nothing is "
         "demodulated: the error the averaged model makes anyway, not the truncation's.\n\n"
+        "**The reference response, `q / r`, against simulation.** The loop takes its reference as an input "
+        "(`reference=Gain(1.0)`); a tone of 0.1 mm on it, noise-free, 16 s, lock-in over the whole periods of "
+        "the last 6 s, against both models:\n\n"
+        + table(freq, ".4g")
+        + f"\nThe {H}-harmonic model is within {worst_h:.2g} (dB or deg) of the simulation at every tone; the "
+        "first-harmonic model is off by decibels and tens of degrees through the controller's band. The "
+        "controller poles of the sensorless table above are the model's, and this is their check.\n\n"
         "**Margins, loop cut at the controller output** (the voltage `u_C` the controller would drive; the "
         "observer fed the applied voltage `u_C_in + s` or the one it commanded, `u_C + s`):\n\n"
         + table(mrows)

@@ -266,9 +266,15 @@ def _common(
     loop.add("probe", ProbingSignal(T.A0, T.eps))
     loop.add("sensor", CurrentSensor(noise, seed, quantum, noise_period))
     ref = pulse_reference() if reference is None else reference
-    if not isinstance(ref, Block) or ref.inputs or [p.size for p in ref.outputs] != [1]:
-        raise TypeError(f"reference must be a source block with one scalar output (e.g. Pulse), got {ref!r}")
+    scalar = isinstance(ref, Block) and [p.size for p in ref.outputs] == [1]
+    if not scalar or [p.size for p in ref.inputs] not in ([], [1]):
+        raise TypeError(
+            "reference must be a block with one scalar output and no input (a source, e.g. Pulse) or one "
+            f"scalar input (e.g. Gain(1.0), exposed as the loop's input 'r' for the bridge), got {ref!r}"
+        )
     loop.add("ref", ref)
+    if ref.inputs:  # the reference as an input of the loop: q / r in frequency
+        loop.expose_input("r", f"ref.{ref.inputs[0].name}")
     loop.add("R", Constant(P.R))
     loop.add("u", Sum("++"))
     loop.connect("ball.i", "sensor.i")
@@ -345,6 +351,8 @@ def paper_loop(
         Passed to :class:`blocks.CurrentSensor`.
     reference : Block, optional
         A source with one scalar output; :func:`pulse_reference` by default.
+        A block with one scalar input instead (``Gain(1.0)``) makes the
+        reference the loop's input ``r``.
     observer : {"kkl", "luenberger"}, optional
         Overrides ``tuning.momentum``.
     gains : mapping, optional

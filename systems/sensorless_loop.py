@@ -117,7 +117,8 @@ def sensorless_loop(
     noise, seed, quantum, noise_period
         The current sensor (:class:`blocks.CurrentSensor`).
     reference : Block, optional
-        :func:`systems.loops.pulse_reference` by default.
+        :func:`systems.loops.pulse_reference` by default; a block with one
+        scalar input (``Gain(1.0)``) makes the reference the loop's input ``r``.
     gains : mapping, optional
         ``k1, k2, k3, ki``; by default :func:`integral_gains` of ``model`` at
         ``poles`` (:data:`POLES`, or :data:`POLES_NO_INTEGRAL` without

@@ -6,7 +6,7 @@ import control
 import numpy as np
 import pytest
 
-from blocks import SIMULATION_PARAMS, Step
+from blocks import SIMULATION_PARAMS, Step, Sum
 from systems import SimulationError
 from systems.loops import IDA_PBC_GAINS, REFERENCE_HIGH, experiment_loop, paper_loop, pulse_reference
 from systems.observer import EXPERIMENT_TUNING, SIMULATION_TUNING
@@ -105,8 +105,10 @@ def test_loop_builders_reject_bad_input():
         paper_loop(gains={"kp": 1.0})
     with pytest.raises(ValueError, match="paper_loop: parameter noise must be >= 0"):
         paper_loop(noise=-0.003)
-    with pytest.raises(TypeError, match="reference must be a source block with one scalar output"):
+    with pytest.raises(TypeError, match="reference must be a block with one scalar output and no input"):
         paper_loop(reference=-1e-3)
+    with pytest.raises(TypeError, match="or one scalar input"):
+        paper_loop(reference=Sum("++"))
     with pytest.raises(ValueError, match=r"experiment_loop: unknown gains \['Kd'\]"):
         experiment_loop(gains={"Kd": 1.0})
     with pytest.raises(ValueError, match="at least 20; use dt = "):

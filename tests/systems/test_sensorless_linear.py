@@ -100,3 +100,30 @@ def test_second_harmonics_decide_the_slow_sensorless_modes():
     # with two harmonics the slow pair sits near the design's -L1 / 2 = -0.5; a third changes it by < 1e-3
     assert two.real.max() < 0 and np.all(np.abs(two[:2] + 0.5) < 0.1)
     assert np.allclose(two[:2], three[:2], atol=1e-3)
+
+
+def test_two_harmonic_model_has_the_simulated_reference_response():
+    import math
+
+    from blocks import Gain, Sine
+    from studies.linear import error_db_deg, lock_in
+    from systems import simulate
+
+    f, amp, t_sim = 3.0, 1e-4, 6.0
+    top = Diagram()
+    top.add("tone", Sine(amp, f))
+    top.add("loop", sensorless_loop("sensorless", reference=Gain(1.0)))
+    top.connect("tone.y", "loop.r")
+    res = simulate(top, t_sim, 1e-4, record=["tone.y", "loop.q"], record_every=5)
+    keep = res.t >= t_sim - 3.0  # nine periods
+    Q = lock_in(res.t[keep], res["loop.q"][keep], f) / lock_in(res.t[keep], res["tone.y"][keep], f)
+    errors = {}
+    for h in (1, 2):
+        kw = {"t": T_LIN, "averaged": True, "harmonics": h, "u": [0.0]}
+        guess = operating_point(sensorless_loop("state-feedback", reference=Gain(1.0)), **kw)
+        loop = sensorless_loop("sensorless", reference=Gain(1.0))
+        G = linearize(loop, x=operating_point(loop, guess=guess, **kw).x, outputs=["q"], **kw)
+        errors[h] = error_db_deg(Q, complex(G(2j * math.pi * f)))
+    # the study's 16 s runs agree to 2e-4 dB; 6 s leave a little of the start's slow transient
+    assert abs(errors[2][0]) < 0.05 and abs(errors[2][1]) < 0.5
+    assert abs(errors[1][0]) > 3.0  # the first-harmonic model is off by 8 dB here
