@@ -38,7 +38,7 @@ from blocks import Block
 from ._bridge_leaf import Kernel, LeafModel, _probe_delay_feedthrough, delay_channels, port_feedthrough, port_offsets
 from .errors import DiagramError
 
-__all__ = ["QUADRATURE_POINTS", "harmonic_name", "common_period", "surrogate", "harmonic_leaf"]
+__all__ = ["QUADRATURE_POINTS", "harmonic_name", "common_period", "quadrature_points", "surrogate", "harmonic_leaf"]
 
 #: Samples per period of the quadrature. Exact for the first two Fourier
 #: coefficients of polynomial kernels of degree < M - 1 in the harmonics.
