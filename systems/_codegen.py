@@ -235,8 +235,7 @@ def generate(sched: Schedule) -> Source:
     upd_lines: list[str] = []
     commit_lines: list[str] = []
     guard_lines: list[str] = []
-    P = ""  # stage bodies are indented where they are placed (_indent)
-    U = "    " * 2  # the discrete updates, once per step
+    U = "    " * 2  # the discrete updates, once per step; the stage bodies are indented where placed
     for i, leaf in enumerate(sched.leaves):
         blk = leaf.block
         cont = leaf.kind == "continuous"
@@ -260,11 +259,9 @@ def generate(sched: Schedule) -> Source:
             first.append(call.format(yv))
             y0, ny = leaf.y.start, leaf.y.stop - leaf.y.start
             used = [j for j in range(ny) if y0 + j in read]
-            if held:
-                pass
-            elif len(used) == ny:
+            if not held and len(used) == ny:
                 later.append(call.format(yv))
-            else:
+            elif not held:
                 # after stage 0 only what blocks read is needed: nothing, or the read entries
                 # through a stack scratch whose other entries LLVM then never computes
                 if used:
@@ -274,18 +271,13 @@ def generate(sched: Schedule) -> Source:
                     later += [call.format(sv)]
                     later += [f"sig[{y0 + j}] = {sv}[{j}]" for j in used]
                 src.pruned[leaf.name] = [j for j in range(ny) if j not in used]
-        for lines, body, pad in ((first_lines, first, P), (later_lines, later, P)):
-            if not body:
-                continue
-            lines.append(f"{pad}# {leaf.name} ({blk.kind})")
-            if held:
-                lines.append(f"{pad}if h{per}:")
-                lines += [f"{pad}    {b}" for b in body]
-            else:
-                lines += [f"{pad}{b}" for b in body]
+        for lines, body in ((first_lines, first), (later_lines, later)):
+            if body:
+                lines.append(f"# {leaf.name} ({blk.kind})")
+                lines += [f"if h{per}:", *_indent(body, 1)] if held else body
         if cont and blk.derivative is not _no_derivative:
             der_lines.append(
-                f"{P}{kernel(blk.derivative, leaf.name)}(ts, {xv}, {uv}, {pv}, row(kst, s, {NC}, {_sl(leaf.x).replace(':', ', ')}))"
+                f"{kernel(blk.derivative, leaf.name)}(ts, {xv}, {uv}, {pv}, row(kst, s, {NC}, {_sl(leaf.x).replace(':', ', ')}))"
             )
         if per is not None and blk.update is not _no_update:
             # the interpreted engine copies every entry of xn[leaf.x] back, written or not
@@ -313,13 +305,13 @@ def generate(sched: Schedule) -> Source:
         n = line.src.size
         d0, s0 = int(line.dst[0]), int(line.src[0])
         load_lines += [
-            f"{P}if k >= dN[{j}]:",
-            f"{P}    o = doff[{j}] + (r{j} * S + s) * {n}",
+            f"if k >= dN[{j}]:",
+            f"    o = doff[{j}] + (r{j} * S + s) * {n}",
         ]
-        load_lines += [f"{P}    for i in range({n}):", f"{P}        ub[{d0} + i] = dbuf[o + i]"]
-        load_lines += [f"{P}else:", f"{P}    for i in range({n}):", f"{P}        ub[{d0} + i] = dinit[{j}]"]
-        store_lines += [f"{P}o = doff[{j}] + (r{j} * S + s) * {n}"]
-        store_lines += [f"{P}for i in range({n}):", f"{P}    dbuf[o + i] = ub[{s0} + i]"]
+        load_lines += [f"    for i in range({n}):", f"        ub[{d0} + i] = dbuf[o + i]"]
+        load_lines += ["else:", f"    for i in range({n}):", f"        ub[{d0} + i] = dinit[{j}]"]
+        store_lines += [f"o = doff[{j}] + (r{j} * S + s) * {n}"]
+        store_lines += [f"for i in range({n}):", f"    dbuf[o + i] = ub[{s0} + i]"]
 
     # u(t_k) for the discrete updates: only the inputs of blocks that have one
     kept = sorted(
