@@ -29,7 +29,7 @@ class FlatModel:
     diagram : Diagram
     models : dict leaf path -> LeafModel
     harmonics : int
-        Coordinates per scalar signal: 1 (plain) or 3 (mean, first harmonic re, im).
+        Coordinates per scalar signal: 1 (plain) or 2 H + 1 (mean, then Re and Im of harmonics 1 .. H).
         Exposed inputs and outputs are the mean coordinate.
     """
 
@@ -91,8 +91,6 @@ class FlatModel:
             self.out_rows += rows
         self.order = self._order(blocks)
         self.state_names = [f"{m.path}.{s}" for m in self.models for s in m.state_names]
-        #: 0 for a plain or mean coordinate, 1 or 2 for the real or imaginary part of a first harmonic
-        self.state_harmonic = np.concatenate([m.state_harmonic for m in self.models] or [np.zeros(0, int)])
 
     # -- structure -------------------------------------------------------------------------
     def signal_rows(self, leaf_port: str, label: str) -> tuple[list[str], list[int]]:

@@ -204,12 +204,6 @@ class LeafModel:
     row_groups: np.ndarray | None = None
     #: entries of (xk, uk) that are coordinates of one signal: they share a step size
     col_groups: np.ndarray | None = None
-    #: per state: 0 plain or mean, 1 / 2 real / imaginary part of a first harmonic
-    state_harmonic: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        if self.state_harmonic is None:
-            self.state_harmonic = np.zeros(self.n_states, dtype=int)
 
     @property
     def n_states(self) -> int:

@@ -38,7 +38,15 @@ from blocks import Block
 from ._bridge_leaf import Kernel, LeafModel, _probe_delay_feedthrough, delay_channels, port_feedthrough, port_offsets
 from .errors import DiagramError
 
-__all__ = ["QUADRATURE_POINTS", "harmonic_name", "common_period", "quadrature_points", "surrogate", "harmonic_leaf"]
+__all__ = [
+    "QUADRATURE_POINTS",
+    "check_harmonics",
+    "common_period",
+    "harmonic_leaf",
+    "harmonic_name",
+    "quadrature_points",
+    "surrogate",
+]
 
 #: Samples per period of the quadrature. Exact for the first two Fourier
 #: coefficients of polynomial kernels of degree < M - 1 in the harmonics.
@@ -63,6 +71,15 @@ def _coordinate_label(k: int) -> str:
         return "mean"
     h = (k + 1) // 2
     return f"{'Im' if k % 2 == 0 else 'Re'} harmonic {h}"
+
+
+def check_harmonics(harmonics) -> int:
+    """``harmonics`` as an int, or a ValueError saying what is valid."""
+    if isinstance(harmonics, bool) or int(harmonics) != harmonics or harmonics < 1:
+        raise ValueError(
+            f"harmonics must be an integer >= 1 (the harmonics an averaged model keeps), got {harmonics!r}"
+        )
+    return int(harmonics)
 
 
 def quadrature_points(harmonics: int) -> int:
@@ -113,6 +130,11 @@ def common_period(kernels: dict[str, Kernel]) -> float | None:
     return T
 
 
+def _coordinates(V: np.ndarray, width: int, K: int) -> list[np.ndarray]:
+    """``V`` cut into its ``K`` blocks of ``width``: the mean, then Re and Im of each harmonic."""
+    return [V[k * width : (k + 1) * width] for k in range(K)]
+
+
 def _harmonic_kernel(kernel: Kernel, omega: float, M: int, H: int = 1):
     """``(Y, dX) = f(t, X, U)`` in harmonic coordinates, by quadrature of ``kernel`` over one period.
 
@@ -130,11 +152,11 @@ def _harmonic_kernel(kernel: Kernel, omega: float, M: int, H: int = 1):
     ana = [(c[:, 0] * (2.0 / M), s[:, 0] * (-2.0 / M)) for c, s in zip(cos, sin)]
 
     def evaluate(t, X, U):
-        xs, us = X[:n], U[:W]  # (M, n), (M, W): the state and the inputs along one period
+        x, u = _coordinates(X, n, 2 * H + 1), _coordinates(U, W, 2 * H + 1)  # x[k]: coordinate k
+        xs, us = x[0], u[0]  # (M, n), (M, W): the state and the inputs along one period
         for h in range(H):
-            a, b = 1 + 2 * h, 2 + 2 * h
-            xs = xs + cos[h] * X[a * n : b * n] - sin[h] * X[b * n : (b + 1) * n]
-            us = us + cos[h] * U[a * W : b * W] - sin[h] * U[b * W : (b + 1) * W]
+            xs = xs + cos[h] * x[2 * h + 1] - sin[h] * x[2 * h + 2]
+            us = us + cos[h] * u[2 * h + 1] - sin[h] * u[2 * h + 2]
         ys = np.zeros((M, r))
         fs = np.zeros((M, n))
         t0 = T * math.floor(t / T) if periodic else t
@@ -145,8 +167,7 @@ def _harmonic_kernel(kernel: Kernel, omega: float, M: int, H: int = 1):
                 der(tk, xs[k], us[k], p, fs[k])
         Y, F = [ys.mean(axis=0)], [fs.mean(axis=0)]
         for h, (c, s) in enumerate(ana):
-            w = (h + 1) * omega
-            xr, xi = X[(1 + 2 * h) * n : (2 + 2 * h) * n], X[(2 + 2 * h) * n : (3 + 2 * h) * n]
+            w, xr, xi = (h + 1) * omega, x[2 * h + 1], x[2 * h + 2]
             Y += [c @ ys, s @ ys]
             F += [c @ fs + w * xi, s @ fs - w * xr]
         return np.concatenate(Y), np.concatenate(F)
@@ -165,9 +186,7 @@ def harmonic_leaf(
     with ``z`` the Pade states of the delayed copies (mean, then the
     envelopes' real and imaginary parts).
     """
-    H = int(harmonics)
-    if H < 1:
-        raise ValueError(f"harmonics must be an integer >= 1, got {harmonics!r}")
+    H = check_harmonics(harmonics)
     K = 2 * H + 1
     _, n_p = port_offsets(block)
     chans = delay_channels(block, pade_order)
@@ -252,7 +271,6 @@ def harmonic_leaf(
         out_coord=out_coord,
         input_labels=W_labels,
         state_labels=[f"state {harmonic_name(s, k)}" for k in range(K) for s in ks],
-        state_harmonic=np.concatenate([np.repeat(np.arange(K), kernel.n_states), np.repeat(np.arange(K), nz)]),
         col_groups=np.concatenate([np.tile(np.arange(kernel.n_states), K), kernel.n_states + np.tile(np.arange(W), K)]),
         row_groups=np.concatenate(
             [np.tile(np.arange(kernel.n_states), K), kernel.n_states + np.tile(np.arange(kernel.n_out), K)]

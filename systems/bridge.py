@@ -23,7 +23,7 @@ from blocks import Block
 
 from ._bridge_flat import FlatModel
 from ._bridge_leaf import LinearizationError, check_pade_order, continuous_kernel, plain_leaf, scalar_names
-from .averaging import common_period, harmonic_leaf, harmonic_name, quadrature_points, surrogate
+from .averaging import check_harmonics, common_period, harmonic_leaf, harmonic_name, quadrature_points, surrogate
 from .diagram import Diagram, _split
 from .errors import DiagramError
 from .schedule import Schedule
@@ -76,11 +76,7 @@ def _models(diagram, pade_order: int, averaged: bool, params: Mapping | None, ha
 
     d = _as_diagram(diagram)
     order = check_pade_order(pade_order)
-    if isinstance(harmonics, bool) or int(harmonics) != harmonics or harmonics < 1:
-        raise ValueError(
-            f"harmonics must be an integer >= 1 (the harmonics an averaged model keeps), got {harmonics!r}"
-        )
-    H = int(harmonics)
+    H = check_harmonics(harmonics)
     sched = Schedule.build(d)
     P = _params(sched, params)
     kernels = {}
