@@ -152,14 +152,25 @@ def hand_polynomial() -> np.ndarray:
     return np.array([1.0, Kp / alpha, g * (alpha / P.m + Kp), g * Kp / P.m])
 
 
+def fmt_pole(p: complex) -> str:
+    """``"re"`` for a real pole, ``"re +- imj"`` for the upper one of a pair."""
+    return f"{p.real:.4g}" + (f" +- {p.imag:.4g}j" if p.imag > 1e-9 else "")
+
+
+def _unstable_in_band(ev: np.ndarray, band: float) -> list[complex]:
+    """The eigenvalues with ``0 <= Im < band`` and a positive real part, rightmost first."""
+    return sorted((p for p in ev if abs(p.imag) < band and p.imag >= 0 and p.real > 1e-6), key=lambda p: -p.real)
+
+
 def _pole_rows(items) -> list[dict]:
     """Table rows of poles (one per conjugate pair), rightmost first."""
     rows = []
     for p, name in sorted(items, key=lambda pn: (-pn[0].real, abs(pn[0].imag))):
         if p.imag < -1e-9:
             continue
-        pole = f"{p.real:.4g}" + (f" +- {p.imag:.4g}j" if p.imag > 1e-9 else "")
-        rows.append({"pole [1/s]": pole, "zeta": damping(p), "|p| / 2 pi [Hz]": abs(p) / (2 * math.pi), "state": name})
+        rows.append(
+            {"pole [1/s]": fmt_pole(p), "zeta": damping(p), "|p| / 2 pi [Hz]": abs(p) / (2 * math.pi), "state": name}
+        )
     return rows
 
 
@@ -442,15 +453,15 @@ def run(ctx: StudyContext) -> None:
         lin = linearize(ce, t=t_lin, x=start.x, u=[0.0], averaged=True, pade_order=order)
         band = (order - 1) / (2 * T.d)
         ev = np.linalg.eigvals(lin.A)
-        inside = sorted((p for p in ev if abs(p.imag) < band and p.imag >= 0), key=lambda p: -p.real)
+        unstable = _unstable_in_band(ev, band)
+        if order == pade:
+            ev_pade = ev
         ce_rows.append(
             {
                 "Pade order": order,
                 "band |Im| < [rad/s]": band,
-                "unstable poles in band": sum(p.real > 1e-6 for p in inside),
-                "unstable in band [1/s]": ", ".join(
-                    f"{p.real:.4g}" + (f" +- {p.imag:.4g}j" if p.imag > 1e-9 else "") for p in inside if p.real > 1e-6
-                ),
+                "unstable poles in band": len(unstable),
+                "unstable in band [1/s]": ", ".join(fmt_pole(p) for p in unstable),
                 "max Re (all slow)": max(p.real for p in ev if abs(p.imag) < omega / 2),
             }
         )
@@ -460,18 +471,17 @@ def run(ctx: StudyContext) -> None:
     harm_rows = []
     for h in (1, 2, 3):
         kw = {"t": t_lin, "averaged": True, "pade_order": pade, "u": [0.0], "harmonics": h}
-        start = op_ce if h == 1 else operating_point(ce, guess=operating_point(sf, **kw), **kw)
-        ev = np.linalg.eigvals(linearize(ce, x=start.x, **kw).A)
-        unstable = sorted(
-            (p for p in ev if abs(p.imag) < band and p.imag >= 0 and p.real > 1e-6), key=lambda p: -p.real
-        )
+        if h == 1 and pade in pade_orders:
+            ev = ev_pade
+        else:
+            start = op_ce if h == 1 else operating_point(ce, guess=operating_point(sf, **kw), **kw)
+            ev = np.linalg.eigvals(linearize(ce, x=start.x, **kw).A)
+        unstable = _unstable_in_band(ev, band)
         harm_rows.append(
             {
                 "harmonics": h,
                 "unstable poles in band": len(unstable),
-                "largest two [1/s]": ", ".join(
-                    f"{p.real:.4g}" + (f" +- {p.imag:.4g}j" if p.imag > 1e-9 else "") for p in unstable[:2]
-                ),
+                "largest two [1/s]": ", ".join(fmt_pole(p) for p in unstable[:2]),
             }
         )
     ctx.headline["certainty_equivalence_harmonics"] = harm_rows

@@ -28,15 +28,11 @@ from systems.sensorless import SENSORLESS_TUNING
 from systems.sensorless_loop import POLES, sensorless_loop
 
 from .common import StudyContext, table
-from .linear import cut_margins, damping, error_db_deg, lock_in, participation
+from .linear import cut_margins, damping, error_db_deg, fmt_pole, lock_in, participation
 
 P, T = SIMULATION_PARAMS, SENSORLESS_TUNING
 #: Harmonics of the averaged models of this study, and the count they are checked against.
 HARMONICS, HARMONICS_CHECK = 2, 3
-
-
-def _fmt_pole(p: complex) -> str:
-    return f"{p.real:.4g}" + (f" +- {p.imag:.4g}j" if p.imag > 1e-9 else "")
 
 
 def _slowest(lin, n: int, band: float) -> list[complex]:
@@ -50,7 +46,7 @@ def slow_poles(lin, band: float) -> list[dict]:
     rows = []
     for p, who in sorted(participation(lin.A, lin.state_labels), key=lambda pw: -pw[0].real):
         if 0.0 <= p.imag < band and abs(p) > 1e-6:
-            rows.append({"pole [1/s]": _fmt_pole(p), "damping": damping(p), "largest participation": who})
+            rows.append({"pole [1/s]": fmt_pole(p), "damping": damping(p), "largest participation": who})
     return rows
 
 
@@ -93,7 +89,7 @@ def slow_decay(
     p, resid = best
     return {
         **out,
-        "fitted pole [1/s]": _fmt_pole(complex(-p[3], abs(p[4]))),
+        "fitted pole [1/s]": fmt_pole(complex(-p[3], abs(p[4]))),
         "_fit": complex(-p[3], abs(p[4])),
         "fit residual / initial error": resid / abs(R[m][0] - p[0]),
     }
@@ -123,12 +119,29 @@ def delay_check(ctx: StudyContext, voltage: str, tau: float, t_end: float = 8.0,
     return f"lost at {lost:.3g} s"
 
 
-def _averaged(mode: str, t_lin: float, pade: int, harmonics: int, A0: float = T.A0, guess=None):
-    """The averaged operating point and linearization of ``sensorless_loop(mode)`` at the reference 0."""
-    loop = sensorless_loop(mode, reference=Constant(0.0), tuning=T.with_(A0=A0))
-    kw = {"t": t_lin, "averaged": True, "pade_order": pade, "harmonics": harmonics}
+def averaged_loop(
+    mode: str,
+    t_lin: float,
+    pade: int,
+    harmonics: int,
+    A0: float = T.A0,
+    guess=None,
+    reference=None,
+    outputs=None,
+):
+    """The averaged operating point and linearization of ``sensorless_loop(mode)``, noise-free.
+
+    ``reference``: ``Constant(0.0)`` by default; a block with an input (``Gain(1.0)``) makes the
+    reference the input ``r``, held at 0. The sensorless orbit is searched from the state-feedback one
+    unless ``guess`` is given (from the initial state the search can stall).
+    """
+    ref = Constant(0.0) if reference is None else reference
+    kw = {"t": t_lin, "averaged": True, "pade_order": pade, "harmonics": harmonics, "u": [0.0] if ref.inputs else None}
+    if guess is None and mode == "sensorless":
+        guess = averaged_loop("state-feedback", t_lin, pade, harmonics, A0, reference=ref)[0]
+    loop = sensorless_loop(mode, reference=ref, tuning=T.with_(A0=A0))
     op = operating_point(loop, guess=guess, **kw)
-    return op, linearize(loop, x=op.x, **kw)
+    return op, linearize(loop, x=op.x, outputs=outputs, **kw)
 
 
 def frequency_check(
@@ -142,12 +155,9 @@ def frequency_check(
 ) -> list[dict]:
     """``q / r`` of the sensorless loop: simulated (a tone of ``amp`` m on the reference, lock-in over the
     last whole periods of the last 6 s), and the error of the one- and ``HARMONICS``-harmonic models."""
-    models = {}
-    for h in (1, HARMONICS):
-        kw = {"t": t_lin, "averaged": True, "pade_order": pade, "harmonics": h, "u": [0.0]}
-        guess = operating_point(sensorless_loop("state-feedback", reference=Gain(1.0)), **kw)
-        loop = sensorless_loop("sensorless", reference=Gain(1.0))
-        models[h] = linearize(loop, x=operating_point(loop, guess=guess, **kw).x, outputs=["q"], **kw)
+    models = {
+        h: averaged_loop("sensorless", t_lin, pade, h, reference=Gain(1.0), outputs=["q"])[1] for h in (1, HARMONICS)
+    }
     rows = []
     for f in freqs:
 
@@ -197,24 +207,32 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
     band = math.pi / T.eps  # half the probing frequency [rad/s]
     ref = Constant(0.0)
     H = HARMONICS
-    op_sf, lin_sf = _averaged("state-feedback", t_lin, pade, H)
-    op_ce, lin_ce = _averaged("sensorless", t_lin, pade, H, guess=op_sf)
+    models = {}
+
+    def model(mode: str, h: int, A0: float = T.A0, order: int = pade):
+        """``averaged_loop`` once per (mode, harmonics, A0, Pade order); sensorless from the state-feedback orbit."""
+        key = (mode, h, A0, order)
+        if key not in models:
+            guess = model("state-feedback", h, A0, order)[0] if mode == "sensorless" else None
+            models[key] = averaged_loop(mode, t_lin, order, h, A0=A0, guess=guess)
+        return models[key]
+
+    op_sf, lin_sf = model("state-feedback", H)
+    op_ce, lin_ce = model("sensorless", H)
     sf_rows, ce_rows = slow_poles(lin_sf, band), slow_poles(lin_ce, band)
     ev_ce = np.linalg.eigvals(lin_ce.A)
     # the slow band, without the WZOH's conserved integral at 0
     worst = max(ev_ce.real[(np.abs(ev_ce.real) > 1e-6) & (np.abs(ev_ce.imag) < band)])
     images = []  # outside the band: the images of the slow modes at +- j h omega, against the Pade order
     for order in (3, 5, 7, 9):
-        lin_o = lin_ce
-        if order != pade:
-            _, lin_o = _averaged("sensorless", t_lin, order, H, guess=_averaged("state-feedback", t_lin, order, H)[0])
+        lin_o = model("sensorless", H, order=order)[1]
         pw = [(p, who) for p, who in participation(lin_o.A, lin_o.state_labels) if abs(p.real) > 1e-6]
         inside = [p for p, _ in pw if abs(p.imag) < band]
         p_out, who = max(((p, w) for p, w in pw if abs(p.imag) >= band), key=lambda pw: pw[0].real)
         images.append(
             {
                 "Pade order": order,
-                "slowest in the band": ", ".join(_fmt_pole(p) for p in _slowest(lin_o, 2, band)),
+                "slowest in the band": ", ".join(fmt_pole(p) for p in _slowest(lin_o, 2, band)),
                 "largest Re in the band": max(p.real for p in inside),
                 "largest Re outside": p_out.real,
                 "at Im [rad/s]": abs(p_out.imag),
@@ -223,13 +241,13 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         )
     small = {}
     for A0 in (1.0, 0.1):
-        _, lin = _averaged("state-feedback", t_lin, pade, H, A0=A0)
-        ev = np.linalg.eigvals(lin.A)
+        ev = np.linalg.eigvals(model("state-feedback", H, A0)[1].A)
         small[A0] = sorted((p for p in ev if -100 < p.real < -20 and 0 <= p.imag < 30), key=lambda p: p.real)
-    mrows = []
+    mrows, first = [], {}  # first: the first-harmonic model's delay margins, for comparison
     for voltage in ("applied", "commanded"):
         cut = sensorless_loop("sensorless", reference=ref, cut=True, voltage=voltage)
         mrows.append({"observer fed": voltage, **cut_margins(cut, op_ce, t_lin, pade, band, H)})
+        first[voltage] = cut_margins(cut, model("sensorless", 1)[0], t_lin, pade, band, 1)["delay margin [ms]"]
     checks = []
     for row in mrows:
         dm = row["delay margin [ms]"]
@@ -248,19 +266,12 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
     # the slow modes with one, HARMONICS and HARMONICS_CHECK harmonics, against the simulation, at the
     # study's probing and at a smaller one
     A0_small = 2.0
-    decay, first_cuts = [], {}
+    decay = []
     for mode, A0 in (("state-feedback", T.A0), ("sensorless", T.A0), ("sensorless", A0_small)):
         row = {"loop": mode, "A0 [V]": A0}
         for h in (1, H, HARMONICS_CHECK):
-            if h == H and A0 == T.A0:
-                lin = lin_sf if mode == "state-feedback" else lin_ce
-            else:
-                guess = _averaged("state-feedback", t_lin, pade, h, A0=A0)[0] if mode == "sensorless" else None
-                op, lin = _averaged(mode, t_lin, pade, h, A0=A0, guess=guess)
-                if h == 1 and mode == "sensorless" and A0 == T.A0:
-                    first_cuts = {"op": op}
-            slowest = _slowest(lin, 2, band)
-            row[f"{h}-harmonic model, slowest"] = ", ".join(_fmt_pole(p) for p in slowest)
+            slowest = _slowest(model(mode, h, A0)[1], 2, band)
+            row[f"{h}-harmonic model, slowest"] = ", ".join(fmt_pole(p) for p in slowest)
             if h == H:
                 pair = (slowest[0], slowest[0].conjugate()) if slowest[0].imag > 1e-9 else tuple(slowest)
         fit = slow_decay(ctx, mode, A0)
@@ -270,10 +281,6 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
             row[f"{H}-harmonic sum / fit's"] = (pair[0] + pair[1]).real / (2 * f.real)
             row[f"{H}-harmonic product / fit's"] = (pair[0] * pair[1]).real / abs(f) ** 2
         decay.append({**row, **fit})
-    first = {}
-    for voltage in ("applied", "commanded"):
-        cut = sensorless_loop("sensorless", reference=ref, cut=True, voltage=voltage)
-        first[voltage] = cut_margins(cut, first_cuts["op"], t_lin, pade, band, 1)["delay margin [ms]"]
     freq = frequency_check(ctx, t_lin, pade)
     worst_h = max(max(abs(r[f"{H}-harmonic model: error [dB]"]), abs(r[f"{H}-harmonic: [deg]"])) for r in freq)
     ctx.headline["linear"] = {
@@ -299,9 +306,9 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         "by the probing: the averaged plant couples to the first harmonic (the mean force and the flux ripple "
         "depend on each other), an O(A0^2) change, and a triple root moves as its cube root. With A0 = 1 V the "
         "controller poles are "
-        + ", ".join(_fmt_pole(p) for p in small[1.0])
+        + ", ".join(fmt_pole(p) for p in small[1.0])
         + ", with A0 = 0.1 V "
-        + ", ".join(_fmt_pole(p) for p in small[0.1])
+        + ", ".join(fmt_pole(p) for p in small[0.1])
         + ": the design is recovered as A0 -> 0.\n\n**Sensorless:**\n\n"
         + table(ce_rows)
         + f"\nAll poles of the band in the left half-plane (largest real part {worst:.3g} 1/s; the WZOH's conserved "

@@ -81,13 +81,9 @@ def test_no_equilibrium_error_keeps_the_best_point():
 
 
 def _slow_ce_poles(A0: float, harmonics: int) -> np.ndarray:
-    tuning = SENSORLESS_TUNING.with_(A0=A0)
-    ref = Constant(0.0)
-    kw = {"t": T_LIN, "averaged": True, "harmonics": harmonics}
-    op_sf = operating_point(sensorless_loop("state-feedback", reference=ref, tuning=tuning), **kw)
-    ce = sensorless_loop("sensorless", reference=ref, tuning=tuning)
-    op = operating_point(ce, guess=op_sf, **kw)
-    ev = np.linalg.eigvals(linearize(ce, x=op.x, **kw).A)
+    from studies.sensorless_linear import averaged_loop
+
+    ev = np.linalg.eigvals(averaged_loop("sensorless", T_LIN, 5, harmonics, A0=A0)[1].A)
     ev = ev[(np.abs(ev.real) > 1e-6) & (np.abs(ev) < 30)]  # below the harmonics' images at +- j h omega
     return ev[np.argsort(-ev.real)]
 
@@ -107,6 +103,7 @@ def test_two_harmonic_model_has_the_simulated_reference_response():
 
     from blocks import Gain, Sine
     from studies.linear import error_db_deg, lock_in
+    from studies.sensorless_linear import averaged_loop
     from systems import simulate
 
     f, amp, t_sim = 3.0, 1e-4, 6.0
@@ -119,10 +116,7 @@ def test_two_harmonic_model_has_the_simulated_reference_response():
     Q = lock_in(res.t[keep], res["loop.q"][keep], f) / lock_in(res.t[keep], res["tone.y"][keep], f)
     errors = {}
     for h in (1, 2):
-        kw = {"t": T_LIN, "averaged": True, "harmonics": h, "u": [0.0]}
-        guess = operating_point(sensorless_loop("state-feedback", reference=Gain(1.0)), **kw)
-        loop = sensorless_loop("sensorless", reference=Gain(1.0))
-        G = linearize(loop, x=operating_point(loop, guess=guess, **kw).x, outputs=["q"], **kw)
+        G = averaged_loop("sensorless", T_LIN, 5, h, reference=Gain(1.0), outputs=["q"])[1]
         errors[h] = error_db_deg(Q, complex(G(2j * math.pi * f)))
     # the study's 16 s runs agree to 2e-4 dB; 6 s leave a little of the start's slow transient
     assert abs(errors[2][0]) < 0.05 and abs(errors[2][1]) < 0.5
