@@ -15,7 +15,7 @@ import re
 import numpy as np
 import scipy.linalg
 
-from ._bridge_leaf import LeafModel, LinearizationError
+from ._bridge_leaf import LeafModel, LinearizationError, _group_max
 from .diagram import Diagram
 from .errors import DiagramError
 from .schedule import flatten, topological_order
@@ -33,8 +33,8 @@ class FlatModel:
         Exposed inputs and outputs are the mean coordinate.
     """
 
-    def __init__(self, diagram: Diagram, models: dict[str, LeafModel], harmonics: int = 1) -> None:
-        flat = flatten(diagram)
+    def __init__(self, diagram: Diagram, models: dict[str, LeafModel], harmonics: int = 1, flat=None) -> None:
+        flat = flatten(diagram) if flat is None else flat  # a Schedule's ``flat`` is the same
         self.flat = flat
         self.models = [models[name] for name, _ in flat.leaves]
         self.harmonics = harmonics
@@ -91,6 +91,11 @@ class FlatModel:
             self.out_rows += rows
         self.order = self._order(blocks)
         self.state_names = [f"{m.path}.{s}" for m in self.models for s in m.state_names]
+
+    @property
+    def x_init(self) -> np.ndarray:
+        """The state a simulation starts from: each leaf's ``x_init``, in order."""
+        return np.concatenate([m.x_init for m in self.models]) if self.models else np.zeros(0)
 
     # -- structure -------------------------------------------------------------------------
     def signal_rows(self, leaf_port: str, label: str) -> tuple[list[str], list[int]]:
@@ -262,9 +267,7 @@ class FlatModel:
         def relative(J, X, r):
             # each row against the size of the terms that cancel in it
             scale = np.abs(J) @ np.abs(X)
-            top = np.zeros(group.max() + 1 if group.size else 0)
-            np.maximum.at(top, group, scale)
-            scale = top[group] + 1e-12 * (scale.max() if scale.size else 0.0) + 1e-300
+            scale = _group_max(scale, group) + 1e-12 * (scale.max() if scale.size else 0.0) + 1e-300
             return np.abs(r) / scale
 
         def newton(X, U, r, sub, iterations):
@@ -285,11 +288,12 @@ class FlatModel:
                     lu = scipy.linalg.lu_factor(Js)
                 except (np.linalg.LinAlgError, ValueError):
                     lu = None
-                if lu is not None and np.all(np.isfinite(scipy.linalg.lu_solve(lu, r[sub] / rs))):
+                step = scipy.linalg.lu_solve(lu, r[sub] / rs) if lu is not None else None  # scaled: moves step / cs
+                if step is not None and np.all(np.isfinite(step)):
                     solve = functools.partial(scipy.linalg.lu_solve, lu)
                 else:  # other free directions (an integrator nothing pins): least squares
                     solve = functools.partial(np.dot, np.linalg.pinv(Js, rcond=1e-13))
-                step = solve(r[sub] / rs)  # scaled: the states move by step / cs
+                    step = solve(r[sub] / rs)
                 size = np.linalg.norm(step)
                 # a trust region: no state that starts away from zero moves by more than half its initial
                 # size in one step (far from the solution 1 / yv_hat and the projection make long steps wild)

@@ -97,11 +97,13 @@ class Kernel:
     def n_states(self) -> int:
         return self.x0.size
 
-    def evaluate(self, t: float, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def evaluate(self, t: float, x: np.ndarray, u: np.ndarray, parts: str = "both") -> tuple[np.ndarray, np.ndarray]:
+        """``(y, dx)``; ``parts="output"`` or ``"derivative"`` computes only that one (the other stays 0)."""
         y = np.zeros(self.n_out)
         dx = np.zeros(self.x0.size)
-        self.output(t, x, u, self.p, y)
-        if dx.size:
+        if parts != "derivative":
+            self.output(t, x, u, self.p, y)
+        if dx.size and parts != "output":
             self.derivative(t, x, u, self.p, dx)
         return y, dx
 
@@ -180,7 +182,7 @@ class LeafModel:
 
     path: str
     kind: str
-    kernel: Callable[[float, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+    kernel: Callable[..., tuple[np.ndarray, np.ndarray]]  # (t, xk, uk, parts="both") -> (y, dxk)
     nk: int
     uk_width: int
     port_pos: np.ndarray
@@ -194,7 +196,6 @@ class LeafModel:
     state_names: list[str]
     x_init: np.ndarray
     linear: bool
-    time_periodic: bool
     feedthrough: np.ndarray  # (n_out, n_in) bool, effective (Pade D included)
     in_coord: dict[tuple[str, int, int], int] = field(default_factory=dict)  # (port, scalar, harmonic) -> input
     out_coord: dict[tuple[str, int, int], int] = field(default_factory=dict)
@@ -225,10 +226,10 @@ class LeafModel:
         return uk
 
     def output(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        return self.kernel(t, x[: self.nk], self._uk(x, u))[0]
+        return self.kernel(t, x[: self.nk], self._uk(x, u), "output")[0]
 
     def derivative(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        dxk = self.kernel(t, x[: self.nk], self._uk(x, u))[1]
+        dxk = self.kernel(t, x[: self.nk], self._uk(x, u), "derivative")[1]
         if not self.Az.size:
             return dxk
         return np.concatenate([dxk, self.Az @ x[self.nk :] + self.Bz @ u])
@@ -275,9 +276,10 @@ class LeafModel:
 
 
 def _group_max(values: np.ndarray, groups: np.ndarray | None) -> np.ndarray:
+    """Each entry (row, for 2-D ``values``) replaced by the largest of its group, elementwise."""
     if groups is None or not values.size:
         return values
-    top = np.zeros(groups.max() + 1)
+    top = np.zeros((groups.max() + 1, *values.shape[1:]))
     np.maximum.at(top, groups, values)
     return top[groups]
 
@@ -304,7 +306,6 @@ def _central_jacobian(f, v: np.ndarray, message, row_groups=None, col_groups=Non
     f0 = f(v)
     n = v.size
     J = np.zeros((f0.size, n))
-    jumps = np.zeros((f0.size, n))
     sides = np.zeros((2, f0.size, n))
     eps = np.finfo(float).eps
     size = _group_max(np.abs(v), col_groups)
@@ -326,9 +327,7 @@ def _central_jacobian(f, v: np.ndarray, message, row_groups=None, col_groups=Non
     if row_groups is not None:
         # the harmonics of one signal are quadrature sums of the same samples: each slope carries the
         # rounding of its group's largest one (a first harmonic of a constant input is 0 only up to that)
-        top = np.zeros((row_groups.max() + 1, n))
-        np.maximum.at(top, row_groups, np.abs(J))
-        slack = slack + 1e3 * eps * top[row_groups]
+        slack = slack + 1e3 * eps * _group_max(np.abs(J), row_groups)
     for j in np.flatnonzero(np.any(~(jumps <= slack), axis=0)):
         bad = np.flatnonzero(~(jumps[:, j] <= slack[:, j]))
         left2, right2, _ = slopes(j, 16.0 * steps[j])
@@ -340,7 +339,7 @@ def _central_jacobian(f, v: np.ndarray, message, row_groups=None, col_groups=Non
     return J
 
 
-def _probe_delay_feedthrough(kernel: Kernel, n_ports: int, delay_idx: np.ndarray) -> np.ndarray:
+def _probe_delay_feedthrough(kernel: Kernel, delay_idx: np.ndarray) -> np.ndarray:
     """Which outputs read the delayed copies (a Pade D then makes them feed through): ``(n_out,)`` bool."""
     if not delay_idx.size:
         return np.zeros(kernel.n_out, dtype=bool)
@@ -348,10 +347,10 @@ def _probe_delay_feedthrough(kernel: Kernel, n_ports: int, delay_idx: np.ndarray
     x = kernel.x0.copy()
     u = 0.5 + rng.standard_normal(kernel.width)
     try:
-        y0, _ = kernel.evaluate(0.0, x, u)
+        y0, _ = kernel.evaluate(0.0, x, u, "output")
         u2 = u.copy()
         u2[delay_idx] += 1.0 + rng.random(delay_idx.size)
-        y1, _ = kernel.evaluate(0.0, x, u2)
+        y1, _ = kernel.evaluate(0.0, x, u2, "output")
         return ~(y0 == y1)
     except Exception:  # a kernel that cannot run at a random point: assume it reads them
         return np.ones(kernel.n_out, dtype=bool)
@@ -452,7 +451,7 @@ def plain_leaf(path: str, block: Block, kernel: Kernel, pade_order: int) -> Leaf
     delay_pos = n_ports + np.arange(nd)
     ft = port_feedthrough(block)
     if nd:
-        reads = _probe_delay_feedthrough(kernel, n_ports, delay_pos)
+        reads = _probe_delay_feedthrough(kernel, delay_pos)
         through = np.abs(Dz).sum(axis=0) > 0  # ports whose Pade has a direct term
         ft[np.ix_(reads, through)] = True
     out_names, out_coord = [], {}
@@ -482,7 +481,6 @@ def plain_leaf(path: str, block: Block, kernel: Kernel, pade_order: int) -> Leaf
         state_names=list(kernel.state_names) + [n for c in chans for n in c.state_names(pade_order)],
         x_init=np.concatenate([kernel.x0, *z0]) if z0 else kernel.x0.copy(),
         linear=kernel.linear,
-        time_periodic=kernel.time_periodic,
         feedthrough=ft,
         in_coord=in_coord,
         out_coord=out_coord,

@@ -151,7 +151,7 @@ def _harmonic_kernel(kernel: Kernel, omega: float, M: int, H: int = 1):
     # analysis rows: Re and Im of 2 < v e^{-j h theta} >
     ana = [(c[:, 0] * (2.0 / M), s[:, 0] * (-2.0 / M)) for c, s in zip(cos, sin)]
 
-    def evaluate(t, X, U):
+    def evaluate(t, X, U, parts="both"):
         x, u = _coordinates(X, n, 2 * H + 1), _coordinates(U, W, 2 * H + 1)  # x[k]: coordinate k
         xs, us = x[0], u[0]  # (M, n), (M, W): the state and the inputs along one period
         for h in range(H):
@@ -162,8 +162,9 @@ def _harmonic_kernel(kernel: Kernel, omega: float, M: int, H: int = 1):
         t0 = T * math.floor(t / T) if periodic else t
         for k in range(M):
             tk = t0 + theta[k] / omega if periodic else t
-            out(tk, xs[k], us[k], p, ys[k])
-            if n:
+            if parts != "derivative":
+                out(tk, xs[k], us[k], p, ys[k])
+            if n and parts != "output":
                 der(tk, xs[k], us[k], p, fs[k])
         Y, F = [ys.mean(axis=0)], [fs.mean(axis=0)]
         for h, (c, s) in enumerate(ana):
@@ -222,7 +223,7 @@ def harmonic_leaf(
     delay_pos = np.concatenate([k * W + n_p + np.arange(nd) for k in range(K)])
     ft1 = port_feedthrough(block)
     if nd:
-        reads = _probe_delay_feedthrough(kernel, n_p, n_p + np.arange(nd))
+        reads = _probe_delay_feedthrough(kernel, n_p + np.arange(nd))
         through = np.zeros(n_p, dtype=bool)
         through[[ch.src for ch in chans if ch.D[0, 0] != 0.0]] = True
         ft1[np.ix_(reads, through)] = True
@@ -265,7 +266,6 @@ def harmonic_leaf(
         state_names=states,
         x_init=x_init,
         linear=kernel.linear and not kernel.time_periodic,
-        time_periodic=kernel.time_periodic,
         feedthrough=ft,
         in_coord=in_coord,
         out_coord=out_coord,

@@ -90,7 +90,8 @@ def _models(diagram, pade_order: int, averaged: bool, params: Mapping | None, ha
                     "build the block with the new values instead"
                 )
             k = continuous_kernel(leaf.name, sub, sub.p if sub is not blk else P[leaf.p])
-            k.x0 = continuous_kernel(leaf.name, blk, P[leaf.p]).x0  # the diagram's state keeps its meaning
+            if sub is not blk:
+                k.x0 = continuous_kernel(leaf.name, blk, P[leaf.p]).x0  # the diagram's state keeps its meaning
         else:
             k = continuous_kernel(leaf.name, blk, P[leaf.p])
         kernels[leaf.name] = k
@@ -104,7 +105,7 @@ def _models(diagram, pade_order: int, averaged: bool, params: Mapping | None, ha
             models[leaf.name] = plain_leaf(leaf.name, k.block, k, order)
         else:
             models[leaf.name] = harmonic_leaf(leaf.name, k.block, k, order, omega, quadrature_points(H), H)
-    flat = FlatModel(d, models, harmonics=1 if omega is None else 2 * H + 1)
+    flat = FlatModel(d, models, harmonics=1 if omega is None else 2 * H + 1, flat=sched.flat)
     return _Models(d, sched, flat, models, omega is not None, omega, periodic)
 
 
@@ -300,7 +301,7 @@ def initial_state(
     (2, 2.0)
     """
     m = _models(diagram, pade_order, averaged, params, harmonics)
-    return np.concatenate([mod.x_init for mod in m.flat.models]) if m.flat.models else np.zeros(0)
+    return m.flat.x_init
 
 
 # -- operating points and linearization --------------------------------------------------------------
@@ -380,7 +381,7 @@ def _vector(what: str, value, names: list[str], default: np.ndarray) -> np.ndarr
 
 def _point(m: _Models, t: float, x, u, guess=None) -> tuple[np.ndarray, np.ndarray]:
     fm = m.flat
-    X_init = np.concatenate([mod.x_init for mod in fm.models]) if fm.models else np.zeros(0)
+    X_init = fm.x_init
     w = _vector("u", u, fm.in_names, np.zeros(len(fm.in_names)))
     if isinstance(x, str):
         if x not in ("initial", "equilibrium"):
