@@ -321,8 +321,9 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
 
     The loops are specialised at set-up (slices for contiguous copies, per
     stage call lists, no zero Butcher coefficients, no calls of empty kernels,
-    and after stage 0 no calls of blocks whose outputs no block reads:
-    ``Schedule.read_signals``) but do the same floating-point operations in the
+    and after stage 0 no calls of blocks whose outputs no block reads,
+    ``Schedule.read_signals``, whose input copies join the late gather there)
+    but do the same floating-point operations in the
     same order as the plain formulation in the module docstring.
     """
     sched, m, dt = plan.sched, plan.method, plan.dt
@@ -342,6 +343,7 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
 
     read = sched.read_signals()
     first_calls, later_calls, upd_calls, guards = [], [], [], []
+    gathered_late = []  # (dst, src) of fed blocks skipped after stage 0: copied with the late gather there
     # unheld discrete outputs read their state at every stage, so x[k+1] computed at the end of a
     # hit step shows only from the next hit on: x[k] holds over the whole sample period
     commits = []
@@ -362,8 +364,12 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
         # after stage 0 only outputs some block reads are needed (the check and the record are done)
         if not any(j in read for j in range(leaf.y.start, leaf.y.stop)):
             out = None
-        if not held and (out is not None or gd is not None):
+        if not held and out is not None:
             later_calls.append((out, xv, uv, pv, yv, gd, gs))
+        elif not held and gd is not None:
+            # nothing reads the block's own inputs before the derivatives, and each signal is written
+            # once per stage: the same values as gathering before its (skipped) output
+            gathered_late.append((leaf.gather_dst, leaf.gather_src))
         if cont and blk.derivative is not _no_derivative:
             for s in range(S):
                 der_calls[s].append((blk.derivative, xv, uv, pv, kst[s][leaf.x]))
@@ -374,9 +380,13 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
                 commits.append((xv, xnv, T))
         if blk.guard is not None:
             guards.append((blk.guard, xv, uv, pv, leaf))
-    gdst, gsrc = sched.late_gather()  # what fed blocks already gathered is not copied twice
-    order = np.argsort(gdst, kind="stable")  # destinations are distinct: any order writes the same
-    gdst, gsrc = _gather(gdst[order], gsrc[order])
+    late = [sched.late_gather()]  # what fed blocks already gathered is not copied twice
+    late_gathers = []  # at stage 0, then at the later stages
+    for pairs in (late, late + gathered_late):
+        dst = np.concatenate([d for d, _ in pairs])
+        src = np.concatenate([s for _, s in pairs])
+        order = np.argsort(dst, kind="stable")  # destinations are distinct: any order writes the same
+        late_gathers.append(_gather(dst[order], src[order]))
     lines = []
     for line, N in zip(sched.delays, plan.delay_steps):
         src, dst = _index(line.src, False), _index(line.dst, False)
@@ -436,8 +446,8 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
                 for fn, xv, uv, pv, yv, gd, gs in later_calls:
                     if gd is not None:
                         ub[gd] = sig[gs]
-                    if fn is not None:
-                        fn(ts, xv, uv, pv, yv)
+                    fn(ts, xv, uv, pv, yv)
+            gdst, gsrc = late_gathers[s > 0]
             if gdst is not None:
                 ub[gdst] = sig[gsrc]
             if s == 0:
