@@ -181,15 +181,15 @@ def _copy(dst: str, src: str, pairs, pad: str) -> list[str]:
     return lines
 
 
-def _partial_sums(arr: str, n: int, pad: str) -> list[str]:
+def _partial_sums(arr: str, n: int) -> list[str]:
     """Add ``arr[0:n]`` into the accumulators ``a0 .. a3``, entry ``i`` into ``a{i % 4}``."""
     lines = []
     if n >= 8:
-        lines += [f"{pad}for i in range(0, {n - n % 4}, 4):"]
-        lines += [f"{pad}    a{j} += {arr}[i + {j}]" for j in range(4)]
-        lines += [f"{pad}a{i % 4} += {arr}[{i}]" for i in range(n - n % 4, n)]
+        lines += [f"for i in range(0, {n - n % 4}, 4):"]
+        lines += [f"    a{j} += {arr}[i + {j}]" for j in range(4)]
+        lines += [f"a{i % 4} += {arr}[{i}]" for i in range(n - n % 4, n)]
     else:
-        lines += [f"{pad}a{i % 4} += {arr}[{i}]" for i in range(n)]
+        lines += [f"a{i % 4} += {arr}[{i}]" for i in range(n)]
     return lines
 
 
@@ -368,9 +368,9 @@ def generate(sched: Schedule) -> Source:
         # a sum is finite unless some term is not (or it overflows, which the exact check below
         # clears): the order does not matter, and four partial sums are no dependency chain
         "a0 = a1 = a2 = a3 = 0.0",
-        *_partial_sums("sig", NS, ""),
-        *_partial_sums("xc", NC, ""),
-        *_partial_sums("xd", ND, ""),
+        *_partial_sums("sig", NS),
+        *_partial_sums("xc", NC),
+        *_partial_sums("xd", ND),
         "if not math.isfinite((a0 + a1) + (a2 + a3)):",
         "    bad = False",
         f"    for i in range({NS}):",

@@ -383,10 +383,9 @@ def paper_loop(
         raise ValueError(f"paper_loop: mode must be 'state-feedback' or 'sensorless', got {mode!r}")
     P = check_params("paper_loop", params)
     T = check_tuning("paper_loop", tuning)
+    T = _momentum("paper_loop", T, observer)  # an invalid name is the first error
     if observer is not None and estimator is not None:
-        _momentum("paper_loop", T, observer)  # an invalid name is the first error
         raise ValueError("paper_loop: observer= selects the built-in observer's momentum; not with estimator=")
-    T = _momentum("paper_loop", T, observer)
     if estimator is not None:
         check_estimator("paper_loop", estimator)
     nonnegative("paper_loop", "noise", noise)

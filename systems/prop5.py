@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 
 from blocks import BallParams, Block, project_below
+from blocks._time import reached
 from blocks.plant import check_params
 
 from .diagram import Diagram
@@ -112,7 +113,7 @@ class Prop5Observer(Block):
         yv = project_below(x[0] / eps, l)
         lam_alg = yy / project_below(yv, l)
         # the same switch as GradientEstimator's `start`
-        dx[0] = 0.0 if t < start - 1e-9 * (1.0 + start) else gamma * S * (YY - S * x[0])
+        dx[0] = gamma * S * (YY - S * x[0]) if reached(t, start) else 0.0
         dx[1] = -a * x[1] + a * uu
         dx[2] = -a * x[2] + a * lam_alg
         dx[3] = -a * x[3] + (a / k) * yy
