@@ -271,14 +271,39 @@ def add_regressand(diagram: Diagram, params: BallParams, tuning: ObserverTuning)
     Blocks ``y`` (Gain), ``delay`` (Delay), ``wzoh`` (WZOH) and ``Y`` (Sum);
     the caller feeds ``y.u`` with the current and reads ``y.y``, ``Y.y``.
     """
-    d = tuning.d
     diagram.add("y", Gain(-params.k))
-    diagram.add("delay", Delay(d))
-    diagram.add("wzoh", WZOH(2.0 * d))
-    diagram.add("Y", Sum("+-"))
-    diagram.connect("y.y", "delay.u", "wzoh.u")
-    diagram.connect("delay.y", "Y.u1")
-    diagram.connect("wzoh.y", "Y.u2")
+    add_lemma1(diagram, tuning.d, "y.y", ("delay", "wzoh", "Y"))
+
+
+def add_lemma1(diagram: Diagram, d: float, source: str, names: tuple[str, str, str]) -> None:
+    """Add Lemma 1's ``H_d[v] - Z_2d[v]`` of the signal ``source`` to ``diagram``.
+
+    Blocks ``names = (delay, wzoh, difference)``: a ``Delay(d)``, a
+    ``WZOH(2 d)`` and a ``Sum("+-")``, added in that order; the difference's
+    output ``names[2] + ".y"`` is the result.
+    """
+    delay, wzoh, diff = names
+    diagram.add(delay, Delay(d))
+    diagram.add(wzoh, WZOH(2.0 * d))
+    diagram.add(diff, Sum("+-"))
+    diagram.connect(source, f"{delay}.u", f"{wzoh}.u")
+    diagram.connect(f"{delay}.y", f"{diff}.u1")
+    diagram.connect(f"{wzoh}.y", f"{diff}.u2")
+
+
+def add_virtual_output(diagram: Diagram, tuning: ObserverTuning, theta0: float, phi: str) -> None:
+    """Add Prop. 1's gradient estimator ``theta2`` of ``Y.y`` on the regressor ``phi`` and ``yv = theta2 / eps``.
+
+    Blocks ``theta2`` (GradientEstimator, from ``theta0``) and ``yv``
+    (VirtualOutput, output ``yv.yv_hat``); ``Y`` must be in ``diagram``
+    (:func:`add_regressand`).
+    """
+    T = tuning
+    diagram.add("theta2", GradientEstimator(T.gamma, theta0, start=T.t_start))
+    diagram.add("yv", VirtualOutput(T.eps, T.l))
+    diagram.connect("Y.y", "theta2.Y")
+    diagram.connect(phi, "theta2.phi")
+    diagram.connect("theta2.theta", "yv.theta2")
 
 
 class AdaptiveObserver(Diagram):
@@ -313,8 +338,7 @@ class AdaptiveObserver(Diagram):
         x0 = initial_estimates(P, T)
         add_regressand(self, P, T)
         self.add("probe", ProbingSignal(T.A0, T.eps, delay=T.d))
-        self.add("theta2", GradientEstimator(T.gamma, x0["theta2"], start=T.t_start))
-        self.add("yv", VirtualOutput(T.eps, T.l))
+        add_virtual_output(self, T, x0["theta2"], "probe.S")
         self.add("lam_alg", AlgebraicFlux(T.l))
         self.add("v1", LowPass(T.a, x0=x0["v1"]))
         self.add("v2", LowPass(T.a, x0=x0["v2"]))
@@ -333,9 +357,6 @@ class AdaptiveObserver(Diagram):
         self.expose_input("u", "v1.u", "flux.u")
         self.expose_input("i", "y.u")
         self.connect("y.y", "lam_alg.y", "y_k.u", "flux.y")
-        self.connect("Y.y", "theta2.Y")
-        self.connect("probe.S", "theta2.phi")
-        self.connect("theta2.theta", "yv.theta2")
         self.connect("yv.yv_hat", "lam_alg.yv_hat", "flux.yv_hat", "momentum.yv_hat", "q_hat.u")
         self.connect("lam_alg.lam_alg", "v2.u", "YR.lam_alg")
         self.connect("v1.y", "YR.v1")

@@ -22,10 +22,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from blocks import (
-    WZOH,
     AdaptiveFlux,
     BallParams,
-    Delay,
     FluxErrorGain,
     FluxPosition,
     Function,
@@ -36,16 +34,13 @@ from blocks import (
     ProbingSignal,
     Product,
     ScheduledGain,
-    Sum,
-    VirtualOutput,
-    project_below,
     ripple_correction,
 )
 from blocks._checks import check_fields, finite, instance, negative, nonnegative, positive, positive_int
 from blocks.plant import check_params
 
 from .diagram import Diagram
-from .observer import ProbingTiming, _position, add_regressand
+from .observer import ProbingTiming, _position, add_lemma1, add_regressand, add_virtual_output, initial_estimates
 
 __all__ = ["SensorlessTuning", "SENSORLESS_TUNING", "SensorlessObserver", "POSITIONS"]
 
@@ -207,32 +202,25 @@ class SensorlessObserver(Diagram):
         P = check_params("SensorlessObserver", params)
         T = _check_tuning("SensorlessObserver", tuning)
         self.params, self.tuning = P, T
-        lam0 = P.flux_eq if T.lam0 is None else T.lam0
-        yv0 = project_below(T.q0 - P.c, T.l)
+        x0 = initial_estimates(P, T)  # the same start rules as the adaptive observer's
         self.add("probe", ProbingSignal(T.A0, T.eps))
         self.add("probe_d", ProbingSignal(T.A0, T.eps, delay=T.d))
         if T.position == "demod":
             add_regressand(self, P, T)  # y, delay, wzoh, Y
-            self.add("theta2", GradientEstimator(T.gamma, T.eps * yv0, start=T.t_start))
-            self.add("yv", VirtualOutput(T.eps, T.l))
-            self.connect("Y.y", "theta2.Y")
-            self.connect("probe_d.S", "theta2.phi")
-            self.connect("theta2.theta", "yv.theta2")
+            add_virtual_output(self, T, x0["theta2"], "probe_d.S")
             position = "yv.yv_hat"
         else:
             self.add("y", Gain(-P.k))
             position = "pos.x2f"
         self.add("pos", FluxPosition(T.eps, T.db(P.g), T.l))
-        self.add("x_delay", Delay(T.d))
-        self.add("x_wzoh", WZOH(2.0 * T.d))
-        self.add("dX", Sum("+-"))
+        add_lemma1(self, T.d, "pos.x2f", ("x_delay", "x_wzoh", "dX"))  # the flux error's ripple
         self.add("E", Product(2))
         self.add("e", GradientEstimator(T.gamma, 0.0, start=T.t_start))
         self.add("lt", FluxErrorGain(T.eps, T.l))
         self.add("Llt", ScheduledGain(T.L_initial, T.L1, T.tau))
         self.add("rlt", ScheduledGain(T.rho0, T.rho1, T.tau))
-        self.add("flux", AdaptiveFlux(P, lam0, T.R0))
-        self.add("momentum", KKLMomentumObserver(P, T.gamma_p, z0=T.p0 - T.gamma_p * yv0, force=T.force(P.k)))
+        self.add("flux", AdaptiveFlux(P, x0["lam"], x0["R"]))
+        self.add("momentum", KKLMomentumObserver(P, T.gamma_p, z0=x0["z"], force=T.force(P.k)))
         self.add("pf", LowPass(T.a_pf, x0=T.p0))
         self.add("q_hat", Function(_position, params={"c": P.c}))
 
@@ -241,9 +229,7 @@ class SensorlessObserver(Diagram):
         self.connect("y.y", "pos.y", "flux.y")
         self.connect("flux.lam_hat", "pos.lam_hat", "lt.lam_hat")
         self.connect("probe.S", "pos.S")
-        self.connect("pos.x2f", "x_delay.u", "x_wzoh.u", "lt.x2f")
-        self.connect("x_delay.y", "dX.u1")
-        self.connect("x_wzoh.y", "dX.u2")
+        self.connect("pos.x2f", "lt.x2f")
         self.connect("pos.lam_a", "E.u1", "momentum.lam_hat")
         self.connect("dX.y", "E.u2")
         self.connect("E.y", "e.Y")
