@@ -260,15 +260,16 @@ def _best(fn, repeats: int) -> float:
     return best
 
 
-def _best_pair(ref, fn, repeats: int) -> tuple[float, float]:
-    """Best times of ``ref`` and ``fn`` run alternately, so a change of the machine's load hits both."""
-    best = [math.inf, math.inf]
+def _best_pair(ref, fn, repeats: int) -> tuple[float, float, object, object]:
+    """Best times of ``ref`` and ``fn`` run alternately, so a change of the machine's load hits both,
+    and what each returned last (for the comparison of their results without another run)."""
+    best, last = [math.inf, math.inf], [None, None]
     for _ in range(repeats):
         for i, f in enumerate((ref, fn)):
             t0 = time.perf_counter()
-            f()
+            last[i] = f()
             best[i] = min(best[i], time.perf_counter() - t0)
-    return best[0], best[1]
+    return best[0], best[1], last[0], last[1]
 
 
 def _control_chain():
@@ -365,11 +366,9 @@ def measure(out_dir: str | Path, **settings) -> dict:
     n_f = round(Tf / dtp)
     run_fused(loop, 100 * dtp, dtp, ev)  # compile the fused loop
     cl.simulate(100 * dtp, dtp, record=["q", "q_hat"], record_every=ev)
-    t_pf, t_pc = _best_pair(
+    t_pf, t_pc, (_, qf, qhf), rp = _best_pair(
         lambda: run_fused(loop, Tf, dtp, ev), lambda: cl.simulate(Tf, dtp, record=["q", "q_hat"], record_every=ev), R
     )
-    _, qf, qhf = run_fused(loop, Tf, dtp, ev)
-    rp = cl.simulate(Tf, dtp, record=["q", "q_hat"], record_every=ev)
     res["paper_fused_steps"] = n_f
     res["paper_fused_us_per_step"] = t_pf / n_f * 1e6
     res["paper_compiled_vs_fused_us_per_step"] = t_pc / n_f * 1e6
@@ -384,8 +383,7 @@ def measure(out_dir: str | Path, **settings) -> dict:
     fused = _fused()
     buf = np.zeros(n + 1)
     fused(10, dt, 0.05, buf)
-    t_fused, t_comp = _best_pair(lambda: fused(n, dt, 0.05, buf), lambda: cd.simulate(T, dt, record=["ig.y"]), R)
-    rc = cd.simulate(T, dt, record=["ig.y"])
+    t_fused, t_comp, _, rc = _best_pair(lambda: fused(n, dt, 0.05, buf), lambda: cd.simulate(T, dt, record=["ig.y"]), R)
     res["chain_fused_us_per_step"] = t_fused / n * 1e6
     res["chain_compiled_us_per_step"] = t_comp / n * 1e6
     res["compiled_over_fused"] = t_comp / t_fused

@@ -54,9 +54,9 @@ from systems.loops import IDA_PBC_GAINS
 from systems.observer import SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
 
 from .common import StudyContext, table
+from .paper_observer import state_feedback_polynomial
 
 P, T = SIMULATION_PARAMS, SIMULATION_TUNING
-OUTPUTS = ("q", "q_hat", "yv_hat", "lam", "lam_hat", "p", "p_hat", "R_hat")
 
 
 def reference_loop(
@@ -147,9 +147,8 @@ def verdict(*errors: tuple[float, float], tol_db: float = 1.0, tol_deg: float = 
 
 
 def hand_polynomial() -> np.ndarray:
-    Kp, alpha = IDA_PBC_GAINS["Kp"], IDA_PBC_GAINS["alpha"]
-    g = P.flux_eq / P.k
-    return np.array([1.0, Kp / alpha, g * (alpha / P.m + Kp), g * Kp / P.m])
+    """The published gains' state-feedback polynomial (``paper_observer.state_feedback_polynomial``)."""
+    return state_feedback_polynomial(IDA_PBC_GAINS["Kp"], IDA_PBC_GAINS["alpha"])
 
 
 def fmt_pole(p: complex) -> str:

@@ -332,6 +332,13 @@ def predicted_noise_rms(period: float, half_width: float, tuning=T, params=P, al
     return params.k / tuning.eps * math.sqrt(tuning.gamma * sigma2 * period / 2.0) * abs(sinc)
 
 
+def state_feedback_polynomial(Kp: float, alpha: float, params=P) -> np.ndarray:
+    """Coefficients of the IDA-PBC loop's characteristic polynomial (:func:`state_feedback_poles`)."""
+    kk = params.flux_eq / params.k
+    m = params.m
+    return np.array([1.0, Kp / alpha, kk * (alpha / m + Kp), kk * Kp / m])
+
+
 def state_feedback_poles(Kp: float, alpha: float, params=P) -> np.ndarray:
     """Poles of the IDA-PBC loop with true states, linearized: ``s^3 + (Kp/alpha) s^2 + kk (alpha/m + Kp) s + kk Kp / m``.
 
@@ -344,9 +351,7 @@ def state_feedback_poles(Kp: float, alpha: float, params=P) -> np.ndarray:
     >>> [complex(round(z.real, 2), round(z.imag, 2)) for z in np.sort_complex(state_feedback_poles(200.7, 33.4))]
     [(-3.99+0j), (-1.01-97.89j), (-1.01+97.89j)]
     """
-    kk = params.flux_eq / params.k
-    m = params.m
-    return np.roots([1.0, Kp / alpha, kk * (alpha / m + Kp), kk * Kp / m])
+    return np.roots(state_feedback_polynomial(Kp, alpha, params))
 
 
 def probing_average(t: np.ndarray, x: np.ndarray, eps: float = T.eps) -> np.ndarray:

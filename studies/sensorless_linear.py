@@ -138,7 +138,7 @@ def averaged_loop(
     ref = Constant(0.0) if reference is None else reference
     kw = {"t": t_lin, "averaged": True, "pade_order": pade, "harmonics": harmonics, "u": [0.0] if ref.inputs else None}
     if guess is None and mode == "sensorless":
-        guess = averaged_loop("state-feedback", t_lin, pade, harmonics, A0, reference=ref)[0]
+        guess = operating_point(sensorless_loop("state-feedback", reference=ref, tuning=T.with_(A0=A0)), **kw)
     loop = sensorless_loop(mode, reference=ref, tuning=T.with_(A0=A0))
     op = operating_point(loop, guess=guess, **kw)
     return op, linearize(loop, x=op.x, outputs=outputs, **kw)
@@ -148,15 +148,19 @@ def frequency_check(
     ctx: StudyContext,
     t_lin: float,
     pade: int,
+    guesses: dict | None = None,
     freqs=(0.3, 1.0, 3.0, 10.0, 30.0),
     amp: float = 1e-4,
     t_sim: float = 16.0,
     dt: float = 1e-4,
 ) -> list[dict]:
     """``q / r`` of the sensorless loop: simulated (a tone of ``amp`` m on the reference, lock-in over the
-    last whole periods of the last 6 s), and the error of the one- and ``HARMONICS``-harmonic models."""
+    last whole periods of the last 6 s), and the error of the one- and ``HARMONICS``-harmonic models.
+    ``guesses``: harmonics -> the state-feedback orbit to search the sensorless one from (else found here)."""
+    guesses = guesses or {}
     models = {
-        h: averaged_loop("sensorless", t_lin, pade, h, reference=Gain(1.0), outputs=["q"])[1] for h in (1, HARMONICS)
+        h: averaged_loop("sensorless", t_lin, pade, h, guess=guesses.get(h), reference=Gain(1.0), outputs=["q"])[1]
+        for h in (1, HARMONICS)
     }
     rows = []
     for f in freqs:
@@ -270,10 +274,11 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
     for mode, A0 in (("state-feedback", T.A0), ("sensorless", T.A0), ("sensorless", A0_small)):
         row = {"loop": mode, "A0 [V]": A0}
         for h in (1, H, HARMONICS_CHECK):
-            slowest = _slowest(model(mode, h, A0)[1], 2, band)
-            row[f"{h}-harmonic model, slowest"] = ", ".join(fmt_pole(p) for p in slowest)
-            if h == H:
-                pair = (slowest[0], slowest[0].conjugate()) if slowest[0].imag > 1e-9 else tuple(slowest)
+            row[f"{h}-harmonic model, slowest"] = ", ".join(
+                fmt_pole(p) for p in _slowest(model(mode, h, A0)[1], 2, band)
+            )
+        slowest = _slowest(model(mode, H, A0)[1], 2, band)
+        pair = (slowest[0], slowest[0].conjugate()) if slowest[0].imag > 1e-9 else tuple(slowest)
         fit = slow_decay(ctx, mode, A0)
         if "_fit" in fit:
             # the slow pair's characteristic polynomial s^2 - sum s + product, model against fit
@@ -281,7 +286,7 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
             row[f"{H}-harmonic sum / fit's"] = (pair[0] + pair[1]).real / (2 * f.real)
             row[f"{H}-harmonic product / fit's"] = (pair[0] * pair[1]).real / abs(f) ** 2
         decay.append({**row, **fit})
-    freq = frequency_check(ctx, t_lin, pade)
+    freq = frequency_check(ctx, t_lin, pade, {h: model("state-feedback", h)[0] for h in (1, H)})
     worst_h = max(max(abs(r[f"{H}-harmonic model: error [dB]"]), abs(r[f"{H}-harmonic: [deg]"])) for r in freq)
     ctx.headline["linear"] = {
         "harmonics": H,
