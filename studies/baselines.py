@@ -62,7 +62,7 @@ from systems.observer import SIMULATION_TUNING, AdaptiveObserver
 from systems.sliding_window import SLIDING_WINDOW_TUNING, SlidingWindowObserver
 
 from .common import StudyContext, table
-from .paper_observer import averaged_start_flux, state_feedback_poles, steady_windows
+from .paper_observer import averaged_start_flux, error_stats, probing_average, state_feedback_poles, steady_windows
 
 #: Bump to invalidate cached runs when the computation changes.
 VERSION = 3
@@ -180,9 +180,7 @@ def build_loop(s: dict, case: dict) -> ClosedLoop:
         loop's ``u.y`` and ``sensor.i_meas``.
     """
     P, T = SIMULATION_PARAMS, SIMULATION_TUNING
-    lam0, q0, p0, R0 = _initial_guesses(s)
-    tuning = T.with_(q0=q0, lam0=lam0, p0=p0, R0=R0)
-    sw = SLIDING_WINDOW_TUNING.with_(q0=q0, lam0=lam0, p0=p0)
+    makers = estimator_makers(s)
     if s["plant_start"] == "averaged":
         x0 = (averaged_start_flux(P, T), 0.0, 0.0)
     else:
@@ -191,17 +189,37 @@ def build_loop(s: dict, case: dict) -> ClosedLoop:
     loop = paper_loop(
         "state-feedback",
         params=P,
-        tuning=tuning,
+        tuning=_tunings(s)[0],
         noise=case["noise"],
         seed=case["seed"],
         noise_period=case["period"],
         reference=ref,
         x0=x0,
-        estimator=AdaptiveObserver(P, tuning),
+        estimator=makers["adaptive"](),
     )
-    loop.add_observer("sw", SlidingWindowObserver(P, sw))
-    loop.add_observer("swR0", SlidingWindowObserver(P, sw.with_(R=R0)))
+    loop.add_observer("sw", makers["sliding"]())
+    loop.add_observer("swR0", makers["sliding_R0"]())
     return loop
+
+
+def _tunings(s: dict):
+    """The adaptive and the sliding-window tunings with the study's initial guesses, and ``R0``."""
+    lam0, q0, p0, R0 = _initial_guesses(s)
+    tuning = SIMULATION_TUNING.with_(q0=q0, lam0=lam0, p0=p0, R0=R0)
+    return tuning, SLIDING_WINDOW_TUNING.with_(q0=q0, lam0=lam0, p0=p0), R0
+
+
+def estimator_makers(s: dict) -> dict:
+    """Estimator name -> a function building it with the study's initial guesses (in the loop and in replays)."""
+    P = SIMULATION_PARAMS
+    tuning, sw, R0 = _tunings(s)
+    return {
+        "adaptive": lambda: AdaptiveObserver(P, tuning),
+        "sliding": lambda: SlidingWindowObserver(P, sw),
+        "sliding_R0": lambda: SlidingWindowObserver(P, sw.with_(R=R0)),
+        "ekf": lambda: make_kalman(s, "ekf"),
+        "ukf": lambda: make_kalman(s, "ukf"),
+    }
 
 
 def run_loop(s: dict, case: dict, horizon: float | None = None):
@@ -343,12 +361,7 @@ def convergence_time(t: np.ndarray, err: np.ndarray, band: float, t_end: float, 
     t, e = t[m], np.asarray(err[m], dtype=float)
     if not t.size or not np.all(np.isfinite(e)):
         return math.nan
-    dt = t[1] - t[0] if t.size > 1 else 1.0
-    n = max(1, int(round(window / dt)))
-    c = np.concatenate([[0.0], np.cumsum(e)])
-    j = np.arange(1, e.size + 1)
-    lo = np.maximum(j - n, 0)
-    avg = (c[j] - c[lo]) / (j - lo)  # trailing mean, shorter at the start
+    avg = probing_average(t, e, window) if t.size > 1 else e  # trailing mean, shorter at the start
     bad = np.flatnonzero(np.abs(avg) > band)
     if not bad.size:
         return 0.0
@@ -365,10 +378,9 @@ def metrics(s: dict, data: dict, clean: dict | None) -> dict:
     out = {}
     for x in QUANTITIES:
         e = np.asarray(data[x], dtype=float)
-        m = {"rms": float(np.sqrt(np.mean(e[rms_mask] ** 2))) if rms_mask.any() else math.nan}
+        m = {"rms": error_stats(e, rms_mask)["rms"]}
         if clean is not None:
-            dn = e - np.asarray(clean[x], dtype=float)
-            m["noise_rms"] = float(np.sqrt(np.mean(dn[rms_mask] ** 2))) if rms_mask.any() else math.nan
+            m["noise_rms"] = error_stats(e - np.asarray(clean[x], dtype=float), rms_mask)["rms"]
         else:
             m["noise_rms"] = 0.0
         means, stds = [], []
@@ -464,17 +476,7 @@ def measure_costs(s: dict, res) -> list[dict]:
     The runs are interleaved over ``cost_repeats`` rounds and the fastest of each is kept, so that every
     diagram gets the same chances at a quiet machine.
     """
-    P, T = SIMULATION_PARAMS, SIMULATION_TUNING
-    lam0, q0, p0, R0 = _initial_guesses(s)
-    tuning = T.with_(q0=q0, lam0=lam0, p0=p0, R0=R0)
-    sw = SLIDING_WINDOW_TUNING.with_(q0=q0, lam0=lam0, p0=p0)
-    makers = {
-        "adaptive": lambda: AdaptiveObserver(P, tuning),
-        "sliding": lambda: SlidingWindowObserver(P, sw),
-        "sliding_R0": lambda: SlidingWindowObserver(P, sw.with_(R=R0)),
-        "ekf": lambda: make_kalman(s, "ekf"),
-        "ukf": lambda: make_kalman(s, "ukf"),
-    }
+    makers = estimator_makers(s)
     rows = []
     for engine in s["cost_engines"]:
         horizon = s[f"cost_horizon_{engine}"]
@@ -601,6 +603,11 @@ def run(ctx: StudyContext) -> None:
     run_seconds: dict = {}
     digests: set = set()
     t_wall = time.perf_counter()
+    # cost: replays of the first noisy measurement set, recorded by a loop run just long enough; the
+    # study's own run of that set serves when it is made here and long enough (replays cut it to length)
+    cost_case = cases[1] if len(cases) > 1 else cases[0]
+    cost_horizon = max(s[f"cost_horizon_{e}"] for e in s["cost_engines"]) if s["cost_engines"] else 0.0
+    cost_res = None
     for case in cases:
         for name in s["estimators"]:
             data = compute_estimator(ctx, s, case, name, loop_cache)
@@ -615,15 +622,17 @@ def run(ctx: StudyContext) -> None:
                 notes.append(f"{name}, {case['case']}, seed {case['seed']}: {note}")
             run_seconds.setdefault(name, []).append(float(data["seconds"]))
             digests.add(str(data["truth_digest"]))
+        tag = (case["case"], case["seed"])
+        if case is cost_case and tag in loop_cache and cost_horizon <= s["horizon"]:
+            cost_res = loop_cache[tag][0]
     labels = list(dict.fromkeys(c["case"] for c in cases))
     summary = {lab: {n: _mean_over_seeds(per[(lab, n)]) for n in s["estimators"]} for lab in labels}
     # the plant's trajectory is the same in every noise case (state feedback on true states)
     same_truth = len(digests) == 1
 
-    # cost: replays of the first noisy measurement set, recorded by a loop run just long enough
-    cost_case = cases[1] if len(cases) > 1 else cases[0]
-    cost_horizon = max(s[f"cost_horizon_{e}"] for e in s["cost_engines"]) if s["cost_engines"] else 0.0
-    costs = measure_costs(s, run_loop(s, cost_case, cost_horizon)[0]) if s["cost_engines"] else []
+    costs = []
+    if s["cost_engines"]:
+        costs = measure_costs(s, cost_res if cost_res is not None else run_loop(s, cost_case, cost_horizon)[0])
 
     # -- headline ------------------------------------------------------------
     ctx.headline["metrics"] = summary
