@@ -8,11 +8,17 @@ interrupted study loses no finished run and resumes where it stopped.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
+import os
 import platform
+import secrets
 import sys
 import time
+import warnings
+import zipfile
+import zlib
 from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
@@ -20,6 +26,8 @@ from pathlib import Path
 import numpy as np
 
 PACKAGES = ("numpy", "scipy", "control", "numba", "filterpy", "matplotlib")
+#: The packages whose versions can change the numbers of a finished run (matplotlib only draws them).
+COMPUTING = ("numpy", "scipy", "control", "numba", "filterpy")
 _ROOT = Path(__file__).resolve().parents[1]
 _CODE_DIGEST: str | None = None
 
@@ -39,6 +47,12 @@ def code_digest() -> str:
 
 
 def versions() -> dict[str, str]:
+    """The versions of Python and of :data:`PACKAGES` in this process."""
+    return dict(_versions())
+
+
+@functools.cache
+def _versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
     for pkg in PACKAGES:
         try:
@@ -46,6 +60,37 @@ def versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             out[pkg] = "not installed"
     return out
+
+
+def run_key(key: dict) -> str:
+    """The digest naming the finished run ``key`` in runs/.
+
+    It covers ``key``, the library's sources (:func:`code_digest`) and the versions of Python and of
+    the :data:`COMPUTING` packages, so that no change of either serves a run computed before it.
+    """
+    v = versions()
+    keyed = {"key": key, "code": code_digest(), "versions": {p: v[p] for p in ("python", *COMPUTING)}}
+    return hashlib.sha256(json.dumps(_jsonable(keyed), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def store_run(path: Path, data: dict) -> None:
+    """Write the arrays of ``data`` to ``path``, atomically; if another process wrote ``path`` first, keep its file.
+
+    Each writer has a temporary file of its own (its pid and a random part) and links it into place
+    only once complete, so an interrupted run leaves no half-written file and concurrent writers of one
+    run never touch each other's files.
+    """
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp.npz")
+    try:
+        np.savez_compressed(tmp, **{k: np.asarray(v) for k, v in data.items()})
+        try:
+            os.link(tmp, path)  # atomic, and never replaces: the first writer's file stays
+        except FileExistsError:
+            pass
+        except OSError:  # a file system without hard links
+            os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def parse_settings(raw: dict | list) -> dict:
@@ -107,17 +152,25 @@ class StudyContext:
         return value
 
     def cached(self, key: dict, compute: Callable[[], dict]) -> dict:
-        """``compute()`` once per distinct ``key``: its arrays land in runs/ as soon as it finishes."""
-        keyed = {"key": key, "code": code_digest()}
-        digest = hashlib.sha256(json.dumps(_jsonable(keyed), sort_keys=True).encode()).hexdigest()[:16]
-        path = self.out / "runs" / f"{digest}.npz"
+        """``compute()`` once per distinct ``key``: its arrays land in runs/ as soon as it finishes.
+
+        The key also covers the library's sources and the versions of the packages that compute
+        (:func:`run_key`). A file in runs/ that cannot be read is reported and computed again.
+        """
+        path = self.out / "runs" / f"{run_key(key)}.npz"
         if path.exists():
-            with np.load(path, allow_pickle=False) as z:
-                return {k: z[k] for k in z.files}
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    return {k: z[k] for k in z.files}
+            except (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error) as err:
+                warnings.warn(
+                    f"cached run {path} cannot be read ({type(err).__name__}: {err}); recomputing it",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+                path.unlink(missing_ok=True)
         data = compute()
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez_compressed(tmp, **{k: np.asarray(v) for k, v in data.items()})
-        tmp.replace(path)  # atomic: an interrupted run never leaves a half-written file
+        store_run(path, data)
         return data
 
     def figure(self, fig, name: str, caption: str) -> None:
