@@ -12,11 +12,51 @@ from .errors import DiagramError, suggest
 Element = Union[Block, "Diagram"]
 
 
-def _split(addr: str) -> tuple[str, str | None]:
-    if not isinstance(addr, str) or not addr:
-        raise DiagramError(f"a signal address is a string 'block.port', got {addr!r}")
+def split_address(addr: str, role: str = "a signal address") -> tuple[str, str | None]:
+    """``("block", "port")`` of ``"block.port"``, ``("block", None)`` of ``"block"``.
+
+    ``role`` names the argument in the error, e.g. ``"connect destination"``.
+    """
+    if not isinstance(addr, str):
+        several = " (pass several as separate arguments)" if isinstance(addr, (list, tuple)) else ""
+        raise DiagramError(
+            f"{role} must be a string 'block.port' (or 'block' when it has one such port), "
+            f"got {addr!r} ({type(addr).__name__}){several}"
+        )
+    if not all(addr.split(".")):
+        raise DiagramError(f"{role} {addr!r} must be 'block.port' (or 'block' when it has one such port)")
     head, _, port = addr.rpartition(".")
     return (head, port) if head else (port, None)
+
+
+_split = split_address  # the name systems/bridge.py imports
+
+
+def _check_identifier(what: str, name: object) -> None:
+    if not isinstance(name, str):
+        raise DiagramError(
+            f"{what} must be an identifier string (letters, digits, _; no dots), got {name!r} ({type(name).__name__})"
+        )
+    if not name.isidentifier():
+        raise DiagramError(f"{what} {name!r} must be an identifier (letters, digits, _; no dots)")
+
+
+def _path_to(diagram: Diagram, target: Diagram) -> list[str] | None:
+    """The names from ``diagram`` down to ``target`` inside it (``["b", "a"]`` for ``diagram.b.a``), or None."""
+    seen: set[int] = set()
+
+    def search(d: Diagram) -> list[str] | None:
+        seen.add(id(d))
+        for name, b in d.blocks.items():
+            if b is target:
+                return [name]
+            if isinstance(b, Diagram) and id(b) not in seen:
+                below = search(b)
+                if below is not None:
+                    return [name, *below]
+        return None
+
+    return search(diagram)
 
 
 class Diagram:
@@ -56,25 +96,31 @@ class Diagram:
 
     def input_port(self, name: str) -> Port:
         if name not in self.exposed_inputs:
-            raise KeyError(name)
+            raise DiagramError(f"diagram has no exposed input {name!r}{suggest(str(name), self.exposed_inputs)}")
         return Port(name, self._input_size(self.exposed_inputs[name][0]))
 
     def output_port(self, name: str) -> Port:
         if name not in self.exposed_outputs:
-            raise KeyError(name)
+            raise DiagramError(f"diagram has no exposed output {name!r}{suggest(str(name), self.exposed_outputs)}")
         return Port(name, self._output_size(self.exposed_outputs[name]))
 
     # -- building ----------------------------------------------------------
     def add(self, name: str, block: Element) -> Element:
         """Add ``block`` under ``name`` and return it."""
-        if not isinstance(name, str) or not name.isidentifier():
-            raise DiagramError(f"block name {name!r} must be an identifier (letters, digits, _; no dots)")
+        _check_identifier("block name", name)
         if name in self.blocks:
             raise DiagramError(f"duplicate block name {name!r}: already a {self.blocks[name].kind}")
         if not isinstance(block, (Block, Diagram)):
             raise DiagramError(f"block {name!r} must be a Block or a Diagram, got {type(block).__name__}")
         if block is self:
             raise DiagramError(f"diagram cannot contain itself as {name!r}")
+        if isinstance(block, Diagram):
+            path = _path_to(block, self)
+            if path is not None:
+                raise DiagramError(
+                    f"diagram nests itself: {' -> '.join(['(this diagram)', name, *path])}, which is this diagram; "
+                    f"a diagram cannot contain itself, directly or through its sub-diagrams"
+                )
         self.blocks[name] = block
         return block
 
@@ -82,32 +128,34 @@ class Diagram:
         """Feed output ``source`` ("block.port") to each input in ``destinations``."""
         if not destinations:
             raise DiagramError(f"connect({source!r}) needs at least one destination input")
-        src_block, src_port = self._locate(source, "output")
+        src_block, src_port = self._locate(source, "output", "connect source")
         size = src_block.output_port(src_port).size
-        src = f"{_split(source)[0]}.{src_port}"
+        src = f"{split_address(source)[0]}.{src_port}"
+        checked: list[str] = []  # all destinations are checked before any is wired
         for dst in destinations:
-            dst_block, dst_port = self._locate(dst, "input")
-            dst = f"{_split(dst)[0]}.{dst_port}"
+            dst_block, dst_port = self._locate(dst, "input", "connect destination")
+            dst = f"{split_address(dst)[0]}.{dst_port}"
             dsize = dst_block.input_port(dst_port).size
             if dsize != size:
                 raise DiagramError(f"size mismatch: {src} has size {size}, {dst} has size {dsize}")
-            if dst in self._fed:
-                raise DiagramError(f"input {dst} is fed twice: from {self._fed[dst]} and from {src}")
+            if dst in self._fed or dst in checked:
+                raise DiagramError(f"input {dst} is fed twice: from {self._fed.get(dst, src)} and from {src}")
             if any(dst in targets for targets in self.exposed_inputs.values()):
                 raise DiagramError(f"input {dst} is already fed by an exposed input of this diagram")
+            checked.append(dst)
+        for dst in checked:
             self._fed[dst] = src
             self.connections.append((src, dst))
 
     def expose_input(self, name: str, *targets: str) -> None:
         """Make ``name`` an input of this diagram feeding each of ``targets``."""
-        if not name.isidentifier():
-            raise DiagramError(f"exposed input name {name!r} must be an identifier")
+        _check_identifier("exposed input name", name)
         if not targets:
             raise DiagramError(f"expose_input({name!r}) needs at least one target 'block.port'")
-        entries = self.exposed_inputs.setdefault(name, [])
+        entries = list(self.exposed_inputs.get(name, []))  # committed once every target is checked
         for target in targets:
-            blk, port = self._locate(target, "input")
-            target = f"{_split(target)[0]}.{port}"
+            blk, port = self._locate(target, "input", f"expose_input({name!r}) target")
+            target = f"{split_address(target)[0]}.{port}"
             size = blk.input_port(port).size
             if entries and self._input_size(entries[0]) != size:
                 raise DiagramError(
@@ -115,23 +163,23 @@ class Diagram:
                 )
             if target in self._fed:
                 raise DiagramError(f"input {target} is already fed by {self._fed[target]}")
-            if any(target in t for t in self.exposed_inputs.values()):
+            if target in entries or any(target in t for t in self.exposed_inputs.values()):
                 raise DiagramError(f"input {target} is already exposed")
             entries.append(target)
+        self.exposed_inputs[name] = entries
 
     def expose_output(self, name: str, source: str) -> None:
         """Make output ``source`` visible as ``name`` from outside this diagram."""
-        if not name.isidentifier():
-            raise DiagramError(f"exposed output name {name!r} must be an identifier")
+        _check_identifier("exposed output name", name)
         if name in self.exposed_outputs:
             raise DiagramError(f"output {name!r} is already exposed as {self.exposed_outputs[name]}")
-        blk, port = self._locate(source, "output")
-        self.exposed_outputs[name] = f"{_split(source)[0]}.{port}"
+        blk, port = self._locate(source, "output", f"expose_output({name!r}) source")
+        self.exposed_outputs[name] = f"{split_address(source)[0]}.{port}"
 
     # -- lookups -----------------------------------------------------------
-    def _locate(self, addr: str, direction: str) -> tuple[Element, str]:
-        """The element and port named by ``addr`` (a direct child's port)."""
-        head, port = _split(addr)
+    def _locate(self, addr: str, direction: str, role: str) -> tuple[Element, str]:
+        """The element and port named by ``addr`` (a direct child's port); ``role`` names the argument."""
+        head, port = split_address(addr, role)
         if "." in head:
             raise DiagramError(
                 f"{addr!r}: connect direct children only ('block.port'); expose the inner port of {head.split('.')[0]!r}"
@@ -156,11 +204,11 @@ class Diagram:
         return blk, port
 
     def _input_size(self, addr: str) -> int:
-        head, port = _split(addr)
+        head, port = split_address(addr)
         return self.blocks[head].input_port(port).size
 
     def _output_size(self, addr: str) -> int:
-        head, port = _split(addr)
+        head, port = split_address(addr)
         return self.blocks[head].output_port(port).size
 
     def __repr__(self) -> str:

@@ -88,6 +88,67 @@ def test_add_rejects_non_blocks_and_itself():
         d.add("me", d)
 
 
+def _nested_pair() -> tuple[Diagram, Diagram]:
+    """``b`` holds ``a`` as ``"a"``."""
+    a = Diagram()
+    a.add("g", Gain(1.0))
+    a.expose_input("u", "g.u")
+    b = Diagram()
+    b.add("a", a)
+    b.expose_input("u", "a.u")
+    return a, b
+
+
+def test_indirect_self_nesting_is_refused_when_added():
+    a, b = _nested_pair()
+    with pytest.raises(DiagramError, match=r"^diagram nests itself: \(this diagram\) -> b -> a, which is this diagram"):
+        a.add("b", b)
+    assert "b" not in a.blocks
+    # one diagram in two places is no cycle
+    top = Diagram()
+    top.add("x", b)
+    top.add("y", b)
+    top.add("src", Constant(2.0))
+    top.connect("src.y", "x.u", "y.u")
+    assert [lf.name for lf in Schedule.build(top).leaves] == ["src", "x.a.g", "y.a.g"]
+
+
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda d: d.expose_input(5, "g.u"), r"^exposed input name must be an identifier string .*got 5 \(int\)"),
+        (lambda d: d.expose_output(5, "g.y"), r"^exposed output name must be an identifier string .*got 5 \(int\)"),
+        (lambda d: d.add(5, Gain(1.0)), r"^block name must be an identifier string .*got 5 \(int\)"),
+        (lambda d: d.expose_input("r", 5), r"^expose_input\('r'\) target must be a string 'block\.port'.*got 5"),
+        (lambda d: d.expose_output("w", None), r"^expose_output\('w'\) source must be a string 'block\.port'.*None"),
+        (lambda d: d.connect(5, "g.u"), r"^connect source must be a string 'block\.port'.*got 5 \(int\)"),
+        (lambda d: d.connect("src.y", 5), r"^connect destination must be a string 'block\.port'.*got 5 \(int\)"),
+        (lambda d: d.connect("src.y", ["g.u"]), r"^connect destination .*\(list\) \(pass several as separate"),
+        (lambda d: d.connect("src.y", "g."), r"^connect destination 'g\.' must be 'block\.port'"),
+        (lambda d: d.connect(".y", "g.u"), r"^connect source '\.y' must be 'block\.port'"),
+        (lambda d: d.input_port("zz"), r"^diagram has no exposed input 'zz'"),
+        (lambda d: d.output_port("zz"), r"^diagram has no exposed output 'zz'"),
+    ],
+)
+def test_arguments_of_the_wrong_kind_are_named(call, message):
+    d = Diagram()
+    d.add("g", Gain(1.0))
+    d.add("src", Constant(1.0))
+    with pytest.raises(DiagramError, match=message):
+        call(d)
+
+
+def test_a_refused_wiring_call_changes_nothing():
+    d = _base()
+    with pytest.raises(DiagramError, match=r"unknown block 'zz'"):
+        d.expose_input("r", "gain.u", "zz.u")
+    assert d.exposed_inputs == {} and d.inputs == ()
+    with pytest.raises(DiagramError, match=r"unknown block 'zz'"):
+        d.connect("src.y", "gain.u", "zz.u")
+    assert d.connections == []
+    d.connect("src.y", "gain.u")  # still free
+
+
 def test_input_to_input_and_output_to_output():
     d = _base()
     with pytest.raises(DiagramError, match=r"'gain\.u' is an input of 'gain' \(Gain\); connect an output to an input"):
