@@ -14,7 +14,7 @@ import numpy as np
 
 from blocks import Block
 
-from .diagram import Diagram, _split
+from .diagram import Diagram, split_address
 from .errors import DiagramError, suggest
 
 
@@ -57,6 +57,33 @@ class Flat:
     aliases: dict[str, tuple[str, str]]  # any output or input address -> leaf output
     top_inputs: dict[str, list[tuple[str, str]]]  # top diagram's exposed inputs -> leaf inputs
     top_outputs: dict[str, tuple[str, str]]
+    # every exposed input, nested ("loop.r") or of the top diagram ("r") -> its targets ("loop.ctrl.q_ref")
+    exposed_targets: dict[str, list[str]] = field(default_factory=dict)
+    input_aliases: dict[str, list[tuple[str, str]]] = field(default_factory=dict)  # input address -> leaf inputs
+
+    def input_names(self, leaf_inputs: list[tuple[str, str]]) -> list[str]:
+        """The inputs as the user sees them: behind a nested diagram's exposed input, that input.
+
+        A leaf input fed through an exposed input is named by the outermost one,
+        ``"loop.r (exposed input 'r' of diagram 'loop', feeding loop.ctrl.q_ref)"``,
+        each such input once; any other keeps its path, ``"loop.ctrl.k.u"``.
+        """
+        outermost: dict[tuple[str, str], str] = {}
+        for addr in sorted(self.exposed_targets, key=lambda a: a.count(".")):
+            for leaf_in in self.input_aliases[addr]:
+                outermost.setdefault(leaf_in, addr)
+        names: list[str] = []
+        for leaf_in in leaf_inputs:
+            addr = outermost.get(leaf_in)
+            if addr is None:
+                names.append(f"{leaf_in[0]}.{leaf_in[1]}")
+                continue
+            owner, _, port = addr.rpartition(".")
+            where = f"diagram {owner!r}" if owner else "the top diagram"
+            name = f"{addr} (exposed input {port!r} of {where}, feeding {', '.join(self.exposed_targets[addr])})"
+            if name not in names:
+                names.append(name)
+        return names
 
 
 def flatten(diagram: Diagram) -> Flat:
@@ -73,25 +100,33 @@ def flatten(diagram: Diagram) -> Flat:
     input_aliases: dict[str, list[tuple[str, str]]] = {}
 
     def out_of(d: Diagram, prefix: str, addr: str) -> tuple[str, str]:
-        head, port = _split(addr)
+        head, port = split_address(addr)
         b = d.blocks[head]
         if isinstance(b, Block):
             return prefix + head, port
         return out_of(b, prefix + head + ".", b.exposed_outputs[port])
 
     def ins_of(d: Diagram, prefix: str, addr: str) -> list[tuple[str, str]]:
-        head, port = _split(addr)
+        head, port = split_address(addr)
         b = d.blocks[head]
         if isinstance(b, Block):
             return [(prefix + head, port)]
         return [leaf for t in b.exposed_inputs[port] for leaf in ins_of(b, prefix + head + ".", t)]
 
+    exposed_targets: dict[str, list[str]] = {}
+    inside: dict[int, str] = {}  # the diagrams being walked (by id) -> their paths, to catch self-nesting
+
     def walk(d: Diagram, prefix: str) -> None:
+        inside[id(d)] = prefix[:-1]
         for name, b in d.blocks.items():
             if isinstance(b, Block):
                 leaves.append((prefix + name, b))
             else:
+                if id(b) in inside:
+                    raise DiagramError(_nesting_message(inside, id(b), prefix + name))
                 walk(b, prefix + name + ".")
+                for n, ts in b.exposed_inputs.items():
+                    exposed_targets[f"{prefix}{name}.{n}"] = [f"{prefix}{name}.{t}" for t in ts]
             for p in b.outputs:
                 aliases[f"{prefix}{name}.{p.name}"] = out_of(d, prefix, f"{name}.{p.name}")
             for p in b.inputs:
@@ -100,6 +135,7 @@ def flatten(diagram: Diagram) -> Flat:
             s = out_of(d, prefix, src)
             for leaf_in in ins_of(d, prefix, dst):
                 feeds[leaf_in] = s
+        del inside[id(d)]
 
     walk(diagram, "")
     for addr, targets in input_aliases.items():
@@ -110,7 +146,20 @@ def flatten(diagram: Diagram) -> Flat:
     top_outputs = {n: out_of(diagram, "", s) for n, s in diagram.exposed_outputs.items()}
     for n, s in top_outputs.items():
         aliases.setdefault(n, s)
-    return Flat(leaves, feeds, aliases, top_inputs, top_outputs)
+    for n, ts in diagram.exposed_inputs.items():
+        exposed_targets[n] = list(ts)
+        input_aliases[n] = top_inputs[n]
+    return Flat(leaves, feeds, aliases, top_inputs, top_outputs, exposed_targets, input_aliases)
+
+
+def _nesting_message(inside: dict[int, str], again: int, path: str) -> str:
+    """``diagram nests itself: a -> a.b -> a.b.a``: from the diagram met again to where it is met."""
+    paths = list(inside.values())  # outermost first: dicts keep insertion order
+    chain = [p or "(top)" for p in paths[paths.index(inside[again]) :]] + [path]
+    return (
+        f"diagram nests itself: {' -> '.join(chain)}, and {path} is {chain[0]} again; "
+        "a diagram cannot contain itself, directly or through its sub-diagrams"
+    )
 
 
 def topological_order(deps: list[set[int]]) -> list[int]:
@@ -146,23 +195,49 @@ def _order(leaves: list[tuple[str, Block]], feeds) -> list[int]:
                 deps[i].add(index[feeds[(name, port.name)][0]])
     order = topological_order(deps)
     if len(order) < len(leaves):
-        raise DiagramError("algebraic loop through blocks " + " -> ".join(_cycle(deps, set(order), leaves)))
+        cycle = _cycle(deps, set(order))
+        names = [f"{leaves[i][0]} ({leaves[i][1].kind})" for i in cycle]
+        hints = [_default_feedthrough_hint(*leaves[i]) for i in dict.fromkeys(cycle)]
+        raise DiagramError("algebraic loop through blocks " + " -> ".join(names) + "".join(h for h in hints if h))
     return order
 
 
-def _cycle(deps, done, leaves) -> list[str]:
-    """One cycle among the blocks left unordered, as names."""
-    remaining = [i for i in range(len(leaves)) if i not in done]
-    start = remaining[0]
+def _cycle(deps, done) -> list[int]:
+    """One cycle among the blocks left unordered, in signal-flow order, its first block repeated last."""
+    start = next(i for i in range(len(deps)) if i not in done)
     path, seen = [start], {start: 0}
     node = start
     while True:
         node = next(j for j in deps[node] if j not in done)
         if node in seen:
-            cyc = path[seen[node] :] + [node]
-            return [f"{leaves[i][0]} ({leaves[i][1].kind})" for i in reversed(cyc)]
+            return list(reversed(path[seen[node] :] + [node]))
         seen[node] = len(path)
         path.append(node)
+
+
+# Packages whose blocks declare their feedthrough on purpose, default or not.
+_LIBRARY_PACKAGES = ("blocks", "systems", "studies")
+
+
+def _default_feedthrough_hint(name: str, block: Block) -> str:
+    """A hint for a block in an algebraic loop that may only be there by leaving ``feedthrough`` at its default.
+
+    ``block.feedthrough_declared`` (when the base class records it) tells whether
+    the constructor passed ``feedthrough``; without it, a block of a class outside
+    the library with feedthrough everywhere is taken to have left the default.
+    """
+    declared = getattr(block, "feedthrough_declared", None)
+    if declared is None:
+        library = type(block).__module__.split(".")[0] in _LIBRARY_PACKAGES
+        declared = library or not block.feedthrough.all()
+    if declared:
+        return ""
+    n_out, n_in = block.feedthrough.shape
+    return (
+        f"; block {name!r} ({block.kind}) declares feedthrough by default (every output depends on every input "
+        f"at the same instant): if its outputs do not read its inputs directly, pass feedthrough=False to "
+        f"super().__init__, or a bool matrix of shape ({n_out}, {n_in}) (outputs x inputs) marking the pairs that do"
+    )
 
 
 @dataclass
@@ -238,10 +313,12 @@ class Schedule:
         for leaf in self.leaves:
             if leaf.name == name:
                 return leaf
-        raise DiagramError(f"unknown block {name!r}{suggest(name, [lf.name for lf in self.leaves])}")
+        raise DiagramError(f"unknown block {name!r}{suggest(str(name), [lf.name for lf in self.leaves])}")
 
     def signal(self, addr: str) -> tuple[str, slice]:
         """The canonical leaf output name and its slice in the signal vector for any address."""
+        if not isinstance(addr, str):
+            raise DiagramError(f"a signal name is a string such as 'block.port', got {addr!r} ({type(addr).__name__})")
         if addr in self.flat.aliases:
             leaf_name, port = self.flat.aliases[addr]
             return f"{leaf_name}.{port}", self.leaf(leaf_name).out_index[port]
@@ -256,6 +333,10 @@ class Schedule:
 
     def param_index(self, addr: str) -> slice:
         """The slice of parameter ``"block.param"`` in the parameter vector."""
+        if not isinstance(addr, str) or "." not in addr:
+            raise DiagramError(
+                f"a parameter is named 'block.param' (e.g. 'ctrl.k'), got {addr!r} ({type(addr).__name__})"
+            )
         head, _, name = addr.rpartition(".")
         leaf = self.leaf(head)
         if name not in leaf.block.param_slices:
@@ -304,7 +385,8 @@ class Schedule:
 
     def check_connected(self) -> None:
         if self.unconnected:
+            names = self.flat.input_names([tuple(u.rsplit(".", 1)) for u in self.unconnected])
             raise DiagramError(
-                f"{len(self.unconnected)} unconnected input(s): {', '.join(self.unconnected)}; "
+                f"{len(names)} unconnected input(s): {', '.join(names)}; "
                 "connect each to an output (a Constant for a fixed value)"
             )

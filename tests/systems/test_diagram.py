@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from blocks import Constant, Delay, Gain, Integrator, LowPass, Sine, Sum
+from blocks import Block, Constant, Delay, Gain, Integrator, LowPass, Sine, Sum
 from systems import Diagram, DiagramError, Schedule
 from systems import simulate as _simulate
 
@@ -113,6 +113,18 @@ def test_indirect_self_nesting_is_refused_when_added():
     assert [lf.name for lf in Schedule.build(top).leaves] == ["src", "x.a.g", "y.a.g"]
 
 
+def test_self_nesting_made_behind_add_is_named_when_flattening():
+    # a cycle made by editing .blocks directly bypasses add: flattening names it instead of recursing forever
+    a, b = _nested_pair()
+    a.blocks["b"] = b
+    with pytest.raises(DiagramError, match=r"^diagram nests itself: \(top\) -> a -> a\.b, and a\.b is \(top\) again"):
+        simulate(b, 0.1, 1e-2)
+    top = Diagram()
+    top.add("x", b)
+    with pytest.raises(DiagramError, match=r"^diagram nests itself: x -> x\.a -> x\.a\.b, and x\.a\.b is x again"):
+        Schedule.build(top)
+
+
 @pytest.mark.parametrize(
     "call, message",
     [
@@ -147,6 +159,20 @@ def test_a_refused_wiring_call_changes_nothing():
         d.connect("src.y", "gain.u", "zz.u")
     assert d.connections == []
     d.connect("src.y", "gain.u")  # still free
+
+
+def test_schedule_lookups_name_a_bad_argument():
+    d = _base()
+    d.connect("src.y", "gain.u", "mix.u1", "mix.u2")
+    s = Schedule.build(d)
+    with pytest.raises(DiagramError, match=r"^a parameter is named 'block\.param'.*got 5 \(int\)"):
+        s.param_index(5)
+    with pytest.raises(DiagramError, match=r"^a parameter is named 'block\.param'.*got 'k' \(str\)"):
+        s.param_index("k")
+    with pytest.raises(DiagramError, match=r"^a signal name is a string .*got \['gain\.y'\] \(list\)"):
+        s.signal(["gain.y"])
+    with pytest.raises(DiagramError, match=r"^unknown block 5; valid names: 'src', 'gain', 'mix'"):
+        s.leaf(5)
 
 
 def test_input_to_input_and_output_to_output():
@@ -186,8 +212,45 @@ def test_unconnected_input_inside_a_nested_diagram_is_named_by_its_path():
     outer = Diagram()
     outer.add("src", Constant(1.0))
     outer.add("sub", inner)
-    with pytest.raises(DiagramError, match=r"2 unconnected input\(s\): sub\.k\.u, sub\.s\.u2"):
+    with pytest.raises(
+        DiagramError,
+        match=r"2 unconnected input\(s\): sub\.u \(exposed input 'u' of diagram 'sub', feeding sub\.k\.u\), sub\.s\.u2;",
+    ):
         simulate(outer, 0.1, 1e-2)
+
+
+def _two_level_loop() -> Diagram:
+    ctrl = Diagram()
+    ctrl.add("pid", Gain(1.0))
+    ctrl.add("k", Gain(1.0))  # its input is left unconnected inside
+    ctrl.expose_input("q_ref", "pid.u")
+    ctrl.expose_output("y", "pid.y")
+    loop = Diagram()
+    loop.add("ctrl", ctrl)
+    loop.add("ff", Gain(1.0))
+    loop.expose_input("r", "ctrl.q_ref", "ff.u")
+    loop.expose_output("y", "ctrl.y")
+    return loop
+
+
+def test_unconnected_exposed_input_is_named_as_the_user_sees_it():
+    outer = Diagram()
+    outer.add("loop", _two_level_loop())
+    with pytest.raises(DiagramError) as info:
+        simulate(outer, 0.1, 1e-2)
+    # one entry per exposed input, by its outermost name, not its leaves loop.ctrl.pid.u and loop.ff.u
+    assert str(info.value).startswith(
+        "2 unconnected input(s): loop.r (exposed input 'r' of diagram 'loop', feeding loop.ctrl.q_ref, loop.ff.u), "
+        "loop.ctrl.k.u; "
+    )
+    # once fed from outside, only the leaf left unconnected inside remains, by its full path
+    outer.add("src", Constant(1.0))
+    outer.connect("src.y", "loop.r")
+    with pytest.raises(DiagramError, match=r"^1 unconnected input\(s\): loop\.ctrl\.k\.u;"):
+        simulate(outer, 0.1, 1e-2)
+    # the simulated diagram's own exposed inputs are fed by nothing either
+    with pytest.raises(DiagramError, match=r"r \(exposed input 'r' of the top diagram, feeding ctrl\.q_ref, ff\.u\)"):
+        simulate(_two_level_loop(), 0.1, 1e-2)
 
 
 def test_exposed_port_errors():
@@ -256,6 +319,56 @@ def test_algebraic_loop_through_a_nested_diagram_names_leaf_paths():
     with pytest.raises(DiagramError, match=r"algebraic loop through blocks .*sub\.k \(Gain\)") as info:
         Schedule.build(d)
     assert "mix (Sum)" in str(info.value)
+    assert "feedthrough" not in str(info.value)  # library blocks declare theirs on purpose
+
+
+class _Lag(Block):
+    """y = x, x' = u - x: no direct feedthrough, but the constructor leaves the default (True)."""
+
+    def __init__(self, **feedthrough):
+        super().__init__(inputs={"u": 1}, outputs={"y": 1}, state="continuous", x0=[0.0], **feedthrough)
+
+    @staticmethod
+    def output(t, x, u, p, y):
+        y[0] = x[0]
+
+    @staticmethod
+    def derivative(t, x, u, p, dx):
+        dx[0] = u[0] - x[0]
+
+
+def _loop_through(block: Block) -> Diagram:
+    d = Diagram()
+    d.add("lag", block)
+    d.add("k", Gain(-1.0))
+    d.connect("lag.y", "k.u")
+    d.connect("k.y", "lag.u")
+    return d
+
+
+def test_algebraic_loop_through_a_default_feedthrough_says_how_to_declare_none():
+    with pytest.raises(DiagramError) as info:
+        simulate(_loop_through(_Lag()), 0.1, 1e-2)
+    assert str(info.value) == (
+        "algebraic loop through blocks lag (_Lag) -> k (Gain) -> lag (_Lag); block 'lag' (_Lag) declares "
+        "feedthrough by default (every output depends on every input at the same instant): if its outputs do not "
+        "read its inputs directly, pass feedthrough=False to super().__init__, or a bool matrix of shape (1, 1) "
+        "(outputs x inputs) marking the pairs that do"
+    )
+    res = simulate(_loop_through(_Lag(feedthrough=False)), 0.1, 1e-2)
+    assert res["lag.y"][-1] == 0.0  # x' = -2 x from x = 0
+
+
+def test_the_default_feedthrough_hint_follows_a_declared_flag():
+    # when the block records whether its constructor passed feedthrough, that decides, library block or not
+    lag = _Lag(feedthrough=True)
+    lag.feedthrough_declared = True
+    with pytest.raises(DiagramError, match=r"\(_Lag\)$"):
+        Schedule.build(_loop_through(lag))
+    gain = Gain(1.0)
+    gain.feedthrough_declared = False
+    with pytest.raises(DiagramError, match=r"block 'lag' \(Gain\) declares feedthrough by default"):
+        Schedule.build(_loop_through(gain))
 
 
 @pytest.mark.parametrize("breaker", [lambda: Integrator(), lambda: LowPass(5.0), lambda: Delay(0.01)])
