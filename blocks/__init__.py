@@ -1,6 +1,6 @@
 """The block library: the protocol and primitive blocks, organised by kind."""
 
-from .base import Block, DelayedInput, Port
+from .base import Block, DelayedInput, Param, Port, Relation
 from .continuous import LTI, HighPass, Integrator, LowPass
 from .controllers import IDAPBC, BacksteppingIntegral, IntegralStateFeedback
 from .delays import WZOH, Delay
@@ -30,7 +30,9 @@ __all__ = [
     "Playback",
     "Block",
     "DelayedInput",
+    "Param",
     "Port",
+    "Relation",
     "Constant",
     "Step",
     "Pulse",

@@ -1,68 +1,143 @@
-"""Parameter validation shared by the block constructors.
+"""Parameter validation shared by the block constructors and the parameter overrides.
 
-Each check names the block and the parameter at fault and says what is valid.
+A check is a :class:`Check`: called as ``check(who, name, value)`` it returns the
+value normalized (a float, an int, an array) or raises an error that names the
+block (``who``), the parameter, the value and what is valid; its ``valid``
+attribute says what is valid in words (``"> 0"``), for error messages and for
+documentation of the blocks. A block declares the check of each parameter once,
+next to the parameter (``blocks.Param``), and the same check then runs at
+construction and at every override (``simulate(params=...)``, batches,
+``Block.with_params``).
 """
 
 from __future__ import annotations
 
+import numbers
+from collections.abc import Callable
+
 import numpy as np
 
 
-def finite_array(block: str, name: str, value) -> np.ndarray:
-    arr = np.array(value, dtype=float)
+class Check:
+    """One parameter's validation and the words for what it accepts.
+
+    Parameters
+    ----------
+    valid : str
+        What is valid, completing "must be ...": ``"> 0"``, ``"a positive integer"``.
+    convert : callable ``convert(who, name, value)``
+        The value as the kernel's type (float, int, array); raises ``TypeError``
+        naming ``who`` and ``name`` for a value of the wrong type.
+    accepts : callable ``accepts(converted) -> bool``, optional
+        False for a value out of the valid range.
+
+    Examples
+    --------
+    >>> positive("LowPass", "a", 2)
+    2.0
+    >>> positive.valid
+    '> 0'
+    >>> positive("LowPass", "a", -1)
+    Traceback (most recent call last):
+    ...
+    ValueError: LowPass: parameter a must be > 0, got -1
+    """
+
+    def __init__(self, valid: str, convert: Callable, accepts: Callable | None = None) -> None:
+        self.valid = valid
+        self._convert = convert
+        self._accepts = accepts
+
+    def __call__(self, who: str, name: str, value):
+        v = self._convert(who, name, value)
+        if self._accepts is not None and not self._accepts(v):
+            shown = value.tolist() if isinstance(value, np.ndarray) else value
+            raise ValueError(f"{who}: parameter {name} must be {self.valid}, got {shown!r}")
+        return v
+
+    def __repr__(self) -> str:
+        return f"Check({self.valid!r})"
+
+
+def _real(who: str, name: str, value) -> float:
+    try:
+        if isinstance(value, (str, bytes)):  # float("2") would pass: a number is wanted, not its text
+            raise TypeError
+        v = float(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{who}: parameter {name} must be a real number, got {value!r}") from None
+    if not np.isfinite(v):
+        raise ValueError(f"{who}: parameter {name} must be finite, got {value!r}")
+    return v
+
+
+def real_array(who: str, name: str, value) -> np.ndarray:
+    """``value`` as a float array (a copy), else a ``TypeError`` naming ``who`` and ``name``; NaN passes."""
+    try:
+        if np.asarray(value).dtype.kind in "SU":  # numpy would parse text: a number is wanted, not its text
+            raise TypeError
+        return np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise TypeError(f"{who}: parameter {name} must be a real number or an array of them, got {value!r}") from None
+
+
+def _real_array(who: str, name: str, value) -> np.ndarray:
+    arr = real_array(who, name, value)
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{block}: parameter {name} must be finite, got {value!r}")
+        raise ValueError(f"{who}: parameter {name} must be finite, got {value!r}")
     return arr
 
 
-def finite(block: str, name: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise TypeError(f"{block}: parameter {name} must be a real number, got {value!r}") from None
-    if not np.isfinite(v):
-        raise ValueError(f"{block}: parameter {name} must be finite, got {value!r}")
-    return v
+def integer(valid: str, accepts: Callable[[int], bool]) -> Check:
+    """The check of an integer (an integral float passes, a bool does not) for which ``accepts`` holds.
+
+    A non-number is a ``TypeError``, a bool, a fraction or a rejected integer a ``ValueError``.
+
+    Examples
+    --------
+    >>> integer("an integer in [0, 10)", lambda v: 0 <= v < 10)("Block", "n", 3.0)
+    3
+    """
+
+    def convert(who: str, name: str, value) -> int:
+        if isinstance(value, np.ndarray) and value.shape == ():
+            value = value.item()
+        if not isinstance(value, numbers.Real):
+            raise TypeError(f"{who}: parameter {name} must be {valid}, got {value!r}")
+        if isinstance(value, bool) or not np.isfinite(value) or int(value) != value:
+            raise ValueError(f"{who}: parameter {name} must be {valid}, got {value!r}")
+        return int(value)
+
+    return Check(valid, convert, accepts)
 
 
-def positive(block: str, name: str, value) -> float:
-    v = finite(block, name, value)
-    if v <= 0:
-        raise ValueError(f"{block}: parameter {name} must be > 0, got {value!r}")
-    return v
+#: Any finite real number.
+finite = Check("finite", _real)
+#: A scalar or an array, every entry finite; returns the array.
+finite_array = Check("finite", _real_array)
+positive = Check("> 0", _real, lambda v: v > 0)
+nonnegative = Check(">= 0", _real, lambda v: v >= 0)
+negative = Check("< 0", _real, lambda v: v < 0)
+positive_int = integer("a positive integer", lambda v: v >= 1)
+#: A noise stream's seed: a whole number the kernels hold exactly as a float.
+seed = integer("an integer in [0, 2**53)", lambda v: 0 <= v < 2**53)
 
 
-def nonnegative(block: str, name: str, value) -> float:
-    v = finite(block, name, value)
-    if v < 0:
-        raise ValueError(f"{block}: parameter {name} must be >= 0, got {value!r}")
-    return v
+def in_range(low: float, high: float) -> Check:
+    """The check of a real number in ``[low, high]``.
+
+    Examples
+    --------
+    >>> in_range(0.0, 1.0).valid
+    'in [0.0, 1.0]'
+    """
+    return Check(f"in [{low}, {high}]", _real, lambda v: low <= v <= high)
 
 
-def negative(block: str, name: str, value) -> float:
-    v = finite(block, name, value)
-    if v >= 0:
-        raise ValueError(f"{block}: parameter {name} must be < 0, got {value!r}")
-    return v
-
-
-def in_range(block: str, name: str, value, low: float, high: float) -> float:
-    v = finite(block, name, value)
-    if not low <= v <= high:
-        raise ValueError(f"{block}: parameter {name} must be in [{low}, {high}], got {value!r}")
-    return v
-
-
-def positive_int(block: str, name: str, value) -> int:
-    if isinstance(value, bool) or int(np.floor(value)) != value or value < 1:
-        raise ValueError(f"{block}: parameter {name} must be a positive integer, got {value!r}")
-    return int(value)
-
-
-def seed(block: str, value) -> int:
-    if isinstance(value, bool) or int(value) != value or not 0 <= value < 2**53:
-        raise ValueError(f"{block}: seed must be an integer in [0, 2**53), got {value!r}")
-    return int(value)
+def each_of(values: tuple[float, ...], valid: str) -> Check:
+    """The check of an array whose every entry is one of ``values`` (``valid`` says so in words)."""
+    allowed = np.asarray(values, dtype=float)
+    return Check(valid, _real_array, lambda arr: bool(np.all(np.isin(arr, allowed))))
 
 
 def check_fields(obj, who: str, rules: dict, optional: dict | None = None) -> None:

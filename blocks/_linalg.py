@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 from numba.extending import overload, register_jitable
 
+from .base import Param
+
 
 def matvec_add(M, v, out):
     """``out += M @ v``."""
@@ -75,9 +77,24 @@ def unpack_ss(p):
 
 
 def pack_ss(A, B, C, D) -> dict:
+    """The parameters ``n, m, r, A, B, C, D`` of a state-space block whose feedthrough is ``D != 0``.
+
+    The sizes are structural, and so is a zero ``D``: the block is built
+    without direct feedthrough, and the execution order relies on it.
+    """
     A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C, D))
     n, m, r = A.shape[0], B.shape[1], C.shape[0]
-    return {"n": n, "m": m, "r": r, "A": A, "B": B, "C": C, "D": D}
+    size = "a state-space dimension"
+    zero_d = "a nonzero D, which adds direct feedthrough to a block built without it (execution order)"
+    return {
+        "n": Param(n, structural=size),
+        "m": Param(m, structural=size),
+        "r": Param(r, structural=size),
+        "A": A,
+        "B": B,
+        "C": C,
+        "D": Param(D, structural=None if np.any(D != 0) else zero_d),
+    }
 
 
 def ss_output(t, x, u, p, y):

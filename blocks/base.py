@@ -4,7 +4,9 @@ A block is an immutable description. Its constructor declares
 
 * named input and output ports with their sizes,
 * its state: none, continuous (``x' = f``) or discrete (``x[k+1] = g`` at sample hits),
-* its numeric parameters (a flat float vector ``p`` with named slices),
+* its numeric parameters (a flat float vector ``p`` with named slices), each
+  with the check of its valid values (``Param``), applied at construction and
+  at every override,
 * direct feedthrough per (output, input) pair,
 * optional delayed copies of its inputs (how ``Delay`` and ``WZOH`` see the past),
 * an optional guard that stops a run when the block leaves its domain.
@@ -34,9 +36,9 @@ from typing import ClassVar
 
 import numpy as np
 
-from ._checks import finite_array
+from ._checks import Check, finite_array, positive
 
-__all__ = ["Block", "DelayedInput", "Port"]
+__all__ = ["Block", "DelayedInput", "Param", "Port", "Relation"]
 
 
 def _no_output(t, x, u, p, y):
@@ -68,6 +70,59 @@ class DelayedInput:
     initial: float = 0.0
 
 
+@dataclass(frozen=True)
+class Param:
+    """A parameter's declaration: its value, the check of its valid values and its unit.
+
+    The block runs ``check(block, name, value)`` (a :class:`blocks._checks.Check`
+    such as ``positive``) on the value at construction and on every override
+    of the parameter (``simulate(params=...)``, batches, ``with_params``), so
+    an override can set no value the constructor would refuse. A plain value
+    in ``Block(params=...)`` is ``Param(value)``: every entry finite.
+
+    Parameters
+    ----------
+    value : float or array_like
+    check : Check
+        Its valid values; ``check.valid`` says which in words.
+    unit : str, optional
+        Its unit, e.g. ``"s"``, ``"Ohm"``.
+    structural : str, optional
+        Why an override must keep the constructed value: the value shaped the
+        block's structure (a state-space size, a delay length the buffers are
+        sized from); it completes "sets ...".
+
+    Examples
+    --------
+    >>> from blocks._checks import positive
+    >>> blk = Block(outputs={"y": 1}, params={"a": Param(2.0, positive, unit="1/s")})
+    >>> blk.param_checks["a"].valid, blk.param_units["a"]
+    ('> 0', '1/s')
+    >>> blk.with_params(a=-1.0)
+    Traceback (most recent call last):
+    ...
+    ValueError: Block: parameter a must be > 0, got -1.0
+    """
+
+    value: object
+    check: Check = finite_array
+    unit: str | None = None
+    structural: str | None = None
+
+
+@dataclass(frozen=True)
+class Relation:
+    """A condition between parameters: ``holds(*values)`` of the parameters ``names``, ``valid`` in words.
+
+    Checked, like each parameter's own check, at construction and after every
+    override, e.g. ``Relation(("low", "high"), operator.le, "low <= high")``.
+    """
+
+    names: tuple[str, ...]
+    holds: Callable[..., bool]
+    valid: str
+
+
 def _ports(kind: str, spec, block: str) -> tuple[Port, ...]:
     if isinstance(spec, Mapping):
         items = list(spec.items())
@@ -95,8 +150,11 @@ class Block:
     Parameters
     ----------
     inputs, outputs : mapping name -> size, or sequence of names (size 1)
-    params : mapping name -> float or array, optional
-        Numeric parameters, flattened in order into ``p``.
+    params : mapping name -> Param, float or array, optional
+        Numeric parameters, flattened in order into ``p``; a :class:`Param`
+        declares the check of its valid values (a plain value: finite).
+    relations : sequence of Relation, optional
+        Conditions between parameters (``low <= high``).
     state : {"none", "continuous", "discrete"}
     x0 : array_like, optional
         Initial state; its length is the state size.
@@ -144,6 +202,7 @@ class Block:
         state_names: Sequence[str] | None = None,
         guard_messages: Mapping[int, str] | None = None,
         hold_output: bool = True,
+        relations: Sequence[Relation] = (),
     ) -> None:
         kind = type(self).__name__
         self.inputs = _ports("input", inputs, kind)
@@ -151,7 +210,7 @@ class Block:
         if state not in ("none", "continuous", "discrete"):
             raise ValueError(f"{kind}: state must be 'none', 'continuous' or 'discrete', got {state!r}")
         self.state_kind = state
-        x0 = np.zeros(0) if x0 is None else np.atleast_1d(np.asarray(x0, dtype=float)).ravel()
+        x0 = np.zeros(0) if x0 is None else np.atleast_1d(finite_array(kind, "x0", x0)).ravel()
         if state == "none" and x0.size:
             raise ValueError(f"{kind}: a stateless block takes no x0")
         if state == "continuous" and not x0.size:
@@ -161,10 +220,7 @@ class Block:
         if sample_period is not None:
             if state != "discrete":
                 raise ValueError(f"{kind}: only discrete blocks take a sample period")
-            sp = float(sample_period)
-            if not np.isfinite(sp) or sp <= 0:
-                raise ValueError(f"{kind}: sample_period must be a finite number > 0, got {sample_period!r}")
-            sample_period = sp
+            sample_period = positive(kind, "sample_period", sample_period)
         self.sample_period = sample_period
         if state_names is None:
             state_names = [f"x{i}" for i in range(self.x0.size)] if self.x0.size > 1 else ["x"][: self.x0.size]
@@ -175,10 +231,19 @@ class Block:
         self.param_names: tuple[str, ...] = ()
         self.param_slices: dict[str, slice] = {}
         self.param_shapes: dict[str, tuple[int, ...]] = {}
+        #: Per parameter: its check (``.valid`` in words), unit, and why it is structural.
+        self.param_checks: dict[str, Check] = {}
+        self.param_units: dict[str, str | None] = {}
+        self.param_structural: dict[str, str] = {}
         chunks = []
         offset = 0
-        for name, value in (params or {}).items():
-            arr = finite_array(kind, name, np.asarray(value, dtype=float))
+        for name, decl in (params or {}).items():
+            decl = decl if isinstance(decl, Param) else Param(decl)
+            arr = finite_array(kind, name, decl.check(kind, name, decl.value))
+            self.param_checks[name] = decl.check
+            self.param_units[name] = decl.unit
+            if decl.structural is not None:
+                self.param_structural[name] = decl.structural
             self.param_shapes[name] = arr.shape
             self.param_slices[name] = slice(offset, offset + arr.size)
             offset += arr.size
@@ -186,6 +251,12 @@ class Block:
         self.param_names = tuple(self.param_shapes)
         self.p = np.concatenate(chunks) if chunks else np.zeros(0)
         self.p.setflags(write=False)
+        for rel in relations:
+            unknown = [n for n in rel.names if n not in self.param_slices]
+            if unknown:
+                raise ValueError(f"{kind}: relation {rel.valid!r} names unknown parameters {unknown}")
+        self.relations = tuple(relations)
+        self.check_relations(self.p)
 
         n_out, n_in = len(self.outputs), len(self.inputs)
         ft = np.broadcast_to(np.asarray(feedthrough, dtype=bool), (n_out, n_in)).copy()
@@ -268,18 +339,66 @@ class Block:
         """
         return None
 
+    def check_param(self, name: str, value, who: str | None = None) -> np.ndarray:
+        """``value`` as parameter ``name`` (flat) after the checks of its construction.
+
+        Its size must be the declared one, and it must pass the parameter's
+        declared check; errors name ``who`` (the block's kind by default), the
+        parameter, the value and what is valid. Relations between parameters
+        are :meth:`check_relations`' business.
+        """
+        who = who or self.kind
+        arr = finite_array(who, name, value)
+        shape = self.param_shapes[name]
+        if arr.size != int(np.prod(shape)):
+            raise ValueError(f"{who}: parameter {name} has {int(np.prod(shape))} entries, got {arr.size}")
+        arr = arr.reshape(shape)
+        return finite_array(who, name, self.param_checks[name](who, name, arr.item() if shape == () else arr)).ravel()
+
+    def check_relations(self, p: np.ndarray, who: str | None = None) -> None:
+        """Raise ``ValueError`` naming ``who`` when the parameter vector ``p`` breaks a declared relation."""
+        for rel in self.relations:
+            values = []
+            for name in rel.names:
+                v = p[self.param_slices[name]].reshape(self.param_shapes[name])
+                values.append(v.item() if v.shape == () else v)
+            if not rel.holds(*values):
+                got = ", ".join(f"{n} = {v!r}" for n, v in zip(rel.names, values))
+                raise ValueError(f"{who or self.kind}: parameters {got} must satisfy {rel.valid}")
+
+    def structural_change(self, name: str) -> str | None:
+        """Why parameter ``name`` must keep its constructed value (it completes "sets ..."), or None.
+
+        Declared by ``Param(structural=...)``; a scalar equal to one of the
+        block's delays counts as that delay's length, as the delay buffers are
+        sized from it.
+        """
+        if name in self.param_structural:
+            return self.param_structural[name]
+        old = self.p[self.param_slices[name]]
+        if self.delays and old.size == 1 and any(float(old[0]) == dl.delay for dl in self.delays):
+            return "a delay length (the delay buffers are sized from the block's construction)"
+        return None
+
     def with_params(self, **values) -> Block:
-        """A copy with some parameters replaced (same shapes)."""
+        """A copy with some parameters replaced (same shapes, the same checks as at construction).
+
+        A structural parameter (:meth:`structural_change`) keeps its value.
+        """
         new = copy.copy(self)
         p = self.p.copy()
         for name, value in values.items():
             if name not in self.param_slices:
                 raise KeyError(f"{self.kind}: no parameter {name!r}; parameters are {list(self.param_names)}")
-            v = finite_array(self.kind, name, value).ravel()
+            v = self.check_param(name, value)
             s = self.param_slices[name]
-            if v.size != s.stop - s.start:
-                raise ValueError(f"{self.kind}: parameter {name} has {s.stop - s.start} entries, got {v.size}")
+            reason = None if np.array_equal(v, p[s]) else self.structural_change(name)
+            if reason is not None:
+                raise ValueError(
+                    f"{self.kind}: parameter {name} sets {reason}; build the block with the new value instead"
+                )
             p[s] = v
+        self.check_relations(p)
         p.setflags(write=False)
         new.p = p
         return new

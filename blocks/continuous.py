@@ -6,9 +6,9 @@ import numpy as np
 
 from ._checks import finite_array, positive
 from ._linalg import copy_into, pack_ss, ss_output, ss_state
-from .base import Block
+from .base import Block, Param
 
-__all__ = ["Integrator", "LTI", "LowPass", "HighPass", "as_state_space"]
+__all__ = ["Integrator", "LTI", "LowPass", "HighPass", "as_state_space", "to_state_space"]
 
 
 class Integrator(Block):
@@ -19,6 +19,8 @@ class Integrator(Block):
     def __init__(self, x0=0.0) -> None:
         x0 = np.atleast_1d(finite_array("Integrator", "x0", x0)).ravel()
         n = x0.size
+        if n == 0:
+            raise ValueError("Integrator: x0 must have at least one entry (its size is that of u and y), got none")
         super().__init__(inputs={"u": n}, outputs={"y": n}, state="continuous", x0=x0, feedthrough=False)
 
     @staticmethod
@@ -33,16 +35,10 @@ class Integrator(Block):
 def as_state_space(sys, who: str = "LTI"):
     """``(A, B, C, D, dt)`` from a python-control system or an ``(A, B, C, D)`` tuple."""
     if isinstance(sys, (tuple, list)) and len(sys) == 4:
-        A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in sys)
+        A, B, C, D = (np.atleast_2d(finite_array(who, name, M)) for name, M in zip("ABCD", sys))
         dt = None
     else:
-        import control
-
-        if not isinstance(sys, (control.StateSpace, control.TransferFunction)):
-            raise TypeError(
-                f"{who}: expected a control.StateSpace, control.TransferFunction or (A, B, C, D), got {type(sys).__name__}"
-            )
-        ss = control.ss(sys)
+        ss = to_state_space(sys, who)
         A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (ss.A, ss.B, ss.C, ss.D))
         dt = ss.dt
     n = A.shape[0] if A.size else 0
@@ -58,6 +54,24 @@ def as_state_space(sys, who: str = "LTI"):
     for name, M in zip("ABCD", (A, B, C, D)):
         finite_array(who, name, M)
     return A, B, C, D, dt
+
+
+def to_state_space(sys, who: str):
+    """``control.ss(sys)`` of a python-control system, with errors that name ``who`` and what is valid."""
+    import control
+
+    if not isinstance(sys, (control.StateSpace, control.TransferFunction)):
+        raise TypeError(
+            f"{who}: expected a control.StateSpace, control.TransferFunction or (A, B, C, D), got {type(sys).__name__}"
+        )
+    try:
+        return control.ss(sys)
+    except ValueError as err:
+        # python-control's reason (an improper transfer function: "non-proper"), and what would be valid
+        raise ValueError(
+            f"{who}: sys has no state-space realization ({err}); a state-space block needs a proper "
+            "transfer function, numerator degree <= denominator degree (e.g. s / (tau s + 1) for a derivative)"
+        ) from None
 
 
 class LTI(Block):
@@ -103,6 +117,13 @@ class LTI(Block):
     derivative = staticmethod(ss_state)
 
 
+def _scalar_x0(who: str, x0) -> np.ndarray:
+    arr = finite_array(who, "x0", x0)
+    if arr.size != 1:
+        raise ValueError(f"{who}: x0 takes 1 value (the filter's state), got {arr.size}")
+    return arr
+
+
 class LowPass(Block):
     """The first-order filter ``a / (s + a)``: ``x' = a (u - x)``, ``y = x``."""
 
@@ -112,9 +133,9 @@ class LowPass(Block):
         super().__init__(
             inputs={"u": 1},
             outputs={"y": 1},
-            params={"a": positive("LowPass", "a", a)},
+            params={"a": Param(a, positive, unit="1/s")},
             state="continuous",
-            x0=finite_array("LowPass", "x0", x0),
+            x0=_scalar_x0("LowPass", x0),
             feedthrough=False,
         )
 
@@ -136,9 +157,9 @@ class HighPass(Block):
         super().__init__(
             inputs={"u": 1},
             outputs={"y": 1},
-            params={"a": positive("HighPass", "a", a)},
+            params={"a": Param(a, positive, unit="1/s")},
             state="continuous",
-            x0=finite_array("HighPass", "x0", x0),
+            x0=_scalar_x0("HighPass", x0),
             feedthrough=True,
         )
 

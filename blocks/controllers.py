@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 
 from ._checks import finite, nonnegative, positive
-from .base import Block
+from .base import Block, Param
 from .plant import BallParams, check_params
 
 __all__ = ["IDAPBC", "BacksteppingIntegral", "IntegralStateFeedback"]
@@ -42,13 +42,7 @@ class IDAPBC(Block):
         super().__init__(
             inputs={"lam": 1, "q": 1, "p": 1, "i": 1, "R": 1, "q_ref": 1},
             outputs={"u": 1},
-            params={
-                "m": params.m,
-                "g": params.g,
-                "k": params.k,
-                "Kp": positive("IDAPBC", "Kp", Kp),
-                "alpha": positive("IDAPBC", "alpha", alpha),
-            },
+            params={**params.declared("m", "g", "k"), "Kp": Param(Kp, positive), "alpha": Param(alpha, positive)},
         )
 
     @staticmethod
@@ -80,10 +74,10 @@ class BacksteppingIntegral(Block):
             inputs={"q": 1, "p": 1, "q_ref": 1},
             outputs={"u": 1},
             params={
-                **params.as_dict(),
-                "Ki": nonnegative("BacksteppingIntegral", "Ki", Ki),
-                "gamma1": positive("BacksteppingIntegral", "gamma1", gamma1),
-                "gamma2": positive("BacksteppingIntegral", "gamma2", gamma2),
+                **params.declared(),
+                "Ki": Param(Ki, nonnegative),
+                "gamma1": Param(gamma1, positive),
+                "gamma2": Param(gamma2, positive),
             },
             state="continuous",
             x0=[0.0],
@@ -140,11 +134,11 @@ class IntegralStateFeedback(Block):
             inputs={"lam": 1, "q": 1, "p": 1, "i": 1, "R": 1, "q_ref": 1},
             outputs={"u": 1},
             params={
-                "lam_star": params.flux_eq,
-                "k1": finite(who, "k1", k1),
-                "k2": finite(who, "k2", k2),
-                "k3": finite(who, "k3", k3),
-                "ki": nonnegative(who, "ki", ki),
+                "lam_star": Param(params.flux_eq, positive, unit="Wb"),
+                "k1": Param(k1, finite),
+                "k2": Param(k2, finite),
+                "k3": Param(k3, finite),
+                "ki": Param(ki, nonnegative),
             },
             state="continuous",
             x0=[finite(who, "xi0", xi0)],

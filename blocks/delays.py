@@ -12,7 +12,9 @@ from __future__ import annotations
 
 from ._checks import finite, positive, positive_int
 from ._linalg import copy_into
-from .base import Block, DelayedInput
+from .base import Block, DelayedInput, Param
+
+_LENGTH = "a delay length (the delay buffers are sized from the block's construction)"
 
 __all__ = ["Delay", "WZOH"]
 
@@ -26,12 +28,12 @@ class Delay(Block):
     linear = True
 
     def __init__(self, d: float, initial: float = 0.0, size: int = 1) -> None:
-        d = positive("Delay", "d", d)
+        d = positive("Delay", "d", d)  # the delay line needs it before the parameters are declared
         size = positive_int("Delay", "size", size)
         super().__init__(
             inputs={"u": size},
             outputs={"y": size},
-            params={"d": d},
+            params={"d": Param(d, positive, unit="s", structural=_LENGTH)},
             feedthrough=False,
             delays=[DelayedInput("u", d, finite("Delay", "initial", initial))],
         )
@@ -53,12 +55,12 @@ class WZOH(Block):
     linear = True
 
     def __init__(self, w: float, size: int = 1) -> None:
-        w = positive("WZOH", "w", w)
+        w = positive("WZOH", "w", w)  # the delay line needs it before the parameters are declared
         size = positive_int("WZOH", "size", size)
         super().__init__(
             inputs={"u": size},
             outputs={"y": size},
-            params={"w": w},
+            params={"w": Param(w, positive, unit="s", structural=_LENGTH)},
             state="continuous",
             x0=[0.0] * size,
             feedthrough=False,

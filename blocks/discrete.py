@@ -11,7 +11,7 @@ import numpy as np
 from ._checks import positive, positive_int
 from ._linalg import copy_into, pack_ss, ss_output, ss_state, unpack_ss
 from .base import Block
-from .continuous import LTI, as_state_space
+from .continuous import LTI, as_state_space, to_state_space
 
 __all__ = ["DiscreteLTI", "ZeroOrderHold"]
 
@@ -33,7 +33,7 @@ class DiscreteLTI(Block):
         import control
 
         if isinstance(sys, (control.StateSpace, control.TransferFunction)) and control.isctime(sys, strict=True):
-            sys = control.sample_system(control.ss(sys), T, method="zoh")
+            sys = control.sample_system(to_state_space(sys, "DiscreteLTI"), T, method="zoh")
         A, B, C, D, dt = as_state_space(sys, "DiscreteLTI")
         if dt is not None and dt is not True and not np.isclose(dt, T, rtol=1e-9, atol=0.0):
             raise ValueError(f"DiscreteLTI: sys.dt = {dt} differs from sample_period = {T}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from ._checks import finite, nonnegative, positive
 from ._time import reached
-from .base import Block
+from .base import Block, Param
 
 __all__ = ["GradientEstimator"]
 
@@ -43,10 +43,7 @@ class GradientEstimator(Block):
         super().__init__(
             inputs={"Y": 1, "phi": 1},
             outputs={"theta": 1},
-            params={
-                "gamma": positive("GradientEstimator", "gamma", gamma),
-                "start": nonnegative("GradientEstimator", "start", start),
-            },
+            params={"gamma": Param(gamma, positive), "start": Param(start, nonnegative, unit="s")},
             state="continuous",
             x0=[finite("GradientEstimator", "theta0", theta0)],
             feedthrough=False,

@@ -7,9 +7,9 @@ from collections.abc import Callable
 
 from numba.extending import register_jitable
 
-from ._checks import finite, nonnegative, positive, positive_int
+from ._checks import each_of, finite, nonnegative, positive, positive_int
 from ._time import reached
-from .base import Block
+from .base import Block, Param
 
 __all__ = ["Gain", "Sum", "Product", "Function", "ScheduledGain", "TimeSwitch"]
 
@@ -21,12 +21,15 @@ class Gain(Block):
 
     def __init__(self, k: float, size: int = 1) -> None:
         size = positive_int("Gain", "size", size)
-        super().__init__(inputs={"u": size}, outputs={"y": size}, params={"k": finite("Gain", "k", k)})
+        super().__init__(inputs={"u": size}, outputs={"y": size}, params={"k": Param(k, finite)})
 
     @staticmethod
     def output(t, x, u, p, y):
         for j in range(y.size):
             y[j] = p[0] * u[j]
+
+
+_SIGNS = each_of((-1.0, 1.0), "each -1 or +1")
 
 
 class Sum(Block):
@@ -35,13 +38,17 @@ class Sum(Block):
     linear = True
 
     def __init__(self, signs: str = "++", size: int = 1) -> None:
-        if not signs or any(c not in "+-" for c in signs):
-            raise ValueError(f"Sum: signs must be a non-empty string of '+' and '-', got {signs!r}")
+        if not isinstance(signs, str) or not signs or any(c not in "+-" for c in signs):
+            raise ValueError(f"Sum: signs must be a non-empty string of '+' and '-', got {signs!r} (e.g. '+-')")
         size = positive_int("Sum", "size", size)
         weights = [1.0 if c == "+" else -1.0 for c in signs]
         inputs = {f"u{j + 1}": size for j in range(len(signs))}
-        super().__init__(inputs=inputs, outputs={"y": size}, params={"signs": weights})
-        self.signs = signs
+        super().__init__(inputs=inputs, outputs={"y": size}, params={"signs": Param(weights, _SIGNS)})
+
+    @property
+    def signs(self) -> str:
+        """The signs as a string of ``+`` and ``-`` (from the parameter, so overrides show)."""
+        return "".join("+" if w > 0 else "-" for w in self.p)
 
     @staticmethod
     def output(t, x, u, p, y):
@@ -96,8 +103,14 @@ class Function(Block):
         if not callable(fn):
             raise TypeError(f"Function: fn must be callable fn(t, u, p, y), got {fn!r}")
         if isinstance(inputs, int):
+            if inputs < 0:
+                raise ValueError(f"Function: inputs must be a number of scalar inputs >= 0 or a mapping, got {inputs}")
             inputs = ["u"] if inputs == 1 else [f"u{j + 1}" for j in range(inputs)]
         if isinstance(outputs, int):
+            if outputs < 1:
+                raise ValueError(
+                    f"Function: outputs must be a number of scalar outputs >= 1 or a mapping, got {outputs}"
+                )
             outputs = ["y"] if outputs == 1 else [f"y{j + 1}" for j in range(outputs)]
         super().__init__(inputs=inputs, outputs=outputs, params=params, feedthrough=feedthrough)
         self.fn = fn
@@ -142,9 +155,9 @@ class ScheduledGain(Block):
             inputs={"u": n},
             outputs={"y": n},
             params={
-                "initial": finite(who, "initial", initial),
-                "final": finite(who, "final", final),
-                "tau": positive(who, "tau", tau),
+                "initial": Param(initial, finite),
+                "final": Param(final, finite),
+                "tau": Param(tau, positive, unit="s"),
             },
         )
 
@@ -177,7 +190,7 @@ class TimeSwitch(Block):
     def __init__(self, time: float, size: int = 1) -> None:
         n = positive_int("TimeSwitch", "size", size)
         super().__init__(
-            inputs={"u1": n, "u2": n}, outputs={"y": n}, params={"time": nonnegative("TimeSwitch", "time", time)}
+            inputs={"u1": n, "u2": n}, outputs={"y": n}, params={"time": Param(time, nonnegative, unit="s")}
         )
 
     @staticmethod

@@ -22,8 +22,8 @@ import threading
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from ._checks import finite, positive, positive_int
-from .base import Block
+from ._checks import Check, finite, positive, positive_int, real_array
+from .base import Block, Param
 from .plant import BallParams, LevitatedBall, check_params
 
 __all__ = ["KalmanObserver", "KALMAN_STATES"]
@@ -60,6 +60,21 @@ def _spd(who: str, name: str, value, shape: tuple[int, int], what: str) -> np.nd
     if eig[0] <= 0.0:
         raise ValueError(f"{who}: {name} must be positive definite ({what}); its smallest eigenvalue is {eig[0]:.6g}")
     return arr
+
+
+def _spd_check(shape: tuple[int, int], what: str) -> Check:
+    n = shape[0]
+    return Check(
+        f"a {n}x{n} symmetric positive-definite matrix (or its {n} diagonal entries): {what}",
+        lambda who, name, value: _spd(who, name, value, shape, what),
+    )
+
+
+_Q = _spd_check((4, 4), "process noise per sample of (lambda, q - c, p, R)")
+_VARIANCE = Check(
+    "> 0 (the current's variance [A^2])",
+    lambda who, name, value: _spd(who, name, value, (1, 1), "the current's variance [A^2]")[0, 0],
+)
 
 
 class KalmanObserver(Block):
@@ -137,14 +152,6 @@ class KalmanObserver(Block):
         if sample_period is None:
             raise ValueError(f"{who}: sample_period [s] is required (a whole number of integration steps)")
         T = positive(who, "sample_period", sample_period)
-        Qm = _spd(
-            who,
-            "Q",
-            np.diag([1e-6**2, 1e-8**2, 1e-7**2, 1e-4**2]) if Q is None else Q,
-            (4, 4),
-            "process noise per sample of (lambda, q - c, p, R)",
-        )
-        Rm = _spd(who, "R_meas", 3e-6 if R_meas is None else R_meas, (1, 1), "the current's variance [A^2]")
         P0m = _spd(
             who,
             "P0",
@@ -153,12 +160,12 @@ class KalmanObserver(Block):
             "initial covariance of (lambda, q - c, p, R)",
         )
         x0 = (P.flux_eq, 0.0, 0.0, P.R) if x0 is None else x0
-        x0 = np.asarray(x0, dtype=float).ravel()
+        x0 = real_array(who, "x0", x0).ravel()
         if x0.size != _N:
             raise ValueError(f"{who}: x0 = (lambda0, q0, p0, R0) takes 4 values, got {x0.size}")
         lam0, q0, p0, R0 = (finite(who, f"x0[{j}]", v) for j, v in enumerate(x0))
         self.substeps = positive_int(who, "substeps", substeps)
-        sp = tuple(float(v) for v in sigma_points)
+        sp = tuple(float(v) for v in np.ravel(real_array(who, "sigma_points", sigma_points)))
         if len(sp) != 3 or not all(np.isfinite(sp)) or sp[0] <= 0:
             raise ValueError(
                 f"{who}: sigma_points = (alpha, beta, kappa) takes 3 finite values, alpha > 0; got {sigma_points!r}"
@@ -174,7 +181,11 @@ class KalmanObserver(Block):
         super().__init__(
             inputs={"u": 1, "i": 1},
             outputs={"lam_hat": 1, "q_hat": 1, "p_hat": 1, "R_hat": 1, "yv_hat": 1, "std": _N},
-            params={"m": P.m, "g": P.g, "c": P.c, "k": P.k, "Q": Qm, "R_meas": Rm[0, 0]},
+            params={
+                **P.declared("m", "g", "c", "k"),
+                "Q": Param(np.diag([1e-6**2, 1e-8**2, 1e-7**2, 1e-4**2]) if Q is None else Q, _Q),
+                "R_meas": Param(3e-6 if R_meas is None else R_meas, _VARIANCE, unit="A^2"),
+            },
             state="discrete",
             x0=state,
             sample_period=T,

@@ -8,12 +8,14 @@ sample hit and held; ``sample_period=None`` draws one per integration step.
 
 from __future__ import annotations
 
+import operator
+
 import numpy as np
 
 from ._checks import finite, nonnegative, positive_int
 from ._checks import seed as check_seed
 from ._rng import standard_normal, uniform01
-from .base import Block
+from .base import Block, Param, Relation
 from .sources import Constant
 
 __all__ = ["UniformNoise", "GaussianNoise"]
@@ -25,13 +27,11 @@ class UniformNoise(Block):
     def __init__(
         self, low: float, high: float, sample_period: float | None = None, seed: int = 0, size: int = 1
     ) -> None:
-        low, high = finite("UniformNoise", "low", low), finite("UniformNoise", "high", high)
-        if high < low:
-            raise ValueError(f"UniformNoise: need low <= high, got low={low}, high={high}")
         size = positive_int("UniformNoise", "size", size)
         super().__init__(
             outputs={"y": size},
-            params={"low": low, "high": high, "seed": check_seed("UniformNoise", seed)},
+            params={"low": Param(low, finite), "high": Param(high, finite), "seed": Param(seed, check_seed)},
+            relations=[Relation(("low", "high"), operator.le, "low <= high")],
             state="discrete",
             x0=[0.0],
             sample_period=sample_period,
@@ -64,11 +64,7 @@ class GaussianNoise(Block):
         size = positive_int("GaussianNoise", "size", size)
         super().__init__(
             outputs={"y": size},
-            params={
-                "std": nonnegative("GaussianNoise", "std", std),
-                "mean": finite("GaussianNoise", "mean", mean),
-                "seed": check_seed("GaussianNoise", seed),
-            },
+            params={"std": Param(std, nonnegative), "mean": Param(mean, finite), "seed": Param(seed, check_seed)},
             state="discrete",
             x0=[0.0],
             sample_period=sample_period,

@@ -18,8 +18,8 @@ from __future__ import annotations
 
 from numba.extending import register_jitable
 
-from ._checks import finite, negative, positive
-from .base import Block
+from ._checks import finite, negative, positive, real_array
+from .base import Block, Param
 from .plant import BallParams, check_params
 
 __all__ = [
@@ -66,7 +66,7 @@ class VirtualOutput(Block):
         super().__init__(
             inputs={"theta2": 1},
             outputs={"yv_hat": 1},
-            params={"eps": positive("VirtualOutput", "eps", eps), "l": negative("VirtualOutput", "l", l)},
+            params={"eps": Param(eps, positive, unit="s"), "l": Param(l, negative, unit="m")},
         )
 
     @staticmethod
@@ -94,7 +94,7 @@ class AlgebraicFlux(Block):
         super().__init__(
             inputs={"y": 1, "yv_hat": 1},
             outputs={"lam_alg": 1},
-            params={"l": negative("AlgebraicFlux", "l", l)},
+            params={"l": Param(l, negative, unit="m")},
         )
 
     @staticmethod
@@ -130,7 +130,7 @@ class FluxObserver(Block):
         super().__init__(
             inputs={"u": 1, "y": 1, "yv_hat": 1, "R_hat": 1},
             outputs={"lam_hat": 1},
-            params={"k": params.k, "gamma_lambda": positive("FluxObserver", "gamma_lambda", gamma_lambda)},
+            params={**params.declared("k"), "gamma_lambda": Param(gamma_lambda, positive)},
             state="continuous",
             x0=[finite("FluxObserver", "lam0", lam0)],
             feedthrough=False,
@@ -183,11 +183,9 @@ class KKLMomentumObserver(Block):
             inputs={"lam_hat": 1, "yv_hat": 1},
             outputs={"p_hat": 1},
             params={
-                "m": params.m,
-                "g": params.g,
-                "k": params.k,
-                "gamma_p": positive("KKLMomentumObserver", "gamma_p", gamma_p),
-                "force": finite("KKLMomentumObserver", "force", force),
+                **params.declared("m", "g", "k"),
+                "gamma_p": Param(gamma_p, positive),
+                "force": Param(force, finite, unit="N"),
             },
             state="continuous",
             x0=[finite("KKLMomentumObserver", "z0", z0)],
@@ -234,18 +232,13 @@ class LuenbergerMomentumObserver(Block):
 
     def __init__(self, params: BallParams, c1: float, c2: float, z0=(0.0, 0.0)) -> None:
         params = check_params("LuenbergerMomentumObserver", params)
-        if len(z0) != 2:
-            raise ValueError(f"LuenbergerMomentumObserver: z0 = (z1, z2) takes 2 values, got {len(z0)}")
+        z0 = real_array("LuenbergerMomentumObserver", "z0", z0).ravel()
+        if z0.size != 2:
+            raise ValueError(f"LuenbergerMomentumObserver: z0 = (z1, z2) takes 2 values, got {z0.size}")
         super().__init__(
             inputs={"lam_hat": 1, "yv_hat": 1},
             outputs={"p_hat": 1},
-            params={
-                "m": params.m,
-                "g": params.g,
-                "k": params.k,
-                "c1": positive("LuenbergerMomentumObserver", "c1", c1),
-                "c2": positive("LuenbergerMomentumObserver", "c2", c2),
-            },
+            params={**params.declared("m", "g", "k"), "c1": Param(c1, positive), "c2": Param(c2, positive)},
             state="continuous",
             x0=[finite("LuenbergerMomentumObserver", f"z0[{j}]", v) for j, v in enumerate(z0)],
             feedthrough=False,

@@ -14,10 +14,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
-from ._checks import finite, positive
-from .base import Block
+from ._checks import finite, positive, real_array
+from .base import Block, Param
 
 __all__ = ["BallParams", "SIMULATION_PARAMS", "EXPERIMENT_PARAMS", "LevitatedBall"]
 
@@ -69,7 +67,19 @@ class BallParams:
         """The five constants by name, in the order the kernels use them."""
         return {"m": self.m, "g": self.g, "R": self.R, "c": self.c, "k": self.k}
 
+    def declared(self, *names: str) -> dict[str, Param]:
+        """Block parameters of the constants ``names`` (all five by default), each checked > 0 with its unit.
 
+        Examples
+        --------
+        >>> SIMULATION_PARAMS.declared("m")["m"].unit
+        'kg'
+        """
+        return {n: Param(getattr(self, n), positive, unit=BALL_UNITS[n]) for n in names or BALL_UNITS}
+
+
+#: The units of the constants of :class:`BallParams`.
+BALL_UNITS = {"m": "kg", "g": "m/s^2", "R": "Ohm", "c": "m", "k": "H m"}
 #: Table I, first column (simulations); k = 6404.2 uH m.
 SIMULATION_PARAMS = BallParams(m=0.0844, g=9.81, R=2.52, c=0.005, k=6404.2e-6)
 #: Table I, second column (the CentraleSupelec rig); k = 49950 uH m.
@@ -121,7 +131,7 @@ class LevitatedBall(Block):
         params = check_params("LevitatedBall", params)
         if x0 is None:
             x0 = (params.flux_eq, 0.0, 0.0)
-        x0 = np.asarray(x0, dtype=float).ravel()
+        x0 = real_array("LevitatedBall", "x0", x0).ravel()
         if x0.size != 3:
             raise ValueError(f"LevitatedBall: x0 = (lambda0, q0, p0) takes 3 values, got {x0.size}")
         lam0, q0, p0 = (finite("LevitatedBall", f"x0[{j}]", v) for j, v in enumerate(x0))
@@ -133,7 +143,7 @@ class LevitatedBall(Block):
         super().__init__(
             inputs={"u": 1},
             outputs={"lam": 1, "q": 1, "p": 1, "i": 1, "y": 1},
-            params=params.as_dict(),
+            params=params.declared(),
             state="continuous",
             x0=[lam0, q0 - params.c, p0],
             feedthrough=False,

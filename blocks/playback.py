@@ -13,8 +13,9 @@ from __future__ import annotations
 import numpy as np
 from numba.extending import register_jitable
 
+from ._checks import Check, real_array
 from ._time import reached
-from .base import Block
+from .base import Block, Param
 
 __all__ = ["Playback"]
 
@@ -38,19 +39,28 @@ def _locate(t, ts, n):
     return lo
 
 
-def _check_table(t, values) -> tuple[np.ndarray, np.ndarray]:
-    who = "Playback"
-    tt = np.array(t, dtype=float)
+def _sample_times(who: str, name: str, t) -> np.ndarray:
+    tt = real_array(who, name, t)
     if tt.ndim != 1 or tt.size < 1:
-        raise ValueError(f"{who}: t must be a 1-D array of at least one sample time, got shape {tt.shape}")
+        raise ValueError(f"{who}: {name} must be a 1-D array of at least one sample time, got shape {tt.shape}")
     if not np.all(np.isfinite(tt)):
-        raise ValueError(f"{who}: t must be finite")
+        raise ValueError(f"{who}: {name} must be finite")
     if tt.size > 1 and not np.all(np.diff(tt) > 0.0):
         j = int(np.flatnonzero(np.diff(tt) <= 0.0)[0])
         raise ValueError(
-            f"{who}: t must be strictly increasing; t[{j}] = {float(tt[j])!r} >= t[{j + 1}] = {float(tt[j + 1])!r}"
+            f"{who}: {name} must be strictly increasing; "
+            f"{name}[{j}] = {float(tt[j])!r} >= {name}[{j + 1}] = {float(tt[j + 1])!r}"
         )
-    v = np.array(values, dtype=float)
+    return tt
+
+
+_TIMES = Check("finite, strictly increasing sample times", _sample_times)
+
+
+def _check_table(t, values) -> tuple[np.ndarray, np.ndarray]:
+    who = "Playback"
+    tt = _TIMES(who, "t", t)
+    v = real_array(who, "values", values)
     if v.ndim == 1:
         v = v.reshape(-1, 1)
     if v.ndim != 2 or v.shape[0] != tt.size:
@@ -109,7 +119,11 @@ class Playback(Block):
         self.hold = bool(hold)
         super().__init__(
             outputs={"y": v.shape[1]},
-            params={"interpolate": 0.0 if self.hold else 1.0, "t": tt, "values": v},
+            params={
+                "interpolate": Param(0.0 if self.hold else 1.0, structural="the interpolation, which hold= sets"),
+                "t": Param(tt, _TIMES, unit="s"),
+                "values": v,
+            },
             state="discrete" if self.hold else "none",
         )
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from ._checks import nonnegative, positive
-from .base import Block
+from .base import Block, Param
 
 __all__ = ["ProbingSignal"]
 
@@ -40,12 +40,13 @@ class ProbingSignal(Block):
     time_periodic = True
 
     def __init__(self, amplitude: float, eps: float, delay: float = 0.0) -> None:
+        nonnegative("ProbingSignal", "amplitude", amplitude)  # the parameter A0's check, by the argument's name
         super().__init__(
             outputs={"s": 1, "S": 1},
             params={
-                "A0": nonnegative("ProbingSignal", "amplitude", amplitude),
-                "eps": positive("ProbingSignal", "eps", eps),
-                "delay": nonnegative("ProbingSignal", "delay", delay),
+                "A0": Param(amplitude, nonnegative, unit="V"),
+                "eps": Param(eps, positive, unit="s"),
+                "delay": Param(delay, nonnegative, unit="s"),
             },
         )
 

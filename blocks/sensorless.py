@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 from ._checks import finite, negative, positive
-from .base import Block
+from .base import Block, Param
 from .observers import project_below
 from .plant import BallParams, check_params
 
@@ -64,11 +64,10 @@ class FluxPosition(Block):
     """
 
     def __init__(self, eps: float, db: float, l: float) -> None:
-        who = "FluxPosition"
         super().__init__(
             inputs={"y": 1, "lam_hat": 1, "S": 1},
             outputs={"x2f": 1, "lam_a": 1},
-            params={"eps": positive(who, "eps", eps), "db": finite(who, "db", db), "l": negative(who, "l", l)},
+            params={"eps": Param(eps, positive, unit="s"), "db": Param(db, finite), "l": Param(l, negative, unit="m")},
         )
 
     @staticmethod
@@ -106,7 +105,7 @@ class FluxErrorGain(Block):
         super().__init__(
             inputs={"e": 1, "lam_hat": 1, "x2f": 1},
             outputs={"lt": 1},
-            params={"eps": positive("FluxErrorGain", "eps", eps), "l": negative("FluxErrorGain", "l", l)},
+            params={"eps": Param(eps, positive, unit="s"), "l": Param(l, negative, unit="m")},
         )
 
     @staticmethod
@@ -146,7 +145,7 @@ class AdaptiveFlux(Block):
         super().__init__(
             inputs={"u": 1, "y": 1, "Llt": 1, "rlt": 1},
             outputs={"lam_hat": 1, "R_hat": 1},
-            params={"k": params.k},
+            params=params.declared("k"),
             state="continuous",
             x0=[finite("AdaptiveFlux", "lam0", lam0), finite("AdaptiveFlux", "R0", R0)],
             feedthrough=False,

@@ -7,7 +7,7 @@ import math
 from ._checks import nonnegative
 from ._checks import seed as check_seed
 from ._rng import uniform01
-from .base import Block
+from .base import Block, Param
 from .functions import Gain
 
 __all__ = ["CurrentSensor"]
@@ -48,9 +48,9 @@ class CurrentSensor(Block):
             inputs={"i": 1},
             outputs={"i_meas": 1},
             params={
-                "noise": nonnegative("CurrentSensor", "noise", noise),
-                "seed": check_seed("CurrentSensor", seed),
-                "quantum": nonnegative("CurrentSensor", "quantum", quantum),
+                "noise": Param(noise, nonnegative, unit="A"),
+                "seed": Param(seed, check_seed),
+                "quantum": Param(quantum, nonnegative, unit="A"),
             },
             state="discrete",
             x0=[0.0],

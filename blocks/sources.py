@@ -17,7 +17,7 @@ from ._checks import finite, finite_array, in_range, nonnegative, positive
 from ._linalg import copy_into
 from ._time import TOL as _TOL
 from ._time import reached
-from .base import Block
+from .base import Block, Param
 
 __all__ = ["Constant", "Step", "Pulse", "Sine"]
 
@@ -33,6 +33,8 @@ class Constant(Block):
 
     def __init__(self, value) -> None:
         v = np.atleast_1d(finite_array("Constant", "value", value)).ravel()
+        if v.size == 0:
+            raise ValueError("Constant: value must have at least one entry (its size is that of y), got none")
         super().__init__(outputs={"y": v.size}, params={"value": v})
 
     @staticmethod
@@ -45,9 +47,9 @@ class Step(Block):
 
     def __init__(self, time: float, before: float = 0.0, after: float = 1.0) -> None:
         params = {
-            "time": finite("Step", "time", time),
-            "before": finite("Step", "before", before),
-            "after": finite("Step", "after", after),
+            "time": Param(time, finite, unit="s"),
+            "before": Param(before, finite),
+            "after": Param(after, finite),
         }
         super().__init__(outputs={"y": 1}, params=params, state="discrete")
 
@@ -64,11 +66,11 @@ class Pulse(Block):
 
     def __init__(self, low: float, high: float, period: float, duty: float = 0.5, delay: float = 0.0) -> None:
         params = {
-            "low": finite("Pulse", "low", low),
-            "high": finite("Pulse", "high", high),
-            "period": positive("Pulse", "period", period),
-            "duty": in_range("Pulse", "duty", duty, 0.0, 1.0),
-            "delay": nonnegative("Pulse", "delay", delay),
+            "low": Param(low, finite),
+            "high": Param(high, finite),
+            "period": Param(period, positive, unit="s"),
+            "duty": Param(duty, in_range(0.0, 1.0)),
+            "delay": Param(delay, nonnegative, unit="s"),
         }
         super().__init__(outputs={"y": 1}, params=params, state="discrete")
 
@@ -88,10 +90,10 @@ class Sine(Block):
 
     def __init__(self, amplitude: float, frequency: float, phase: float = 0.0, offset: float = 0.0) -> None:
         params = {
-            "amplitude": finite("Sine", "amplitude", amplitude),
-            "frequency": nonnegative("Sine", "frequency", frequency),
-            "phase": finite("Sine", "phase", phase),
-            "offset": finite("Sine", "offset", offset),
+            "amplitude": Param(amplitude, finite),
+            "frequency": Param(frequency, nonnegative, unit="Hz"),
+            "phase": Param(phase, finite, unit="rad"),
+            "offset": Param(offset, finite),
         }
         super().__init__(outputs={"y": 1}, params=params)
 

@@ -137,7 +137,7 @@ def test_current_sensor_rejects_bad_values():
         CurrentSensor(noise=-0.001)
     with pytest.raises(ValueError, match="CurrentSensor: parameter quantum must be >= 0"):
         CurrentSensor(quantum=-1.0)
-    with pytest.raises(ValueError, match=r"CurrentSensor: seed must be an integer in \[0, 2\*\*53\)"):
+    with pytest.raises(ValueError, match=r"CurrentSensor: parameter seed must be an integer in \[0, 2\*\*53\)"):
         CurrentSensor(seed=1.5)
 
 
