@@ -102,7 +102,10 @@ def _runs(sched: Schedule, params, seeds) -> np.ndarray:
             f"params must be a list of mappings or a mapping of per-run sequences, got {type(params).__name__}"
         )
     if seeds is not None:
-        seeds = list(seeds)
+        from blocks._checks import integer
+
+        valid = integer("an integer in [0, 2**64)", lambda v: 0 <= v < 2**64)
+        seeds = [valid("simulate_batch", f"seeds[{r}]", s) for r, s in enumerate(seeds)]
     if rows is None and seeds is None:
         raise ValueError("simulate_batch needs params=[...] or seeds=[...] to define the runs")
     if rows is not None and seeds is not None and len(rows) != len(seeds):
@@ -113,7 +116,10 @@ def _runs(sched: Schedule, params, seeds) -> np.ndarray:
     Ps = np.empty((R, sched.n_params))
     slots = _seed_slots(sched)
     for r in range(R):
-        Ps[r] = _params(sched, rows[r] if rows is not None else None)
+        try:
+            Ps[r] = _params(sched, rows[r] if rows is not None else None)
+        except (TypeError, ValueError) as err:  # DiagramError too: the same error, naming the run
+            raise type(err)(f"run {r}: {err}") from None
         if seeds is not None:
             for _addr, i in slots:
                 Ps[r, i] = float(run_seed(seeds[r], int(Ps[r, i])))

@@ -97,38 +97,46 @@ class Plan:
 
 
 def _params(sched: Schedule, params: Mapping | None) -> np.ndarray:
+    """The parameter vector with ``params`` (``{"block.param": value}``) applied.
+
+    Each override passes the checks of its block's construction: its size,
+    the parameter's declared check, its structure, and after all overrides
+    the block's relations between parameters. Errors name the block's path.
+    """
     P = sched.initial_params()
+    touched = {}
     for addr, value in (params or {}).items():
         s = sched.param_index(addr)
-        v = np.asarray(value, dtype=float).ravel()
+        head, _, name = addr.rpartition(".")
+        leaf = sched.leaf(head)
+        try:
+            v = np.full(0, np.nan) if isinstance(value, (str, bytes)) else np.asarray(value, dtype=float).ravel()
+        except (TypeError, ValueError):
+            v = np.full(0, np.nan)
         if v.size != s.stop - s.start or not np.all(np.isfinite(v)):
-            raise ValueError(f"parameter {addr!r} takes {s.stop - s.start} finite value(s), got {value!r}")
+            valid = leaf.block.param_checks[name].valid
+            valid = "" if valid == "finite" else f" ({valid})"
+            raise ValueError(f"parameter {addr!r} takes {s.stop - s.start} finite value(s){valid}, got {value!r}")
         if not np.array_equal(v, P[s]):
-            _check_not_structural(sched, addr, v, P[s])
-        P[s] = v
+            _check_not_structural(sched, addr)
+        P[s] = leaf.block.check_param(name, v, _describe(leaf))
+        touched[head] = leaf
+    for leaf in touched.values():
+        leaf.block.check_relations(P[leaf.p], _describe(leaf))
     return P
 
 
-_SS_SIZES = ("n", "m", "r")
+def _check_not_structural(sched: Schedule, addr: str) -> None:
+    """Refuse a new value of parameter ``addr`` that the schedule, built from the block, cannot honour.
 
-
-def _check_not_structural(sched: Schedule, addr: str, new: np.ndarray, old: np.ndarray) -> None:
-    """Refuse overrides the schedule cannot honour: it was built from the block's construction.
-
-    A state-space size, a nonzero ``D`` on a block declared without direct
-    feedthrough (the execution order would be wrong), and a delay length
-    (the ring buffers are sized from the block's ``delays``) are structure.
+    The block says which parameters are structure (``Block.structural_change``):
+    a state-space size, a nonzero ``D`` on a block declared without direct
+    feedthrough (the execution order would be wrong), a delay length (the ring
+    buffers are sized from the block's ``delays``).
     """
     head, _, name = addr.rpartition(".")
     blk = sched.leaf(head).block
-    what = None
-    if all(k in blk.param_slices for k in (*_SS_SIZES, "D")):
-        if name in _SS_SIZES:
-            what = "a state-space dimension"
-        elif name == "D" and np.any(new != 0) and not blk.has_feedthrough():
-            what = "a nonzero D, which adds direct feedthrough to a block built without it (execution order)"
-    if what is None and blk.delays and old.size == 1 and any(float(old[0]) == dl.delay for dl in blk.delays):
-        what = "a delay length (the delay buffers are sized from the block's construction)"
+    what = blk.structural_change(name)
     if what is not None:
         raise DiagramError(
             f"parameter {addr!r} of block {head!r} ({blk.kind}) sets {what}; build the block with the new value instead"
