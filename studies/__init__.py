@@ -1,5 +1,6 @@
 """Reproducible studies: each writes summary.json, PNG figures and report.md to its output folder."""
 
-from .registry import STUDIES, run_study
+from .registry import STUDIES, describe_study, run_study
+from .settings import SettingError
 
-__all__ = ["STUDIES", "run_study"]
+__all__ = ["STUDIES", "SettingError", "describe_study", "run_study"]

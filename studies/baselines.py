@@ -51,6 +51,7 @@ import gc
 import hashlib
 import math
 import time
+from typing import Literal
 
 import numpy as np
 
@@ -62,7 +63,28 @@ from systems.observer import SIMULATION_TUNING, AdaptiveObserver
 from systems.sliding_window import SLIDING_WINDOW_TUNING, SlidingWindowObserver
 
 from .common import StudyContext, table
-from .paper_observer import averaged_start_flux, error_stats, probing_average, state_feedback_poles, steady_windows
+from .paper_observer import (
+    NOISE_PERIOD,
+    averaged_start_flux,
+    error_stats,
+    noise_period,
+    probing_average,
+    state_feedback_poles,
+    steady_windows,
+)
+from .settings import (
+    ENGINE,
+    Setting,
+    SettingError,
+    Settings,
+    each,
+    keys,
+    length,
+    non_negative,
+    nonempty,
+    positive,
+    whole_steps,
+)
 
 #: Bump to invalidate cached runs when the computation changes.
 VERSION = 3
@@ -83,60 +105,126 @@ IN_LOOP = {"adaptive": "obs", "sliding": "sw", "sliding_R0": "swR0"}
 
 
 # -- settings ----------------------------------------------------------------
+def check_settings(s: dict) -> None:
+    """The periods against the step, the figure's seed among the seeds."""
+    dt = SIMULATION_TUNING.eps / s["steps_per_period"]
+    try:
+        SIMULATION_TUNING.check_dt(dt)
+    except ValueError as err:
+        raise SettingError(f"setting 'steps_per_period' = {s['steps_per_period']}: {err}") from None
+    whole_steps(s["horizon"], dt, "setting 'horizon'")
+    whole_steps(s["kf_period"], dt, "setting 'kf_period'")
+    for period in s["noise_periods"]:
+        if period != "step":
+            whole_steps(period, dt, f"setting 'noise_periods' (steps_per_period {s['steps_per_period']})")
+    if s["noise_periods"] and s["figure_seed"] not in s["seeds"]:
+        raise SettingError(
+            f"setting 'figure_seed' = {s['figure_seed']}: the figures' seed must be one of seeds {s['seeds']}"
+        )
+    for engine in s["cost_engines"]:
+        whole_steps(s[f"cost_horizon_{engine}"], dt, f"setting 'cost_horizon_{engine}'")
+
+
+SETTINGS = Settings(
+    Setting("steps_per_period", 30, "RK4 steps per probing period eps (dt = eps / steps_per_period)", check=positive),
+    Setting("horizon", 9.0, "simulated time of each run [s]", check=positive),
+    Setting(
+        "ref_delay", 1.0, "the reference's first step; the first hold phase, for t_conv, ends there [s]", check=positive
+    ),
+    Setting("ref_period", 4.0, "the reference's period (each level held half of it) [s]", check=positive),
+    Setting("ref_high", REFERENCE_HIGH, "the reference's other level [m] (the first is 0)"),
+    Setting(
+        "plant_start",
+        "averaged",
+        "the plant's initial flux: its averaged equilibrium or the paper's",
+        type=Literal["averaged", "paper"],
+    ),
+    Setting("noise", 0.003, "half-width of the uniform current noise of the noisy runs [A]", check=non_negative),
+    Setting(
+        "noise_periods",
+        ["step", SIMULATION_TUNING.eps / 10, 0.1],
+        "the noisy measurement sets: seconds each noise sample is held, or 'step' (whole numbers of steps)",
+        type=list[NOISE_PERIOD],
+        check=each(noise_period),
+    ),
+    Setting("seeds", [0, 1, 2], "the noise seeds of each noisy set", check=(nonempty, each(non_negative))),
+    Setting("estimators", list(ESTIMATORS), "the estimators compared", type=list[Literal[ESTIMATORS]], check=nonempty),
+    Setting("q0", 0.0, "every estimator's initial position estimate [m]"),
+    Setting("lam0", SIMULATION_PARAMS.flux_eq, "every estimator's initial flux estimate [Wb]"),
+    Setting("p0", 0.0, "every estimator's initial momentum estimate [kg m/s]"),
+    Setting(
+        "R0",
+        1.0,
+        "the initial resistance estimate, and the sliding window's assumed R in sliding_R0 [Ohm]",
+        check=positive,
+    ),
+    Setting(
+        "kf_period",
+        SIMULATION_TUNING.eps / 10,
+        "the Kalman filters' sample period (a whole number of steps) [s]",
+        check=positive,
+    ),
+    Setting(
+        "kf_Q_diag",
+        [1e-6**2, 1e-8**2, 1e-7**2, 1e-4**2],
+        "the Kalman filters' process-noise variances of (lambda, q, p, R) per sample",
+        check=(length(4), each(non_negative)),
+    ),
+    Setting("kf_R_meas", 3e-6, "the Kalman filters' measurement-noise variance [A^2]", check=positive),
+    Setting(
+        "kf_P0_std",
+        [0.01, 1e-3, 1e-3, 1.5],
+        "the Kalman filters' initial standard deviations of (lambda, q, p, R)",
+        check=(length(4), each(positive)),
+    ),
+    Setting(
+        "kf_align",
+        "posterior",
+        "compare the Kalman posterior at each hit, or the block's held (one sample late) output",
+        type=Literal["posterior", "held"],
+    ),
+    Setting("store_every", 3, "the errors are kept at every n-th step", check=positive),
+    Setting("rms_from", -1.0, "RMS errors from this time on; negative: from ref_delay [s]"),
+    Setting(
+        "ss_window", 1.0, "length of each steady window: the end of each hold phase after the first [s]", check=positive
+    ),
+    Setting(
+        "conv_window",
+        0.05,
+        "t_conv: the trailing mean of the error over this long stays in its band [s]",
+        check=positive,
+    ),
+    Setting(
+        "bands",
+        {"q": 1e-4, "lam": 1e-3, "p": 1e-4, "R": 0.05 * SIMULATION_PARAMS.R},
+        "t_conv: the convergence band of each quantity (q [m], lam [Wb], p [kg m/s], R [Ohm])",
+        check=(keys(*QUANTITIES), each(positive)),
+    ),
+    Setting(
+        "engine", "compiled", "the engine of the loop runs (the Kalman filters always run interpreted)", type=ENGINE
+    ),
+    Setting(
+        "cost_engines",
+        ["compiled", "interpreted"],
+        "the engines the cost per sample is measured on",
+        type=list[Literal["compiled", "interpreted"]],
+    ),
+    Setting("cost_horizon_compiled", 9.0, "the compiled cost replays' horizon [s]", check=positive),
+    Setting("cost_horizon_interpreted", 0.4, "the interpreted cost replays' horizon [s]", check=positive),
+    Setting("cost_repeats", 5, "each cost replay is the best of this many runs", check=positive),
+    Setting("figure_seed", 0, "the seed of the noisy runs drawn in the figures", check=non_negative),
+    check=check_settings,
+)
+
+
 def _settings(ctx: StudyContext) -> dict:
-    P, T = SIMULATION_PARAMS, SIMULATION_TUNING
-    s = {
-        "steps_per_period": ctx.setting("steps_per_period", 30),
-        "horizon": ctx.setting("horizon", 9.0),
-        "ref_delay": ctx.setting("ref_delay", 1.0),
-        "ref_period": ctx.setting("ref_period", 4.0),
-        "ref_high": ctx.setting("ref_high", REFERENCE_HIGH),
-        "plant_start": ctx.setting("plant_start", "averaged"),
-        "noise": ctx.setting("noise", 0.003),
-        "noise_periods": ctx.setting("noise_periods", ["step", T.eps / 10, 0.1]),
-        "seeds": ctx.setting("seeds", [0, 1, 2]),
-        "estimators": ctx.setting("estimators", list(ESTIMATORS)),
-        "q0": ctx.setting("q0", 0.0),
-        "lam0": ctx.setting("lam0", P.flux_eq),
-        "p0": ctx.setting("p0", 0.0),
-        "R0": ctx.setting("R0", 1.0),
-        "kf_period": ctx.setting("kf_period", T.eps / 10),
-        "kf_Q_diag": ctx.setting("kf_Q_diag", [1e-6**2, 1e-8**2, 1e-7**2, 1e-4**2]),
-        "kf_R_meas": ctx.setting("kf_R_meas", 3e-6),
-        "kf_P0_std": ctx.setting("kf_P0_std", [0.01, 1e-3, 1e-3, 1.5]),
-        "kf_align": ctx.setting("kf_align", "posterior"),
-        "store_every": ctx.setting("store_every", 3),
-        "rms_from": ctx.setting("rms_from", -1.0),
-        "ss_window": ctx.setting("ss_window", 1.0),
-        "conv_window": ctx.setting("conv_window", 0.05),
-        "bands": ctx.setting("bands", {"q": 1e-4, "lam": 1e-3, "p": 1e-4, "R": 0.05 * P.R}),
-        "engine": ctx.setting("engine", "compiled"),
-        "cost_engines": ctx.setting("cost_engines", ["compiled", "interpreted"]),
-        "cost_horizon_compiled": ctx.setting("cost_horizon_compiled", 9.0),
-        "cost_horizon_interpreted": ctx.setting("cost_horizon_interpreted", 0.4),
-        "cost_repeats": ctx.setting("cost_repeats", 5),
-        "figure_seed": ctx.setting("figure_seed", 0),
-    }
+    s = dict(ctx.settings)
     if s["rms_from"] < 0:  # default: from the first step of the reference on
         s["rms_from"] = s["ref_delay"]
         ctx.used["rms_from"] = s["rms_from"]
-    unknown = sorted(set(s["estimators"]) - set(ESTIMATORS))
-    if unknown:
-        raise SystemExit(f"--set estimators: unknown {unknown}; valid: {list(ESTIMATORS)}")
-    if s["kf_align"] not in ("posterior", "held"):
-        raise SystemExit(f"--set kf_align: 'posterior' or 'held', got {s['kf_align']!r}")
-    if s["plant_start"] not in ("averaged", "paper"):
-        raise SystemExit(f"--set plant_start: 'averaged' or 'paper', got {s['plant_start']!r}")
-    s["dt"] = T.eps / s["steps_per_period"]
-    s["kf_ratio"] = _whole(s["kf_period"], s["dt"], "kf_period")
+    s["dt"] = SIMULATION_TUNING.eps / s["steps_per_period"]
+    s["kf_ratio"] = whole_steps(s["kf_period"], s["dt"], "setting 'kf_period'")
     return s
-
-
-def _whole(value: float, dt: float, name: str) -> int:
-    r = value / dt
-    if abs(r - round(r)) > 1e-6 * max(1.0, r) or round(r) < 1:
-        raise SystemExit(f"--set {name}: {value!r} s is {r:.6g} steps of dt = {dt:.6g} s; it must be a whole number")
-    return int(round(r))
 
 
 def noise_cases(s: dict) -> list[dict]:
@@ -146,7 +234,7 @@ def noise_cases(s: dict) -> list[dict]:
         label = _case_label(period, s["dt"])
         T = None if period == "step" else float(period)
         if T is not None:
-            _whole(T, s["dt"], "noise_periods")
+            whole_steps(T, s["dt"], "setting 'noise_periods'")
         for seed in s["seeds"]:
             cases.append({"case": label, "noise": s["noise"], "period": T, "seed": int(seed)})
     return cases

@@ -66,17 +66,29 @@ from blocks import (
 from systems import Diagram, compiler
 from systems.simulate import simulate
 
+from .settings import Setting, Settings, positive, whole_steps
+
 __all__ = ["chain", "generic25", "run"]
 
-DEFAULTS = {
-    "batch_runs": 256,
-    "batch_t": 4.0,
-    "eps": 1 / 300,
-    "paper_t": 4.0,
-    "chain_t": 10.0,
-    "chain_dt": 1e-4,
-    "repeats": 3,
-}
+
+def check_settings(s: dict) -> None:
+    """Every horizon a whole number of its steps."""
+    dtp = s["eps"] / 300
+    whole_steps(s["paper_t"], dtp, "setting 'paper_t' (with eps / 300)")
+    whole_steps(s["batch_t"], dtp, "setting 'batch_t' (with eps / 300)")
+    whole_steps(s["chain_t"], s["chain_dt"], "setting 'chain_t' (with chain_dt)")
+
+
+SETTINGS = Settings(
+    Setting("batch_runs", 256, "runs of the paper loop in the batch", check=positive),
+    Setting("batch_t", 4.0, "simulated time of each batch run [s]", check=positive),
+    Setting("eps", 1 / 300, "the paper loop runs at dt = eps / 300 [s]", check=positive),
+    Setting("paper_t", 4.0, "the fused-against-compiled horizon of the paper loop [s]", check=positive),
+    Setting("chain_t", 10.0, "simulated time of the 10-block chain [s]", check=positive),
+    Setting("chain_dt", 1e-4, "the chain's step [s]", check=positive),
+    Setting("repeats", 3, "each timing is the best of this many runs", check=positive),
+    check=check_settings,
+)
 #: Recording decimation of the fused-against-compiled paper runs (both record q and q_hat).
 PAPER_RECORD_EVERY = 30
 
@@ -339,15 +351,9 @@ def _compile_in_child(cache: str) -> dict:
 def measure(out_dir: str | Path, **settings) -> dict:
     """Measure the engines and return the headline numbers (also in ``out_dir/bench.json``).
 
-    Settings: ``batch_runs`` (256), ``batch_t`` (4.0 s), ``eps`` (1/300),
-    ``paper_t`` (4.0 s, the fused-against-compiled horizon of the paper loop),
-    ``chain_t`` (10.0 s), ``chain_dt`` (1e-4 s), ``repeats`` (3).
+    ``settings``: those of :data:`SETTINGS` (``python -m studies show bench``), checked there.
     """
-    cfg = dict(DEFAULTS)
-    unknown = set(settings) - set(cfg)
-    if unknown:
-        raise ValueError(f"bench: unknown settings {sorted(unknown)}; valid: {sorted(cfg)}")
-    cfg.update(settings)
+    cfg = SETTINGS.resolve(settings, study="bench")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     R = int(cfg["repeats"])
@@ -484,8 +490,7 @@ def measure(out_dir: str | Path, **settings) -> dict:
 
 def run(ctx) -> None:
     """The ``bench`` study: :func:`measure` with the context's settings, tabulated in the report."""
-    settings = {key: ctx.setting(key, default) for key, default in DEFAULTS.items()}
-    res = measure(ctx.out, **settings)
+    res = measure(ctx.out, **{s.name: ctx.setting(s.name) for s in SETTINGS})
     from .common import table
 
     ctx.headline.update({k: v for k, v in res.items() if k not in ("settings", "targets")})

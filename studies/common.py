@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .settings import SettingError
+
 PACKAGES = ("numpy", "scipy", "control", "numba", "filterpy", "matplotlib")
 #: The packages whose versions can change the numbers of a finished run (matplotlib only draws them).
 COMPUTING = ("numpy", "scipy", "control", "numba", "filterpy")
@@ -99,7 +101,7 @@ def parse_settings(raw: dict | list) -> dict:
     out = {}
     for key, value in items:
         if value is None:
-            raise SystemExit(f"--set expects key=value, got {key!r}")
+            raise SettingError(f"--set expects key=value, got {key!r}")
         if isinstance(value, str):
             try:
                 value = json.loads(value)
@@ -129,27 +131,23 @@ class StudyContext:
     """The output folder and bookkeeping of one study run."""
 
     def __init__(self, name: str, out: Path, settings: dict):
+        """``settings``: the study's full settings, as :meth:`studies.settings.Settings.resolve` gives them."""
         self.name = name
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "runs").mkdir(exist_ok=True)
         self.settings = dict(settings)
-        self.used: dict = {}
+        self.used: dict = dict(settings)  # recorded in the summary
         self.headline: dict = {}
         self.report: list[str] = []
         self.figures: list[str] = []
         self._t0 = time.perf_counter()
 
-    def setting(self, key: str, default):
-        """A setting, overridable with ``--set key=value``; recorded in the summary."""
-        value = self.settings.get(key, default)
-        if default is not None and not isinstance(value, type(default)):
-            try:
-                value = type(default)(value)
-            except (TypeError, ValueError):
-                raise SystemExit(f"--set {key}: expected {type(default).__name__}, got {value!r}") from None
-        self.used[key] = value
-        return value
+    def setting(self, key: str):
+        """The setting ``key``: its declared default (the module's ``SETTINGS``) or the value given with ``--set``."""
+        if key not in self.settings:
+            raise KeyError(f"study {self.name!r} reads the setting {key!r}, which its SETTINGS do not declare")
+        return self.settings[key]
 
     def cached(self, key: dict, compute: Callable[[], dict]) -> dict:
         """``compute()`` once per distinct ``key``: its arrays land in runs/ as soon as it finishes.

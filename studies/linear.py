@@ -55,8 +55,78 @@ from systems.observer import SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
 
 from .common import StudyContext, table
 from .paper_observer import state_feedback_polynomial
+from .settings import ENGINE, Setting, SettingError, Settings, each, non_negative, nonempty, positive, whole_steps
 
 P, T = SIMULATION_PARAMS, SIMULATION_TUNING
+
+
+def check_settings(s: dict) -> None:
+    """The step against the probing and the horizons, and a lock-in window of whole periods of every tone."""
+    N = s["steps_per_period"]
+    dt = T.eps / N
+    try:
+        T.check_dt(dt)
+    except ValueError as err:
+        raise SettingError(f"setting 'steps_per_period' = {N}: {err}") from None
+    whole_steps(s["t_sim"], dt, "setting 't_sim'")
+    whole_steps(s["t_sim_ce"], dt, "setting 't_sim_ce'")
+    window, slowest = s["t_sim"] - s["t_skip"], min(s["freqs_hz"])
+    if window < 1.0 / slowest:
+        raise SettingError(
+            f"settings 't_sim' = {s['t_sim']:g} s and 't_skip' = {s['t_skip']:g} s: the lock-in window of "
+            f"{window:g} s must hold a whole period of the slowest tone ({slowest:g} Hz): t_sim >= "
+            f"{s['t_skip'] + 1.0 / slowest:g} s"
+        )
+
+
+SETTINGS = Settings(
+    Setting("t_lin", 1.0, "the time the loops are linearized at (after the estimator's start 2d) [s]", check=positive),
+    Setting("pade_order", 5, "the Pade order of the delays (items 1, 2, 5)", check=positive),
+    Setting(
+        "pade_orders", [5, 8, 12], "the Pade orders of the certainty-equivalence poles (item 4)", check=each(positive)
+    ),
+    Setting(
+        "freqs_hz",
+        [1.0, 2.0, 4.0, 10.0, 20.0, 40.0, 70.0, 100.0],
+        "the reference tones of item 3 [Hz]",
+        check=(nonempty, each(positive)),
+    ),
+    Setting("pade_order_freq", 12, "the Pade order of the delays in item 3", check=positive),
+    Setting(
+        "holds_db",
+        1.0,
+        "item 3: the averaged model holds where both ratios are within this many dB of the simulation",
+        check=positive,
+    ),
+    Setting("holds_deg", 10.0, "... and this many degrees", check=positive),
+    Setting("amplitude", 1e-4, "the tones' amplitude [m]", check=positive),
+    Setting("t_sim", 6.0, "simulated time of each tone [s]", check=positive),
+    Setting("t_skip", 2.0, "the lock-in skips this start of each tone's run [s]", check=non_negative),
+    Setting("steps_per_period", 20, "RK4 steps per probing period eps (dt = eps / steps_per_period)", check=positive),
+    Setting("engine", "auto", "the simulation engine", type=ENGINE),
+    Setting(
+        "map_Kp",
+        [2.007, 6.35, 20.07, 63.5, 200.7, 635.0, 2007.0],
+        "the stability map's Kp",
+        check=(nonempty, each(positive)),
+    ),
+    Setting(
+        "map_alpha",
+        [0.334, 1.06, 3.34, 10.6, 33.4, 106.0, 334.0],
+        "the stability map's alpha",
+        check=(nonempty, each(positive)),
+    ),
+    Setting("sweep_n", [1, 2, 5, 10], "the observer's n = d / eps swept at the published gains", check=each(positive)),
+    Setting(
+        "sweep_factors",
+        [0.03, 0.1, 0.3, 1.0, 3.0, 10.0],
+        "the factors gamma and gamma_p are swept over [-]",
+        check=each(positive),
+    ),
+    Setting("n_sim_points", 8, "the points of the map simulated (item 6)", check=positive),
+    Setting("t_sim_ce", 1.5, "simulated time of each of them [s]", check=positive),
+    check=check_settings,
+)
 
 
 def reference_loop(
@@ -267,18 +337,18 @@ def run(ctx: StudyContext) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t_lin = ctx.setting("t_lin", 1.0)  # after the estimator's start (2d)
-    pade = ctx.setting("pade_order", 5)
-    pade_orders = ctx.setting("pade_orders", [5, 8, 12])
-    freqs = ctx.setting("freqs_hz", [1.0, 2.0, 4.0, 10.0, 20.0, 40.0, 70.0, 100.0])
-    pade_freq = ctx.setting("pade_order_freq", 12)
-    tol_db = ctx.setting("holds_db", 1.0)
-    tol_deg = ctx.setting("holds_deg", 10.0)
-    amp = ctx.setting("amplitude", 1e-4)
-    t_sim = ctx.setting("t_sim", 6.0)
-    t_skip = ctx.setting("t_skip", 2.0)
-    N = ctx.setting("steps_per_period", 20)
-    engine = ctx.setting("engine", "auto")
+    t_lin = ctx.setting("t_lin")  # after the estimator's start (2d)
+    pade = ctx.setting("pade_order")
+    pade_orders = ctx.setting("pade_orders")
+    freqs = ctx.setting("freqs_hz")
+    pade_freq = ctx.setting("pade_order_freq")
+    tol_db = ctx.setting("holds_db")
+    tol_deg = ctx.setting("holds_deg")
+    amp = ctx.setting("amplitude")
+    t_sim = ctx.setting("t_sim")
+    t_skip = ctx.setting("t_skip")
+    N = ctx.setting("steps_per_period")
+    engine = ctx.setting("engine")
     omega = 2 * math.pi / T.eps
 
     # 1. state feedback, plain
@@ -339,8 +409,7 @@ def run(ctx: StudyContext) -> None:
     io_op = op if pade_freq == pade else operating_point(sf, t=t_lin, averaged=True, pade_order=pade_freq, u=[0.0])
     io = linearize(sf, t=t_lin, x=io_op.x, u=[0.0], averaged=True, pade_order=pade_freq, outputs=["q", "q_hat"])
     f_pade = (pade_freq - 1) / (4 * math.pi * T.d)  # omega d < (order - 1) / 2
-    dt = T.eps / N
-    T.check_dt(dt)
+    dt = T.eps / N  # checked by check_settings
     rows, sims = [], []
     for f in freqs:
 
@@ -503,12 +572,12 @@ def run(ctx: StudyContext) -> None:
     )
 
     # 5. where the averaged certainty-equivalence loop is stable: a map over the gains
-    map_Kp = ctx.setting("map_Kp", [2.007, 6.35, 20.07, 63.5, 200.7, 635.0, 2007.0])
-    map_alpha = ctx.setting("map_alpha", [0.334, 1.06, 3.34, 10.6, 33.4, 106.0, 334.0])
-    sweep_n = ctx.setting("sweep_n", [1, 2, 5, 10])
-    sweep_factors = ctx.setting("sweep_factors", [0.03, 0.1, 0.3, 1.0, 3.0, 10.0])
-    n_sim = ctx.setting("n_sim_points", 8)
-    t_ce = ctx.setting("t_sim_ce", 1.5)
+    map_Kp = ctx.setting("map_Kp")
+    map_alpha = ctx.setting("map_alpha")
+    sweep_n = ctx.setting("sweep_n")
+    sweep_factors = ctx.setting("sweep_factors")
+    n_sim = ctx.setting("n_sim_points")
+    t_ce = ctx.setting("t_sim_ce")
     Kp0, alpha0 = IDA_PBC_GAINS["Kp"], IDA_PBC_GAINS["alpha"]
 
     def growth(tuning: ObserverTuning, params: dict, guesses) -> tuple[float, np.ndarray]:

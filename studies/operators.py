@@ -24,6 +24,57 @@ from blocks import WZOH, Delay, HighPass, LowPass, Sine, Sum
 from systems import Diagram, simulate
 
 from .common import StudyContext, table
+from .settings import Setting, SettingError, Settings, each, nonempty, positive, whole_steps
+
+
+def check_settings(s: dict) -> None:
+    """What the settings must satisfy together: the windows whole numbers of steps, a notch, time to measure."""
+    N, ratios = s["steps_per_period"], s["w_over_eps"]
+
+    def fractional(n: int) -> list[float]:
+        return [r for r in ratios if abs(r * n - round(r * n)) > 1e-6 * max(1.0, r * n)]
+
+    if fractional(N):
+        fits = next((m for m in range(N, 100 * N + 1) if not fractional(m)), None)
+        raise SettingError(
+            f"settings 'w_over_eps' and 'steps_per_period' = {N}: the WZOH windows {fractional(N)} eps are not whole "
+            "numbers of steps (each w_over_eps x steps_per_period must be whole)"
+            + (f"; e.g. steps_per_period = {fits}" if fits else "")
+        )
+    whole_steps(s["t_final"], s["eps"] / N, "setting 't_final'")
+    if not any(float(r).is_integer() for r in s["w_over_eps"]):
+        raise SettingError(
+            f"setting 'w_over_eps' = {s['w_over_eps']}: holds no whole number of probing periods (the notches the "
+            "study measures); add one, e.g. 1"
+        )
+    settled = max(s["w_over_eps"] + [s["n"]]) * s["eps"] + 10.0 / s["a"]
+    if s["t_final"] < settled + s["eps"]:
+        raise SettingError(
+            f"setting 't_final' = {s['t_final']:g} s: the windows fill and the filters settle by {settled:.4g} s, and "
+            f"the residuals are measured over whole probing periods after that: t_final must be >= "
+            f"{settled + s['eps']:.4g} s"
+        )
+
+
+SETTINGS = Settings(
+    Setting("eps", 1.0 / 300.0, "the probing period [s]", check=positive),
+    Setting("A0", 1.0, "the probing amplitude [-]", check=positive),
+    Setting("n", 10, "the Delay's length d = n eps, in probing periods", check=positive),
+    Setting("a", 500.0, "the LowPass and HighPass corner [rad/s]", check=positive),
+    Setting(
+        "steps_per_period", 60, "integration steps per probing period (dt = eps / steps_per_period)", check=positive
+    ),
+    Setting("t_final", 1.0, "simulated time [s]", check=positive),
+    Setting("slow_amplitude", 0.3, "the slow sine's amplitude [-] (about an offset of 0.5)"),
+    Setting("slow_frequency", 0.5, "the slow sine's frequency [Hz]", check=positive),
+    Setting(
+        "w_over_eps",
+        [0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 2.0 * 10],
+        "the WZOH windows, in probing periods (whole ones are the notches)",
+        check=(nonempty, each(positive)),
+    ),
+    check=check_settings,
+)
 
 
 def build(eps: float, A0: float, slow_amp: float, slow_freq: float, ws: list[float], d: float, a: float) -> Diagram:
@@ -45,14 +96,14 @@ def build(eps: float, A0: float, slow_amp: float, slow_freq: float, ws: list[flo
 
 
 def run(ctx: StudyContext) -> None:
-    eps = ctx.setting("eps", 1.0 / 300.0)
-    A0 = ctx.setting("A0", 1.0)
-    n = ctx.setting("n", 10)
-    a = ctx.setting("a", 500.0)
-    steps_per_period = ctx.setting("steps_per_period", 60)
-    t_final = ctx.setting("t_final", 1.0)
-    slow_amp, slow_freq = ctx.setting("slow_amplitude", 0.3), ctx.setting("slow_frequency", 0.5)
-    ratios = ctx.setting("w_over_eps", [0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 2.0 * 10])
+    eps = ctx.setting("eps")
+    A0 = ctx.setting("A0")
+    n = ctx.setting("n")
+    a = ctx.setting("a")
+    steps_per_period = ctx.setting("steps_per_period")
+    t_final = ctx.setting("t_final")
+    slow_amp, slow_freq = ctx.setting("slow_amplitude"), ctx.setting("slow_frequency")
+    ratios = ctx.setting("w_over_eps")
     dt = eps / steps_per_period
     d = n * eps
     ws = [r * eps for r in ratios]

@@ -60,6 +60,7 @@ import math
 import time
 import warnings
 from collections.abc import Callable
+from typing import Literal
 
 import numpy as np
 
@@ -79,6 +80,7 @@ from systems.simulate import EngineFallbackWarning
 from systems.sliding_window import SLIDING_WINDOW_TUNING, SlidingWindowObserver
 
 from .common import StudyContext, table
+from .settings import ENGINE, Rule, Setting, SettingError, Settings, each, non_negative, positive, whole_steps
 
 #: Bump to invalidate the cached runs of both paper studies when a computation changes.
 RUN_VERSION = 1
@@ -390,6 +392,84 @@ def period_label(period) -> str:
 
 
 # -- the study -------------------------------------------------------------------
+#: A noise sample period: ``"step"`` (one draw per integration step) or seconds.
+NOISE_PERIOD = Literal["step"] | float
+noise_period = Rule("'step' or > 0", lambda v: v == "step" or v > 0)
+
+#: The settings of the state-feedback and the sensorless paper studies.
+LOOP_SETTINGS = (
+    Setting("t_final", 9.0, "simulated time of each run [s]", check=positive),
+    Setting("steps_per_period", 100, "RK4 steps per probing period eps (dt = eps / steps_per_period)", check=positive),
+    Setting("record_every", 5, "record every n-th step", check=positive),
+    Setting("noise", 0.003, "half-width of the uniform current noise of the noisy runs [A]", check=non_negative),
+    Setting("seed", 0, "the noise seed", check=non_negative),
+    Setting("engine", "auto", "the simulation engine", type=ENGINE),
+    Setting(
+        "ss_window", 1.0, "length of each steady window: the end of each hold phase after the first [s]", check=positive
+    ),
+    Setting("ref_low", REFERENCE_LOW, "the reference's first and rest level [m]"),
+    Setting("ref_high", REFERENCE_HIGH, "the reference's other level [m]"),
+    Setting("ref_period", REFERENCE_PERIOD, "the reference's period (each level held half of it) [s]", check=positive),
+    Setting("ref_delay", REFERENCE_DELAY, "time of the reference's first step [s]", check=non_negative),
+)
+
+
+def check_loop_settings(s: dict) -> float:
+    """The checks of :data:`LOOP_SETTINGS` and ``noise_periods`` together; returns ``dt``."""
+    dt = T.eps / s["steps_per_period"]
+    try:
+        T.check_dt(dt)
+    except ValueError as err:
+        raise SettingError(f"setting 'steps_per_period' = {s['steps_per_period']}: {err}") from None
+    whole_steps(s["t_final"], dt, "setting 't_final'")
+    for per in s["noise_periods"]:
+        if per != "step":
+            whole_steps(per, dt, f"setting 'noise_periods' (steps_per_period {s['steps_per_period']})")
+    return dt
+
+
+def check_settings(s: dict) -> None:
+    """The observer study's settings together: the step, the noise periods, a steady window, a run to draw."""
+    check_loop_settings(s)
+    if not steady_windows(s["t_final"], s["ref_delay"], s["ref_period"], s["ss_window"]):
+        raise SettingError(
+            f"setting 't_final' = {s['t_final']:g} s holds no complete phase of the reference after its first step "
+            f"(ref_delay {s['ref_delay']:g} s, ref_period {s['ref_period']:g} s): t_final must be >= "
+            f"{s['ref_delay'] + s['ref_period'] / 2:g} s"
+        )
+    shown = period_label(s["figure_noise_period"]) in {period_label(p) for p in s["noise_periods"]}
+    if not shown and "paper" not in s["variants"]:
+        raise SettingError(
+            f"setting 'figure_noise_period' = {s['figure_noise_period']!r}: the figures show the 'paper' run and "
+            f"this noise period; with 'paper' not in variants it must be one of noise_periods {s['noise_periods']}"
+        )
+
+
+SETTINGS = Settings(
+    *LOOP_SETTINGS,
+    Setting(
+        "noise_periods",
+        ["step", 1e-4, 1.0 / 6000.0, 1.0 / 240.0, 0.1],
+        "the noisy runs: seconds each noise sample is held, or 'step' (whole numbers of steps)",
+        type=list[NOISE_PERIOD],
+        check=each(noise_period),
+    ),
+    Setting("r_tol", 0.05, "R_hat has settled within this fraction of R [-]", check=positive),
+    Setting(
+        "variants",
+        ["paper", "averaged-start", "rest"],
+        "the noise-free runs (module docstring)",
+        type=list[Literal["paper", "averaged-start", "rest"]],
+    ),
+    Setting(
+        "luenberger_pole_ratios",
+        [0.5, 1.0, 2.0, 4.0],
+        "Luenberger runs: its double pole over the KKL's rate gamma_p / m [-]",
+        check=each(positive),
+    ),
+    Setting("figure_noise_period", 0.1, "the noisy run the figures show", type=NOISE_PERIOD, check=noise_period),
+    check=check_settings,
+)
 
 
 def run(ctx: StudyContext) -> None:
@@ -400,24 +480,23 @@ def run(ctx: StudyContext) -> None:
     import matplotlib.pyplot as plt
 
     eps = T.eps
-    t_final = ctx.setting("t_final", 9.0)
-    N = ctx.setting("steps_per_period", 100)
-    record_every = ctx.setting("record_every", 5)
-    noise = ctx.setting("noise", 0.003)
-    noise_periods = ctx.setting("noise_periods", ["step", 1e-4, 1.0 / 6000.0, 1.0 / 240.0, 0.1])
-    seed = ctx.setting("seed", 0)
-    ss_window = ctx.setting("ss_window", 1.0)
-    r_tol = ctx.setting("r_tol", 0.05)
-    variants = ctx.setting("variants", ["paper", "averaged-start", "rest"])
-    lue_ratios = ctx.setting("luenberger_pole_ratios", [0.5, 1.0, 2.0, 4.0])
-    fig_period = ctx.setting("figure_noise_period", 0.1)
-    engine = ctx.setting("engine", "auto")
-    ref_low = ctx.setting("ref_low", REFERENCE_LOW)
-    ref_high = ctx.setting("ref_high", REFERENCE_HIGH)
-    ref_period = ctx.setting("ref_period", REFERENCE_PERIOD)
-    ref_delay = ctx.setting("ref_delay", REFERENCE_DELAY)
-    dt = eps / N
-    T.check_dt(dt)
+    t_final = ctx.setting("t_final")
+    N = ctx.setting("steps_per_period")
+    record_every = ctx.setting("record_every")
+    noise = ctx.setting("noise")
+    noise_periods = ctx.setting("noise_periods")
+    seed = ctx.setting("seed")
+    ss_window = ctx.setting("ss_window")
+    r_tol = ctx.setting("r_tol")
+    variants = ctx.setting("variants")
+    lue_ratios = ctx.setting("luenberger_pole_ratios")
+    fig_period = ctx.setting("figure_noise_period")
+    engine = ctx.setting("engine")
+    ref_low = ctx.setting("ref_low")
+    ref_high = ctx.setting("ref_high")
+    ref_period = ctx.setting("ref_period")
+    ref_delay = ctx.setting("ref_delay")
+    dt = eps / N  # checked by check_settings
     lam_avg = averaged_start_flux()
     paper_x0 = (P.flux_eq, 0.0, 0.0)
     avg_x0 = (lam_avg, 0.0, 0.0)
@@ -472,12 +551,7 @@ def run(ctx: StudyContext) -> None:
         lue_names[name] = r
         runs[name] = case(name, lue=(2.0 * w, P.m * w * w))
 
-    windows = steady_windows(t_final, ref_delay, ref_period, ss_window)
-    if not windows:
-        raise SystemExit(
-            f"paper-observer: t_final = {t_final:g} s holds no complete phase of the reference "
-            f"(delay {ref_delay:g} s, period {ref_period:g} s)"
-        )
+    windows = steady_windows(t_final, ref_delay, ref_period, ss_window)  # not empty: check_settings
     metrics = {name: observer_metrics(d, windows, ref_delay, r_tol) for name, d in runs.items()}
     for name, d in runs.items():
         if not math.isnan(d["_stop_t"]):

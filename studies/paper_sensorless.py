@@ -52,10 +52,6 @@ from blocks import (
 )
 from systems.loops import (
     IDA_PBC_GAINS,
-    REFERENCE_DELAY,
-    REFERENCE_HIGH,
-    REFERENCE_LOW,
-    REFERENCE_PERIOD,
     ClosedLoop,
     paper_loop,
     pulse_reference,
@@ -65,7 +61,10 @@ from systems.observer import SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
 
 from .common import StudyContext, table
 from .paper_observer import (
+    LOOP_SETTINGS,
+    NOISE_PERIOD,
     averaged_start_flux,
+    check_loop_settings,
     error_stats,
     observer_loop,
     period_label,
@@ -75,9 +74,48 @@ from .paper_observer import (
     steady_windows,
     window_mask,
 )
+from .paper_observer import noise_period as noise_period_rule
+from .settings import Setting, SettingError, Settings, each, positive
 
 P = SIMULATION_PARAMS
 T = SIMULATION_TUNING
+
+
+def check_settings(s: dict) -> None:
+    """The step and the noise periods (:func:`check_loop_settings`), and a switch inside the runs."""
+    check_loop_settings(s)
+    if not s["engage_at"] < s["t_final"]:
+        raise SettingError(
+            f"setting 'engage_at' = {s['engage_at']:g} s: the engaged runs switch to certainty equivalence then; it "
+            f"must be before t_final = {s['t_final']:g} s"
+        )
+
+
+SETTINGS = Settings(
+    *LOOP_SETTINGS,
+    Setting(
+        "noise_periods",
+        ["step", 0.1],
+        "the noisy runs: seconds each noise sample is held, or 'step' (whole numbers of steps)",
+        type=list[NOISE_PERIOD],
+        check=each(noise_period_rule),
+    ),
+    Setting("lost_below", -P.c, "a ball below this position is lost [m]"),
+    Setting("before", 0.01, "the estimation errors are reported this long before a loss [s]", check=positive),
+    Setting(
+        "engage_at", 0.9, "the engaged runs: state feedback until then, certainty equivalence after [s]", check=positive
+    ),
+    Setting(
+        "ripple_window", 0.02, "the controller's ripple is measured over this long after engaging [s]", check=positive
+    ),
+    Setting("gain_scales", [0.5, 0.1, 0.01], "runs with Kp and alpha both scaled by these [-]", check=each(positive)),
+    Setting("grid_Kp", [0.2007, 2.007, 20.07, 200.7, 2007.0], "the engaged runs' grid of Kp", check=each(positive)),
+    Setting("grid_alpha", [0.0334, 0.334, 3.34, 33.4, 334.0], "the engaged runs' grid of alpha", check=each(positive)),
+    Setting("slow_reference_period", 8.0, "the reference period of the slow-reference run [s]", check=positive),
+    Setting("linear_analysis", True, "the averaged linear model and the runs it designs"),
+    Setting("pade_order", 8, "the Pade order of the delays in the linear model", check=positive),
+    check=check_settings,
+)
 
 RECORD = ["q", "lam", "p", "q_ref", "u_C", "q_hat", "lam_hat", "p_hat", "R_hat"]
 _SIGNALS = ("lam", "q", "p", "i", "R")
@@ -287,30 +325,29 @@ def run(ctx: StudyContext) -> None:
     import matplotlib.pyplot as plt
 
     eps = T.eps
-    t_final = ctx.setting("t_final", 9.0)
-    N = ctx.setting("steps_per_period", 100)
-    record_every = ctx.setting("record_every", 5)
-    noise = ctx.setting("noise", 0.003)
-    noise_periods = ctx.setting("noise_periods", ["step", 0.1])
-    seed = ctx.setting("seed", 0)
-    engine = ctx.setting("engine", "auto")
-    lost_below = ctx.setting("lost_below", -P.c)
-    before = ctx.setting("before", 0.01)
-    engage_at = ctx.setting("engage_at", 0.9)
-    ripple_window = ctx.setting("ripple_window", 0.02)
-    gain_scales = ctx.setting("gain_scales", [0.5, 0.1, 0.01])
-    grid_Kp = ctx.setting("grid_Kp", [0.2007, 2.007, 20.07, 200.7, 2007.0])
-    grid_alpha = ctx.setting("grid_alpha", [0.0334, 0.334, 3.34, 33.4, 334.0])
-    slow_period = ctx.setting("slow_reference_period", 8.0)
-    ss_window = ctx.setting("ss_window", 1.0)
-    linear = ctx.setting("linear_analysis", True)
-    pade_order = ctx.setting("pade_order", 8)
-    ref_low = ctx.setting("ref_low", REFERENCE_LOW)
-    ref_high = ctx.setting("ref_high", REFERENCE_HIGH)
-    ref_period = ctx.setting("ref_period", REFERENCE_PERIOD)
-    ref_delay = ctx.setting("ref_delay", REFERENCE_DELAY)
-    dt = eps / N
-    T.check_dt(dt)
+    t_final = ctx.setting("t_final")
+    N = ctx.setting("steps_per_period")
+    record_every = ctx.setting("record_every")
+    noise = ctx.setting("noise")
+    noise_periods = ctx.setting("noise_periods")
+    seed = ctx.setting("seed")
+    engine = ctx.setting("engine")
+    lost_below = ctx.setting("lost_below")
+    before = ctx.setting("before")
+    engage_at = ctx.setting("engage_at")
+    ripple_window = ctx.setting("ripple_window")
+    gain_scales = ctx.setting("gain_scales")
+    grid_Kp = ctx.setting("grid_Kp")
+    grid_alpha = ctx.setting("grid_alpha")
+    slow_period = ctx.setting("slow_reference_period")
+    ss_window = ctx.setting("ss_window")
+    linear = ctx.setting("linear_analysis")
+    pade_order = ctx.setting("pade_order")
+    ref_low = ctx.setting("ref_low")
+    ref_high = ctx.setting("ref_high")
+    ref_period = ctx.setting("ref_period")
+    ref_delay = ctx.setting("ref_delay")
+    dt = eps / N  # checked by check_settings
     lam_avg = averaged_start_flux()
     paper_x0 = (P.flux_eq, 0.0, 0.0)
     exact = T.with_(R0=P.R)

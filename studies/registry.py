@@ -29,14 +29,34 @@ STUDIES: dict[str, tuple[str, str]] = {
 }
 
 
-def run_study(name: str, out: str | Path | None = None, settings: dict | None = None) -> Path:
-    """Run study ``name`` into ``out`` (default ``results/NAME``) and return the folder."""
+def study_module(name: str):
+    """The module of study ``name``; ``SystemExit`` naming the close names for an unknown one."""
     if name not in STUDIES:
         from systems.errors import suggest
 
         raise SystemExit(f"unknown study {name!r}{suggest(name, STUDIES)}")
-    module = importlib.import_module(STUDIES[name][0])
-    ctx = StudyContext(name, Path(out) if out else Path("results") / name, parse_settings(settings or {}))
+    return importlib.import_module(STUDIES[name][0])
+
+
+def describe_study(name: str) -> str:
+    """What study ``name`` does and every setting it takes, with its default, type and meaning."""
+    settings = study_module(name).SETTINGS
+    return (
+        f"{name}: {STUDIES[name][1]}\n\n"
+        "settings (--set KEY=VALUE, VALUE read as JSON; default, then type and rules):\n" + settings.help()
+    )
+
+
+def run_study(name: str, out: str | Path | None = None, settings: dict | list | None = None) -> Path:
+    """Run study ``name`` into ``out`` (default ``results/NAME``) and return the folder.
+
+    ``settings`` (a dict, or ``["key=value", ...]``) are checked against the study's declared
+    ``SETTINGS`` before anything runs: :class:`~studies.settings.SettingError` names an unknown or
+    invalid one.
+    """
+    module = study_module(name)
+    values = module.SETTINGS.resolve(parse_settings(settings or {}), study=name)
+    ctx = StudyContext(name, Path(out) if out else Path("results") / name, values)
     module.run(ctx)
     ctx.finish()
     return ctx.out

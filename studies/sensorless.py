@@ -43,10 +43,51 @@ from systems.sensorless_loop import POLES, integral_gains, sensorless_loop
 from .common import StudyContext, table
 from .paper_observer import error_stats, run_cached, steady_windows, window_mask
 from .paper_sensorless import loss
+from .settings import ENGINE, Setting, SettingError, Settings, each, non_negative, nonempty, positive, whole_steps
 
 P = SIMULATION_PARAMS
 T = SENSORLESS_TUNING
 RECORD = ["q", "q_ref", "q_hat", "lam", "lam_hat", "p", "p_hat", "R_hat", "u_C"]
+#: The actuator delays of the robustness runs [s].
+ACTUATOR_DELAYS = (1e-3, 2e-3)
+
+
+def check_settings(s: dict) -> None:
+    """The steps of the scheme's and of the paper's runs, against the probing, the delays and the horizon."""
+    dt, dt_paper = s["dt"], SIMULATION_TUNING.eps / s["paper_steps_per_period"]
+    for name, tuning, step in (("dt", T, dt), ("paper_steps_per_period", SIMULATION_TUNING, dt_paper)):
+        try:
+            tuning.check_dt(step)
+        except ValueError as err:
+            raise SettingError(f"setting {name!r} = {s[name]!r}: {err}") from None
+    for tau in ACTUATOR_DELAYS:
+        whole_steps(tau, dt, f"setting 'dt' = {dt:g} s: the robustness runs' actuator delay")
+    whole_steps(s["t_final"], dt, "setting 't_final'")
+    whole_steps(s["t_final"], dt_paper, "setting 't_final' (with paper_steps_per_period)")
+
+
+SETTINGS = Settings(
+    Setting("t_final", 10.0, "simulated time of each run [s]", check=positive),
+    Setting("dt", 1e-4, "the scheme's RK4 step [s]", check=positive),
+    Setting("noise", 0.003, "half-width of the uniform current noise [A]", check=non_negative),
+    Setting("noise_period", 1e-4, "seconds each noise sample is held (rounded to whole steps)", check=positive),
+    Setting("seeds", 5, "noise seeds per case (0 .. seeds - 1)", check=positive),
+    Setting("resistances", [1.8, 2.52, 3.6], "the plant's resistances R [Ohm]", check=(nonempty, each(positive))),
+    Setting("record_every", 20, "record every n-th step of the scheme", check=positive),
+    Setting("engine", "auto", "the simulation engine", type=ENGINE),
+    Setting("lost_below", -P.c, "a ball below this position is lost [m]"),
+    Setting(
+        "ss_window",
+        1.0,
+        "length of each hold window: the end of each reference level after the first [s]",
+        check=positive,
+    ),
+    Setting("paper_steps_per_period", 300, "RK4 steps per probing period of the paper's design", check=positive),
+    Setting("linear_analysis", True, "section 3: the averaged loops through the python-control bridge"),
+    Setting("pade_order", 5, "the Pade order of the delays in the linear analysis", check=positive),
+    Setting("t_lin", 20.0, "the time the loops are linearized at (the gain schedules have ended) [s]", check=positive),
+    check=check_settings,
+)
 #: Each ablation: (label, what changes).
 ABLATIONS = {
     "full design": {},
@@ -163,23 +204,22 @@ def run(ctx: StudyContext) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t_final = ctx.setting("t_final", 10.0)
-    dt = ctx.setting("dt", 1e-4)
-    noise = ctx.setting("noise", 0.003)
-    noise_period = ctx.setting("noise_period", 1e-4)
-    n_seeds = ctx.setting("seeds", 5)
-    resistances = ctx.setting("resistances", [1.8, 2.52, 3.6])
-    record_every = ctx.setting("record_every", 20)
-    engine = ctx.setting("engine", "auto")
-    lost_below = ctx.setting("lost_below", -P.c)
-    ss_window = ctx.setting("ss_window", 1.0)
-    paper_steps = ctx.setting("paper_steps_per_period", 300)
-    bridge = ctx.setting("linear_analysis", True)
-    pade = ctx.setting("pade_order", 5)
-    t_lin = ctx.setting("t_lin", 20.0)
+    t_final = ctx.setting("t_final")
+    dt = ctx.setting("dt")
+    noise = ctx.setting("noise")
+    noise_period = ctx.setting("noise_period")
+    n_seeds = ctx.setting("seeds")
+    resistances = ctx.setting("resistances")
+    record_every = ctx.setting("record_every")
+    engine = ctx.setting("engine")
+    lost_below = ctx.setting("lost_below")
+    ss_window = ctx.setting("ss_window")
+    paper_steps = ctx.setting("paper_steps_per_period")
+    bridge = ctx.setting("linear_analysis")
+    pade = ctx.setting("pade_order")
+    t_lin = ctx.setting("t_lin")
     seeds = list(range(n_seeds))
     windows = steady_windows(t_final, 1.0, 4.0, ss_window)
-    T.check_dt(dt)
     dt_paper = SIMULATION_TUNING.eps / paper_steps
     every_paper = max(1, round(record_every * dt / dt_paper))
 
@@ -288,8 +328,10 @@ def run(ctx: StudyContext) -> None:
         "observer fed u_C (no probing)": {"loop": {"voltage": "u_C"}},
         "actuator gain 0.9, observer fed applied": {"actuator_gain": 0.9},
         "actuator gain 0.9, observer fed commanded": {"actuator_gain": 0.9, "loop": {"voltage": "commanded"}},
-        "actuator delay 1 ms (probing delayed too), observer fed applied": {"actuator_delay": 1e-3},
-        "actuator delay 2 ms (probing delayed too), observer fed applied": {"actuator_delay": 2e-3},
+        **{
+            f"actuator delay {1e3 * tau:g} ms (probing delayed too), observer fed applied": {"actuator_delay": tau}
+            for tau in ACTUATOR_DELAYS
+        },
     }
     robust = {label: sweep({"design": "scheme", **change}, rs=[mid])[mid] for label, change in robust_cases.items()}
     rrows = [summarize(label, runs) for label, runs in robust.items()]

@@ -8,6 +8,7 @@ import pytest
 from studies import STUDIES, run_study
 from studies.__main__ import main
 from studies.common import StudyContext, parse_settings
+from studies.settings import Setting, SettingError, Settings
 
 
 def test_list_names_every_study(capsys):
@@ -24,14 +25,13 @@ def test_unknown_study_suggests_close_name():
 
 def test_settings_parse_json_values():
     assert parse_settings(["a=1", "b=[1, 2]", "c=text"]) == {"a": 1, "b": [1, 2], "c": "text"}
-    with pytest.raises(SystemExit, match="key=value"):
+    with pytest.raises(SettingError, match="key=value"):
         parse_settings(["novalue"])
 
 
-def test_setting_type_is_checked(tmp_path):
-    ctx = StudyContext("x", tmp_path, {"n": "abc"})
-    with pytest.raises(SystemExit, match="--set n: expected int"):
-        ctx.setting("n", 3)
+def test_setting_type_is_checked():
+    with pytest.raises(SettingError, match="setting 'n' = 'abc': expected int"):
+        Settings(Setting("n", 3, "a count")).resolve({"n": "abc"})
 
 
 def test_cached_runs_survive_an_interruption(tmp_path):

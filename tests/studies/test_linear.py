@@ -48,7 +48,7 @@ def study(tmp_path_factory):
     import studies.linear as linear
 
     out = tmp_path_factory.mktemp("linear")
-    ctx = StudyContext("linear", out, SHORT)
+    ctx = StudyContext("linear", out, linear.SETTINGS.resolve(SHORT, study="linear"))
     linear.run(ctx)
     ctx.finish()
     return out, json.loads((out / "summary.json").read_text())["headline"]
