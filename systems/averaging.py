@@ -135,45 +135,64 @@ def _coordinates(V: np.ndarray, width: int, K: int) -> list[np.ndarray]:
     return [V[k * width : (k + 1) * width] for k in range(K)]
 
 
-def _harmonic_kernel(kernel: Kernel, omega: float, M: int, H: int = 1):
-    """``(Y, dX) = f(t, X, U)`` in harmonic coordinates, by quadrature of ``kernel`` over one period.
+class _HarmonicKernel:
+    """``(Y, dX) = kernel(t, X, U)`` in harmonic coordinates, by quadrature of a block's kernel over one period.
 
     ``X = (x0, x1r, x1i, ..., xHr, xHi)`` blockwise, ``U`` likewise; harmonic
     ``h`` obeys ``xh' = 2 < f e^{-j h theta} > - j h w xh``.
     """
-    theta = 2.0 * np.pi * np.arange(M) / M
-    n, W, r = kernel.n_states, kernel.width, kernel.n_out
-    T = 2.0 * np.pi / omega
-    periodic = kernel.time_periodic
-    out, der, p = kernel.output, kernel.derivative, kernel.p
-    cos = [np.cos(h * theta)[:, None] for h in range(1, H + 1)]
-    sin = [np.sin(h * theta)[:, None] for h in range(1, H + 1)]
-    # analysis rows: Re and Im of 2 < v e^{-j h theta} >
-    ana = [(c[:, 0] * (2.0 / M), s[:, 0] * (-2.0 / M)) for c, s in zip(cos, sin)]
 
-    def evaluate(t, X, U, parts="both"):
-        x, u = _coordinates(X, n, 2 * H + 1), _coordinates(U, W, 2 * H + 1)  # x[k]: coordinate k
+    def __init__(self, kernel: Kernel, omega: float, M: int, H: int = 1) -> None:
+        self.kernel, self.omega, self.M, self.H = kernel, omega, M, H
+        self.theta = 2.0 * np.pi * np.arange(M) / M
+        self.cos = [np.cos(h * self.theta)[:, None] for h in range(1, H + 1)]
+        self.sin = [np.sin(h * self.theta)[:, None] for h in range(1, H + 1)]
+        # analysis rows: Re and Im of 2 < v e^{-j h theta} >
+        self.ana = [(c[:, 0] * (2.0 / M), s[:, 0] * (-2.0 / M)) for c, s in zip(self.cos, self.sin)]
+
+    def _samples(self, t, X, U, parts):
+        """The kernel's outputs and derivatives along one period, and the state's coordinates."""
+        k, M, H = self.kernel, self.M, self.H
+        x, u = _coordinates(X, k.n_states, 2 * H + 1), _coordinates(U, k.width, 2 * H + 1)
         xs, us = x[0], u[0]  # (M, n), (M, W): the state and the inputs along one period
         for h in range(H):
-            xs = xs + cos[h] * x[2 * h + 1] - sin[h] * x[2 * h + 2]
-            us = us + cos[h] * u[2 * h + 1] - sin[h] * u[2 * h + 2]
-        ys = np.zeros((M, r))
-        fs = np.zeros((M, n))
-        t0 = T * math.floor(t / T) if periodic else t
-        for k in range(M):
-            tk = t0 + theta[k] / omega if periodic else t
+            xs = xs + self.cos[h] * x[2 * h + 1] - self.sin[h] * x[2 * h + 2]
+            us = us + self.cos[h] * u[2 * h + 1] - self.sin[h] * u[2 * h + 2]
+        ys, fs = np.zeros((M, k.n_out)), np.zeros((M, k.n_states))
+        T = 2.0 * np.pi / self.omega
+        t0 = T * math.floor(t / T) if k.time_periodic else t
+        for i in range(M):
+            ti = t0 + self.theta[i] / self.omega if k.time_periodic else t
             if parts != "derivative":
-                out(tk, xs[k], us[k], p, ys[k])
-            if n and parts != "output":
-                der(tk, xs[k], us[k], p, fs[k])
+                k.output(ti, xs[i], us[i], k.p, ys[i])
+            if k.n_states and parts != "output":
+                k.derivative(ti, xs[i], us[i], k.p, fs[i])
+        return ys, fs, x
+
+    def __call__(self, t, X, U, parts="both"):
+        ys, fs, x = self._samples(t, X, U, parts)
         Y, F = [ys.mean(axis=0)], [fs.mean(axis=0)]
-        for h, (c, s) in enumerate(ana):
-            w, xr, xi = (h + 1) * omega, x[2 * h + 1], x[2 * h + 2]
+        for h, (c, s) in enumerate(self.ana):
+            w, xr, xi = (h + 1) * self.omega, x[2 * h + 1], x[2 * h + 2]
             Y += [c @ ys, s @ ys]
             F += [c @ fs + w * xi, s @ fs - w * xr]
         return np.concatenate(Y), np.concatenate(F)
 
-    return evaluate
+    def magnitudes(self, t, X, U) -> np.ndarray:
+        """The sizes of the terms each coordinate of ``(dX, Y)`` sums, ``|samples|`` through ``|weights|``.
+
+        The quadrature's sums cancel: a first harmonic of a constant is zero
+        only up to ``eps`` times these, not times its own value, and the
+        Jacobian's rounding test needs that scale.
+        """
+        ys, fs, x = self._samples(t, X, U, "both")
+        ys, fs = np.abs(ys), np.abs(fs)
+        Y, F = [ys.mean(axis=0)], [fs.mean(axis=0)]
+        for h, (c, s) in enumerate(self.ana):
+            w, xr, xi = (h + 1) * self.omega, np.abs(x[2 * h + 1]), np.abs(x[2 * h + 2])
+            Y += [np.abs(c) @ ys, np.abs(s) @ ys]
+            F += [np.abs(c) @ fs + w * xi, np.abs(s) @ fs + w * xr]
+        return np.concatenate(F + Y)
 
 
 def harmonic_leaf(
@@ -252,7 +271,7 @@ def harmonic_leaf(
     return LeafModel(
         path=path,
         kind=block.kind,
-        kernel=_harmonic_kernel(kernel, omega, M, H),
+        kernel=_HarmonicKernel(kernel, omega, M, H),
         nk=K * kernel.n_states,
         uk_width=K * W,
         port_pos=port_pos,

@@ -1,8 +1,9 @@
 """The flux-based sensorless loop through the bridge: the averaged equilibrium, its poles, the margins' cut.
 
-These exercise two rounding rules of the bridge that the loop needed: the harmonic coordinates of
+These exercise the rounding rules of the bridge that the loop needed: the harmonic coordinates of
 one signal are judged together (a first harmonic of a constant input is zero only up to the
-rounding of its group's largest term), in the kink test and in the equilibrium's residual.
+rounding of its quadrature's terms), in the kink test and in the equilibrium's residual; and a
+variable that is zero up to rounding (the position at its reference) gets a step that resolves it.
 """
 
 from __future__ import annotations
@@ -45,7 +46,9 @@ def test_averaged_sensorless_loop_is_stable(averaged):
     # the WZOH's conserved moving integral sits at 0, its first-harmonic coordinates at +- j omega
     moving = ev[np.abs(ev.real) > 1e-6]
     assert moving.size == ev.size - 3
-    assert moving.real.max() < -0.05
+    # every moving pole, the images at +- j omega included; the slowest pair is the design's -L1 / 2 pair
+    # (-0.46, -0.57: the same on every BLAS kernel to 1e-5, tests/systems/test_machine_independence.py)
+    assert moving.real.max() < -0.3
 
 
 def test_state_feedback_poles_tend_to_the_design_as_the_probing_vanishes():
@@ -68,7 +71,6 @@ def test_cut_loop_feeds_the_observer_what_it_is_told():
     assert commanded._fed["obs.u"] == "u_cmd.y"
 
 
-@pytest.mark.filterwarnings("ignore::scipy.linalg.LinAlgWarning")  # the singular Jacobian of x' = 1 is the point
 def test_no_equilibrium_error_keeps_the_best_point():
     d = Diagram()
     d.add("one", Constant(1.0))
@@ -88,17 +90,18 @@ def _slow_ce_poles(A0: float, harmonics: int) -> np.ndarray:
     return ev[np.argsort(-ev.real)]
 
 
-def test_second_harmonics_decide_the_slow_sensorless_modes():
+def test_slow_sensorless_modes_are_settled_by_the_first_harmonic():
     # the simulated loop at A0 = 2 V holds the ball with R_hat decaying at about -0.47 1/s
-    # (studies/sensorless_linear.py fits it); the first-harmonic model calls it unstable
-    assert _slow_ce_poles(2.0, 1).real.max() > 1.0
-    two, three = _slow_ce_poles(2.0, 2), _slow_ce_poles(2.0, 3)
-    # with two harmonics the slow pair sits near the design's -L1 / 2 = -0.5; a third changes it by < 1e-3
-    assert two.real.max() < 0 and np.all(np.abs(two[:2] + 0.5) < 0.1)
-    assert np.allclose(two[:2], three[:2], atol=1e-3)
+    # (studies/sensorless_linear.py fits it); more harmonics move the slow pair by < 0.01
+    for A0 in (1.0, 2.0):
+        one, two, three = (_slow_ce_poles(A0, h) for h in (1, 2, 3))
+        assert one.size == two.size == three.size == 2
+        assert np.all(np.abs(one + 0.5) < 0.1) and one.real.max() < 0
+        assert np.allclose(one, two, atol=1e-2)
+        assert np.allclose(two, three, atol=1e-3)
 
 
-def test_two_harmonic_model_has_the_simulated_reference_response():
+def test_averaged_models_have_the_simulated_reference_response():
     import math
 
     from blocks import Gain, Sine
@@ -119,5 +122,5 @@ def test_two_harmonic_model_has_the_simulated_reference_response():
         G = averaged_loop("sensorless", T_LIN, 5, h, reference=Gain(1.0), outputs=["q"])[1]
         errors[h] = error_db_deg(Q, complex(G(2j * math.pi * f)))
     # the study's 16 s runs agree to 2e-4 dB; 6 s leave a little of the start's slow transient
-    assert abs(errors[2][0]) < 0.05 and abs(errors[2][1]) < 0.5
-    assert abs(errors[1][0]) > 3.0  # the first-harmonic model is off by 8 dB here
+    for h in (1, 2):
+        assert abs(errors[h][0]) < 0.05 and abs(errors[h][1]) < 0.5
