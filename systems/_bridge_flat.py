@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import re
+import warnings
 
 import numpy as np
 import scipy.linalg
@@ -59,7 +60,7 @@ class FlatModel:
                 feed = flat.feeds.get((name, pt.name))
                 if feed is None:
                     if (name, pt.name) not in exposed_targets:
-                        unconnected.append(f"{name}.{pt.name}")
+                        unconnected.append((name, pt.name))
                     continue
                 j = index[feed[0]]
                 for s in range(pt.size):
@@ -67,8 +68,9 @@ class FlatModel:
                         dst = self.u_off[i] + m.in_coord[(pt.name, s, k)]
                         self.src[dst] = self.y_off[j] + self.models[j].out_coord[(feed[1], s, k)]
         if unconnected:
+            names = flat.input_names(unconnected)
             raise DiagramError(
-                f"{len(unconnected)} unconnected input(s): {', '.join(unconnected)}; connect each to an output "
+                f"{len(names)} unconnected input(s): {', '.join(names)}; connect each to an output "
                 "(a Constant for a fixed value) or expose it as an input of the diagram"
             )
         self.in_names, in_cols = [], []
@@ -218,6 +220,22 @@ class FlatModel:
                 out.append((i, U_[:, null], U_[:, ~null]))
         return out
 
+    def relative_residual(self, J: np.ndarray, X: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """``|r|`` row by row against the size of the terms that cancel in it, ``|J| |X|``.
+
+        The harmonic coordinates of one state (``x``, ``x_re1``, ``x_im1``) are
+        quadrature sums of the same samples: each row is judged against the
+        largest terms of its group, as the rounding of each is.
+        """
+        scale = np.abs(J) @ np.abs(X)
+        scale = _group_max(scale, self._state_groups) + 1e-12 * (scale.max() if scale.size else 0.0) + 1e-300
+        return np.abs(r) / scale
+
+    @functools.cached_property
+    def _state_groups(self) -> np.ndarray:
+        stems = [re.sub(r"_(re|im)\d+(?=\[|$)", "", name) for name in self.state_names]
+        return np.unique(stems, return_inverse=True)[1]
+
     def equilibrium(
         self, t: float, X_init: np.ndarray, w: np.ndarray, guess: np.ndarray | None = None, max_iter: int = 60
     ) -> np.ndarray:
@@ -259,16 +277,8 @@ class FlatModel:
                 J[row, idx] = c
             return J
 
-        # the harmonic coordinates of one state (x, x_re1, x_im1) are quadrature sums of the same samples:
-        # each row is judged against the largest terms of its group, as the rounding of each is
-        stems = [re.sub(r"_(re|im)\d+(?=\[|$)", "", name) for name in self.state_names]
-        group = np.unique(stems, return_inverse=True)[1]
-
-        def relative(J, X, r):
-            # each row against the size of the terms that cancel in it
-            scale = np.abs(J) @ np.abs(X)
-            scale = _group_max(scale, group) + 1e-12 * (scale.max() if scale.size else 0.0) + 1e-300
-            return np.abs(r) / scale
+        relative = self.relative_residual
+        singular = [0, 0]  # Newton matrices scipy found ill-conditioned, and all of them
 
         def newton(X, U, r, sub, iterations):
             """Damped Newton on the states ``sub`` (their rows and columns), the others held."""
@@ -284,10 +294,7 @@ class FlatModel:
                 rs = np.abs(Jsub / cs).max(axis=1)
                 rs[rs == 0] = 1.0
                 Js = Jsub / cs / rs[:, None]
-                try:
-                    lu = scipy.linalg.lu_factor(Js)
-                except (np.linalg.LinAlgError, ValueError):
-                    lu = None
+                lu = _lu_or_none(Js, singular)
                 step = scipy.linalg.lu_solve(lu, r[sub] / rs) if lu is not None else None  # scaled: moves step / cs
                 if step is not None and np.all(np.isfinite(step)):
                     solve = functools.partial(scipy.linalg.lu_solve, lu)
@@ -326,13 +333,37 @@ class FlatModel:
         if not worst <= 1e-8:
             k = int(np.argmax(worst_rows))
             what = self.state_names[k] + (" (a conserved combination)" if k in conserved_rows else "")
+            hint = ""
+            if singular[0]:
+                hint = (
+                    f"; the Newton matrix was singular or ill-conditioned at {singular[0]} of {singular[1]} steps "
+                    "(an equilibrium that is not isolated, or none: an integrator of a nonzero input?)"
+                )
             err = LinearizationError(
-                f"no equilibrium found near the initial state: relative residual {worst:.3g} in {what}; "
+                f"no equilibrium found near the initial state: relative residual {worst:.3g} in {what}{hint}; "
                 "pass the operating point x= explicitly"
             )
             err.x = X  # the best point found, for a caller who judges the residual acceptable
             raise err
         return X
+
+
+def _lu_or_none(M: np.ndarray, singular: list[int]):
+    """``scipy.linalg.lu_factor(M)``, or None where it fails; ill-conditioned or failed ones are counted.
+
+    scipy's ``LinAlgWarning`` would reach the user once per Newton step; the
+    count goes into the error instead, where it explains a failure.
+    """
+    singular[1] += 1
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", scipy.linalg.LinAlgWarning)
+        try:
+            lu = scipy.linalg.lu_factor(M)
+        except (np.linalg.LinAlgError, ValueError):
+            lu = None
+    if lu is None or any(issubclass(w.category, scipy.linalg.LinAlgWarning) for w in caught):
+        singular[0] += 1
+    return lu
 
 
 def _bdiag(mats, n_rows, n_cols):

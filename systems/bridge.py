@@ -24,7 +24,7 @@ from blocks import Block
 from ._bridge_flat import FlatModel
 from ._bridge_leaf import LinearizationError, check_pade_order, continuous_kernel, plain_leaf, scalar_names
 from .averaging import check_harmonics, common_period, harmonic_leaf, harmonic_name, quadrature_points, surrogate
-from .diagram import Diagram, _split
+from .diagram import Diagram, split_address
 from .errors import DiagramError
 from .schedule import Schedule
 
@@ -35,12 +35,17 @@ __all__ = [
     "initial_state",
     "OperatingPoint",
     "LinearizationError",
+    "OperatingPointWarning",
     "TimePeriodicWarning",
 ]
 
 
 class TimePeriodicWarning(UserWarning):
     """A plain linearization froze a block that carries the probing signal explicitly in time."""
+
+
+class OperatingPointWarning(UserWarning):
+    """``linearize`` at its default point, the initial state, which is not an equilibrium."""
 
 
 # -- building the models ---------------------------------------------------------------------------
@@ -169,8 +174,8 @@ def _interconnect(d: Diagram, prefix: str, leaves: dict, n_harm: int, top_harm: 
             subs.append(_interconnect(b, path + ".", leaves, n_harm, n_harm, child))
     connections = []
     for src, dst in d.connections:
-        sb, sp = _split(src)
-        db, dp = _split(dst)
+        sb, sp = split_address(src)
+        db, dp = split_address(dst)
         size = d.blocks[sb].output_port(sp).size
         for s in range(size):
             for k in range(n_harm):
@@ -182,13 +187,13 @@ def _interconnect(d: Diagram, prefix: str, leaves: dict, n_harm: int, top_harm: 
             for k in range(top_harm):
                 group = []
                 for t in targets:
-                    tb, tp = _split(t)
+                    tb, tp = split_address(t)
                     group.append(f"{tb}.{_port_signal(tp, size, s, k)}")
                 inplist.append(group)
                 inputs.append(_port_signal(nm, size, s, k))
     outlist, outputs = [], []
     for nm, src in d.exposed_outputs.items():
-        sb, sp = _split(src)
+        sb, sp = split_address(src)
         size = d.output_port(nm).size
         for s in range(size):
             for k in range(top_harm):
@@ -366,7 +371,7 @@ def _vector(what: str, value, names: list[str], default: np.ndarray) -> np.ndarr
                 from .errors import suggest
 
                 raise ValueError(f"{what}: unknown name {key!r}{suggest(key, names)}")
-            out[names.index(key)] = float(v)
+            out[names.index(key)] = _finite(f"{what}[{key!r}]", v)
         return out
     arr = np.asarray(value, dtype=float).ravel()
     if arr.size != len(names):
@@ -377,6 +382,19 @@ def _vector(what: str, value, names: list[str], default: np.ndarray) -> np.ndarr
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{what} must be finite, got {arr}")
     return arr
+
+
+def _finite(what: str, value) -> float:
+    """``value`` as a finite float, or a ValueError naming ``what``."""
+    try:
+        if isinstance(value, (str, bytes, bool)):
+            raise TypeError
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a real number, got {value!r}") from None
+    if not np.isfinite(v):
+        raise ValueError(f"{what} must be finite, got {value!r}")
+    return v
 
 
 def _point(m: _Models, t: float, x, u, guess=None) -> tuple[np.ndarray, np.ndarray]:
@@ -431,6 +449,21 @@ def _warn_periodic(m: _Models, t: float) -> None:
         )
 
 
+def _warn_moving(fm: FlatModel, A: np.ndarray, X: np.ndarray, dX: np.ndarray) -> None:
+    """Warn when the initial state, the default operating point, is not an equilibrium."""
+    rel = fm.relative_residual(A, X, dX)
+    if rel.size and rel.max() > 1e-8:
+        k = int(np.argmax(rel))
+        warnings.warn(
+            f"linearize: the default operating point, the initial state, is not an equilibrium: the derivative "
+            f"of {fm.state_names[k]} is {dX[k]:.6g} there (relative {rel[k]:.3g}), so the model describes the "
+            "motion about a moving point; pass x='equilibrium' for the equilibrium reached from it, or the "
+            "state x= you mean (this warning is then not given)",
+            OperatingPointWarning,
+            stacklevel=3,
+        )
+
+
 def operating_point(
     diagram: Diagram | Block,
     t: float = 0.0,
@@ -457,9 +490,10 @@ def operating_point(
     >>> round(op["f.y"], 12)
     3.0
     """
+    t = _finite("t (the time of the operating point, s)", t)
     m = _models(diagram, pade_order, averaged, params, harmonics)
-    X, w = _point(m, float(t), x, u, guess)
-    return _point_record(m, float(t), X, w)
+    X, w = _point(m, t, x, u, guess)
+    return _point_record(m, t, X, w)
 
 
 def linearize(
@@ -549,12 +583,13 @@ def linearize(
     >>> float(lin.A[0, 0]), lin.state_labels
     (-3.0, ['i.x'])
     """
+    t = _finite("t (the time of the operating point, s)", t)
     m = _models(diagram, pade_order, averaged, params, harmonics)
-    t = float(t)
     _warn_periodic(m, t)
     fm = m.flat
     X, w = _point(m, t, x, u, guess)
-    _, U, _ = fm.evaluate(t, X, w)
+    _, U, dX = fm.evaluate(t, X, w)
+    jacs = fm.leaf_jacobians(t, X, U)
     if outputs is None:
         out_names, rows = fm.out_names, fm.out_rows
     else:
@@ -566,5 +601,7 @@ def linearize(
             names, r = fm.signal_rows(canon, addr.replace(".", "_"))  # python-control: no dots in signal names
             out_names += names
             rows += r
-    A, B, C, D = fm.assemble(fm.leaf_jacobians(t, X, U), out_rows=rows)
+    A, B, C, D = fm.assemble(jacs, out_rows=rows)
+    if x is None and not m.averaged:
+        _warn_moving(fm, A, X, dX)
     return _ss(A, B, C, D, states=list(fm.state_names), inputs=list(fm.in_names), outputs=out_names)

@@ -104,7 +104,7 @@ def test_linearized_plant_equals_analytic_jacobian():
     d.expose_input("u", "ball.u")
     for name in ("lam", "q", "p", "i", "y"):
         d.expose_output(name, f"ball.{name}")
-    lin = linearize(d, u=[u])
+    lin = linearize(d, x="initial", u=[u])  # the Jacobian at a moving point, by intent
     R, k, m = P.R, P.k, P.m
     A = [[R / k * x2, R / k * lam, 0.0], [0.0, 0.0, 1.0 / m], [lam / k, 0.0, 0.0]]
     C = [[1, 0, 0], [0, 1, 0], [0, 0, 1], [-x2 / k, -lam / k, 0], [x2, lam, 0]]
@@ -128,7 +128,7 @@ def _hand_polynomial():
 def test_state_feedback_loop_characteristic_polynomial():
     loop = paper_loop("state-feedback")
     with pytest.warns(TimePeriodicWarning, match="probe"):
-        lin = linearize(loop, t=1.0)
+        lin = linearize(loop, t=1.0, x="initial")
     idx = [lin.state_labels.index(f"ball.{s}") for s in ("lambda", "q_minus_c", "p")]
     others = [i for i in range(lin.nstates) if i not in idx]
     A = lin.A
@@ -147,7 +147,7 @@ def test_linearize_agrees_with_control_linearize_of_the_export():
     loop = paper_loop("state-feedback")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", TimePeriodicWarning)
-        lin = linearize(loop, t=1.0)
+        lin = linearize(loop, t=1.0, x="initial")
     sys = to_control(loop)
     assert sys.state_labels == lin.state_labels
     assert [s.name for s in sys.syslist] == list(loop.blocks)
@@ -235,7 +235,7 @@ def test_inner_signals_and_python_control_names():
     assert "obs.delay.u_pade0" in sys.state_labels
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", TimePeriodicWarning)
-        lin = linearize(loop, t=1.0, outputs=["obs.theta2.theta", "q"])
+        lin = linearize(loop, t=1.0, x="initial", outputs=["obs.theta2.theta", "q"])
     assert lin.output_labels == ["obs_theta2_theta", "q"]  # python-control refuses dots in signal names
     i = lin.state_labels.index("obs.theta2.theta")
     np.testing.assert_array_equal(lin.C[0], np.eye(lin.nstates)[i])
@@ -340,3 +340,98 @@ def test_linearization_doc_example_runs():
     assert np.all(ns["sys_ct"].poles().real < 0)
     s = 1j * np.array([0.1, 1.0, 10.0])
     np.testing.assert_allclose(ns["lin"](s, squeeze=False), ns["sys_ct"](s, squeeze=False), rtol=1e-10)
+
+
+# -- no silent wrong answers --------------------------------------------------------------------------
+
+
+def _floor(t, u, p, y):
+    y[0] = math.floor(u[0])
+
+
+def _gear_force(t, u, p, y):
+    # python-control's cruise-control vehicle: the torque curve depends on int(gear)
+    y[0] = 50.0 * u[0] - 3.0 * int(u[1]) * u[0]
+
+
+def _through(block: Block, n_in: int = 1) -> Diagram:
+    d = Diagram()
+    d.add("f", block)
+    names = [p.name for p in block.inputs]
+    if n_in == 1:
+        d.expose_input("u", f"f.{names[0]}")
+    else:
+        for n in names:
+            d.expose_input(n, f"f.{n}")
+    d.expose_output("y", "f.y")
+    return d
+
+
+def test_linearizing_across_a_jump_is_refused_by_name():
+    # the difference quotient of floor at 4 is 1 / (2 h) = 20833, a number with no meaning
+    with pytest.raises(LinearizationError, match=r"'f' \(Function\) jumps at input u = 4: its output y changes by 1"):
+        linearize(_through(Function(_floor)), u=[4.0])
+    assert linearize(_through(Function(_floor)), u=[4.5]).D[0, 0] == 0.0  # between the jumps: flat
+    gear = Function(_gear_force, inputs={"v": 1, "gear": 1})
+    with pytest.raises(LinearizationError, match=r"jumps at input gear = 4"):
+        linearize(_through(gear, 2), u=[20.0, 4.0])
+    lin = linearize(_through(gear, 2), u=[20.0, 4.5])  # within a gear: 50 - 3 * 4, and 0 in the gear
+    np.testing.assert_allclose(lin.D, [[38.0, 0.0]], atol=1e-6)
+
+
+def _offset_gain(t, u, p, y):
+    # terms of 20 around a slope of 3401: the controller's u = R i - k1 (lam - lam*) - k2 q ... at q = 0
+    y[0] = 20.0 + 3401.0 * u[0] - 17.0 * u[1]
+
+
+def test_a_variable_at_zero_up_to_rounding_gets_a_resolving_step():
+    # a relative step of a position of 1e-18 m is 6e-24 m: f moves by 2e-20 against its rounding of
+    # 4e-15, and the slope was rounding noise (1e5 off, and different on every CPU's BLAS)
+    f = _through(Function(_offset_gain, inputs={"q": 1, "lam": 1}), 2)
+    for q in (1e-18, -3e-16, 2e-12):
+        D = linearize(f, u=[q, 0.1]).D
+        np.testing.assert_allclose(D, [[3401.0, -17.0]], rtol=1e-7)
+
+
+def test_operating_point_time_and_values_must_be_finite():
+    d = _through(LowPass(2.0))
+    for bad in (float("nan"), float("inf"), "1"):
+        with pytest.raises(ValueError, match=r"t \(the time of the operating point, s\) must be"):
+            linearize(d, t=bad)
+        with pytest.raises(ValueError, match=r"t \(the time of the operating point, s\) must be"):
+            operating_point(d, t=bad)
+    with pytest.raises(ValueError, match=r"x\['f.x'\] must be finite"):
+        linearize(d, x={"f.x": float("nan")})
+    with pytest.raises(ValueError, match=r"u\['u'\] must be a real number"):
+        linearize(d, u={"u": "a"})
+
+
+def test_default_point_that_is_not_an_equilibrium_is_said():
+    from systems.bridge import OperatingPointWarning
+
+    moving = _through(LowPass(2.0, x0=1.0))  # x' = 2 (u - x) = -2 at u = 0
+    with pytest.warns(OperatingPointWarning, match=r"not an equilibrium: the derivative of f.x is -2"):
+        linearize(moving)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", OperatingPointWarning)
+        linearize(moving, x="initial")  # asked for: no warning
+        linearize(moving, u=[1.0])  # at rest there
+        assert linearize(moving, x="equilibrium").A[0, 0] == pytest.approx(-2.0)
+
+
+def test_equilibrium_search_folds_scipy_warnings_into_its_error():
+    from scipy.linalg import LinAlgWarning
+
+    from blocks import Integrator
+
+    d = Diagram()
+    d.add("one", Constant(1.0))
+    d.add("int", Integrator())
+    d.connect("one.y", "int.u")
+    d.expose_output("y", "int.y")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", LinAlgWarning)  # scipy's raw warnings no longer reach the user
+        with pytest.raises(
+            LinearizationError, match=r"no equilibrium.*singular or ill-conditioned at \d+ of \d+ steps"
+        ):
+            operating_point(d, x="equilibrium")
