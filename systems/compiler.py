@@ -15,15 +15,20 @@ See ``docs/compiler.md``.
 
 from __future__ import annotations
 
+import builtins
+import dis
+import enum
 import functools
 import hashlib
-import importlib.util
 import inspect
 import marshal
 import os
 import sys
 import types
+import uuid
+import warnings
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -81,95 +86,187 @@ def python_only_blocks(sched: Schedule) -> list[str]:
 
 
 # -- fingerprints: what a kernel's compiled code depends on ----------------
-_SIMPLE = (bool, int, float, complex, str, bytes, type(None), np.generic)
+#
+# numba compiles the globals and closure cells a kernel reads (scalars, arrays, tuples) as
+# constants, and resolves the functions it calls once. So the cache key covers, for every
+# Python function a kernel reaches: its source, its module's source, and the current value of
+# every global, closure cell and module attribute (``cfg.K``) it reads. The values are read
+# again at every key computation: a changed global gives another key, never the stale loop.
+_DATA = (bool, int, float, complex, str, bytes, type(None), np.generic)
+
+
+class _Unkeyable(Exception):
+    """A kernel reads a global whose value cannot be fingerprinted."""
+
+    def __init__(self, fn, label: str, value) -> None:
+        super().__init__(label)
+        self.fn, self.label, self.value = fn, label, value
 
 
 @functools.cache
-def _module_source(name: str | None) -> bytes:
+def _module_digest(name: str | None) -> bytes:
     mod = sys.modules.get(name or "")
     path = getattr(mod, "__file__", None)
     if path and os.path.exists(path):
         with open(path, "rb") as fh:
-            return fh.read()
+            return hashlib.sha256(fh.read()).digest()
     return b""
 
 
-def _value_bytes(v) -> bytes | None:
-    if isinstance(v, _SIMPLE):
+@functools.cache
+def _code_digest(code: types.CodeType) -> bytes:
+    """The source of a function's code, or its marshalled bytecode when it has no source file."""
+    try:
+        text = inspect.getsource(code).encode()
+    except (OSError, TypeError):
+        text = marshal.dumps(code)
+    return hashlib.sha256(text).digest()
+
+
+@functools.cache
+def _reads(code: types.CodeType) -> tuple[tuple[str, str, tuple[str, ...]], ...]:
+    """``(kind, name, attributes)`` of every global (``kind="global"``) and closure variable
+    (``"cell"``) that ``code`` loads, with the attribute chain read from it (``cfg.K``)."""
+    ins = list(dis.get_instructions(code))
+    out = []
+    for i, op in enumerate(ins):
+        if op.opname in ("LOAD_GLOBAL", "LOAD_DEREF"):
+            attrs = []
+            for nxt in ins[i + 1 :]:
+                if nxt.opname not in ("LOAD_ATTR", "LOAD_METHOD"):
+                    break
+                attrs.append(nxt.argval)
+            out.append(("global" if op.opname == "LOAD_GLOBAL" else "cell", op.argval, tuple(attrs)))
+    for const in code.co_consts:
+        if isinstance(const, types.CodeType):  # a nested function or comprehension: same globals
+            out += [r for r in _reads(const) if r[0] == "global"]
+    return tuple(dict.fromkeys(out))
+
+
+def _data_bytes(v) -> bytes | None:
+    """The bytes of a value numba compiles as a constant (scalars, arrays, tuples of them), else None."""
+    if isinstance(v, enum.Enum):
+        return repr((type(v).__module__, type(v).__qualname__, v.name, _data_bytes(v.value))).encode()
+    if isinstance(v, _DATA):
         return repr((type(v).__name__, v)).encode()
-    if isinstance(v, np.ndarray):
+    if isinstance(v, np.ndarray) and not v.dtype.hasobject:
         return repr((v.dtype.str, v.shape)).encode() + np.ascontiguousarray(v).tobytes()
-    if isinstance(v, tuple) and all(isinstance(e, _SIMPLE) for e in v):
-        return repr(v).encode()
+    if isinstance(v, tuple):
+        parts = [_data_bytes(e) for e in v]
+        if all(p is not None for p in parts):
+            return repr(type(v).__qualname__).encode() + b"(" + b",".join(parts) + b")"
     return None
 
 
-def _code_names(code: types.CodeType) -> set[str]:
-    names = set(code.co_names)
-    for const in code.co_consts:
-        if isinstance(const, types.CodeType):
-            names |= _code_names(const)
-    return names
+def _is_dispatcher(v) -> bool:
+    return isinstance(getattr(v, "py_func", None), types.FunctionType)
 
 
-def _fingerprint(fn, h, seen: set[int]) -> None:
-    """Feed ``h`` with everything numba freezes into ``fn``'s machine code.
+def _named(v) -> bytes | None:
+    """A module, a class or a library callable (``math.sin``, ``np.zeros``), by its qualified name."""
+    if isinstance(v, types.ModuleType):
+        return f"module {v.__name__}".encode()
+    name = getattr(v, "__qualname__", None) or getattr(v, "__name__", None)
+    if (isinstance(v, type) or callable(v)) and isinstance(name, str):
+        return f"{type(v).__qualname__} {getattr(v, '__module__', None)}.{name}".encode()
+    return None
 
-    That is the source of the module defining ``fn`` (it also holds the numba
-    overloads of helpers such as ``_rng.uniform01``), the values of the simple
-    globals and closure cells it reads (numba compiles them as constants), and
-    recursively the same for the functions it calls.
-    """
-    fn = getattr(fn, "py_func", fn)  # a numba dispatcher
-    if id(fn) in seen or not isinstance(fn, types.FunctionType):
-        return
-    seen.add(id(fn))
+
+def _resolve(fn: types.FunctionType, kind: str, name: str, attrs: tuple[str, ...]):
+    """``(label, value)`` of one read of ``fn``, following attributes through modules and classes."""
     code = fn.__code__
-    h.update(f"fn {fn.__module__}.{fn.__qualname__}\n".encode())
-    try:
-        h.update(inspect.getsource(fn).encode())
-    except (OSError, TypeError):
-        h.update(marshal.dumps(code))
-    h.update(hashlib.sha256(_module_source(fn.__module__)).digest())
-    refs = [(n, fn.__globals__[n]) for n in sorted(_code_names(code)) if n in fn.__globals__]
-    refs += [(f"<cell {n}>", c.cell_contents) for n, c in zip(code.co_freevars, fn.__closure__ or ())]
-    for name, v in refs:
-        b = _value_bytes(v)
-        if b is not None:
-            h.update(name.encode() + b"=" + b)
-        elif callable(v):
-            _fingerprint(v, h, seen)
+    if kind == "global":
+        if name not in fn.__globals__:
+            return None  # a builtin
+        v = fn.__globals__[name]
+    else:
+        if name not in code.co_freevars:
+            return None  # a cell of fn's own, not a closure variable
+        try:
+            v = fn.__closure__[code.co_freevars.index(name)].cell_contents
+        except ValueError:  # an empty cell
+            return None
+    label = name
+    for a in attrs:
+        if not isinstance(v, (types.ModuleType, type)) or not hasattr(v, a):
+            break
+        v = getattr(v, a)
+        label += "." + a
+    return label, v
 
 
-_digests: dict[object, bytes] = {}
+@dataclass
+class _Node:
+    """One Python function of a kernel's call graph, with its fingerprint."""
+
+    fn: types.FunctionType
+    digest: bytes = b""
+    callees: list = field(default_factory=list)  # (kind, name, object) reached by the name alone
+    fixed: list = field(default_factory=list)  # (label, object) reached through attributes
 
 
-def _digest(fn) -> bytes:
-    """``_fingerprint`` of ``fn`` as a digest, memoized per function object."""
-    if fn not in _digests:
-        h = hashlib.sha256()
-        _fingerprint(fn, h, set())
-        _digests[fn] = h.digest()
-    return _digests[fn]
+def _graph(kernel) -> dict[types.FunctionType, _Node]:
+    """Every Python function ``kernel`` reaches, each with a digest of what numba freezes into it."""
+    nodes: dict[types.FunctionType, _Node] = {}
+
+    def visit(obj) -> bytes:
+        fn = getattr(obj, "py_func", obj)
+        if fn in nodes:  # seen, or recursion in progress
+            return nodes[fn].digest or f"recursive {fn.__module__}.{fn.__qualname__}".encode()
+        node = nodes[fn] = _Node(fn)
+        h = hashlib.sha256(f"fn {fn.__module__}.{fn.__qualname__}\n".encode())
+        h.update(_code_digest(fn.__code__) + _module_digest(fn.__module__))
+        for kind, name, attrs in _reads(fn.__code__):
+            found = _resolve(fn, kind, name, attrs)
+            if found is None:
+                continue
+            label, v = found
+            data = _data_bytes(v)
+            if data is None and (isinstance(v, types.FunctionType) or _is_dispatcher(v)):
+                data = visit(v)
+                if label == name:
+                    node.callees.append((kind, name, v))
+                else:
+                    node.fixed.append((label, v))
+            elif data is None:
+                data = _named(v)
+            if data is None:
+                raise _Unkeyable(fn, label, v)
+            h.update(f"\0{kind} {label}=".encode() + data)
+        node.digest = h.digest()
+        return node.digest
+
+    visit(kernel)
+    return nodes
 
 
-def structure_key(src: _codegen.Source) -> str:
-    """The cache key of generated module ``src``: its text, its kernels and the toolchain."""
+def structure_key(src: _codegen.Source, digests: Sequence[bytes]) -> str:
+    """The cache key of generated module ``src``: its text, its kernels' ``digests`` and the toolchain."""
     import numba
 
     h = hashlib.sha256()
     h.update(f"levitas-gen {_codegen.GENERATOR_VERSION} numba {numba.__version__} numpy {np.__version__} ".encode())
     h.update(f"python {sys.version_info[:3]} kernels {sorted(_KERNEL_OPTIONS.items())}\n".encode())
-    h.update(_module_source(_codegen.__name__))
+    h.update(_module_digest(_codegen.__name__))
     h.update(src.text.encode())
-    for fn in src.kernels:
-        h.update(b"\0kernel\0" + _digest(fn))
+    for d in digests:
+        h.update(b"\0kernel\0" + d)
     return h.hexdigest()
 
 
 # -- loading ---------------------------------------------------------------
 _modules: dict[str, types.ModuleType] = {}
-_dispatchers: dict[object, object] = {}
+#: kernel dispatchers by function and digest: a dispatcher holds the values numba froze into it
+_dispatchers: dict[tuple[object, bytes], object] = {}
+#: the digest with which each function's own numba objects were first compiled in this process:
+#: its dispatcher, or the implementation numba keeps for a ``register_jitable`` function
+_frozen: dict[object, bytes] = {}
+#: cache directories already warned about (one warning per directory and process)
+_warned_dirs: set[str] = set()
+
+
+class CacheWarning(UserWarning):
+    """The disk cache of compiled loops could not be used as it is: an entry was rebuilt, or it is bypassed."""
 
 
 #: Kernels are only called from the step loop: no Python or C entry points to build; no
@@ -179,28 +276,139 @@ _dispatchers: dict[object, object] = {}
 _KERNEL_OPTIONS = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True, "_nrt": False, "error_model": "numpy"}
 
 
-def _jit(fn):
-    """One numba dispatcher per kernel function, shared by every diagram in the process."""
-    if fn not in _dispatchers:
+def _jitable_options(fn) -> dict | None:
+    """The jit options of a ``register_jitable`` function, None for any other (numba's registry, guarded)."""
+    from numba.core.registry import cpu_target
+
+    ctx = cpu_target.typing_context
+    try:
+        ctx.refresh()
+        fnty = ctx.resolve_value_type(fn)
+    except Exception:  # not a function numba knows
+        return None
+    for tmpl in getattr(fnty, "templates", ()):
+        ov = getattr(tmpl, "_overload_func", None)
+        cells = [c.cell_contents for c in getattr(ov, "__closure__", None) or ()]
+        if getattr(ov, "__qualname__", "").startswith("register_jitable.") and any(c is fn for c in cells):
+            return dict(getattr(tmpl, "_jit_options", {}))
+    return None
+
+
+class _Stale(Exception):
+    """A function compiled earlier in this process with other values cannot be replaced by a fresh copy."""
+
+
+def _fresh(kernel, nodes: dict, stale: set):
+    """A copy of ``kernel`` calling fresh copies of the functions numba compiled with older values.
+
+    numba keeps one compiled version per function object (for a ``register_jitable`` function, in
+    its registration), with the globals it read frozen in. A function whose values changed since,
+    and every function on a call path to it, is copied (same code, a new object) and compiled anew.
+    """
+    from numba import njit
+
+    users: dict = {fn: set() for fn in nodes}
+    for fn, node in nodes.items():
+        for _kind, _name, obj in node.callees:
+            users[getattr(obj, "py_func", obj)].add(fn)
+        for _label, obj in node.fixed:
+            users[getattr(obj, "py_func", obj)].add(fn)
+    copied, todo = set(), list(stale)
+    while todo:  # the stale functions and their callers
+        fn = todo.pop()
+        if fn not in copied:
+            copied.add(fn)
+            todo += users[fn]
+    made: dict = {}
+
+    def stand_in(obj):
+        fn = getattr(obj, "py_func", obj)
+        if _is_dispatcher(obj):
+            opts = {k: v for k, v in obj.targetoptions.items() if k != "cache"}  # never numba's disk cache
+        else:
+            opts = _jitable_options(fn)
+            if opts is None:
+                raise _Stale(f"{fn.__module__}.{fn.__qualname__}")
+        opts.pop("nopython", None)  # njit's own
+        return njit(copy(fn), **opts)
+
+    def copy(fn):
+        if fn in made:
+            return made[fn]
+        made[fn] = None  # in progress: a recursive function cannot be copied
+        node = nodes[fn]
+        for label, obj in node.fixed:
+            if getattr(obj, "py_func", obj) in copied:
+                raise _Stale(label)  # reached through a module attribute: cannot be swapped
+        glb, cells = fn.__globals__, list(fn.__closure__ or ())
+        names = fn.__code__.co_freevars
+        for kind, name, obj in node.callees:
+            callee = getattr(obj, "py_func", obj)
+            if callee not in copied:
+                continue
+            if made.get(callee, 0) is None:
+                raise _Stale(f"{callee.__module__}.{callee.__qualname__} (recursive)")
+            if kind == "global":
+                glb = dict(glb) if glb is fn.__globals__ else glb
+                glb[name] = stand_in(obj)
+            else:
+                cells[names.index(name)] = types.CellType(stand_in(obj))
+        new = types.FunctionType(fn.__code__, glb, fn.__name__, fn.__defaults__, tuple(cells) or None)
+        new.__qualname__, new.__kwdefaults__ = fn.__qualname__, fn.__kwdefaults__
+        made[fn] = new
+        return new
+
+    return copy(kernel)
+
+
+def _jit(kernel, nodes: dict):
+    """The numba dispatcher of ``kernel`` for the values it reads now (``nodes``: its ``_graph``).
+
+    Shared by every diagram in the process while those values stay the same.
+    """
+    kernel = getattr(kernel, "py_func", kernel)
+    key = (kernel, nodes[kernel].digest)
+    if key not in _dispatchers:
         from numba import njit
 
-        _dispatchers[fn] = njit(fn, **_KERNEL_OPTIONS)
-    return _dispatchers[fn]
+        stale = {fn for fn, node in nodes.items() if _frozen.get(fn, node.digest) != node.digest}
+        if stale:
+            fn = _fresh(kernel, nodes, stale)
+        else:
+            fn = kernel
+            for f, node in nodes.items():
+                _frozen.setdefault(f, node.digest)
+        _dispatchers[key] = njit(fn, **_KERNEL_OPTIONS)
+    return _dispatchers[key]
 
 
 def _module_path(key: str) -> Path:
     return cache_dir() / f"levitas_{key[:32]}.py"
 
 
+def _warn_cache(message: str) -> None:
+    warnings.warn(message, CacheWarning, stacklevel=4)
+
+
 def _write_once(path: Path, text: str) -> None:
-    """Write ``path`` unless it already holds ``text``; never rewrite it (numba checks its mtime)."""
-    if path.exists() and path.read_text() == text:
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
+    """Write ``path`` unless it already holds ``text``; never rewrite a good one (numba keys its index on it).
+
+    A file holding anything else (truncated, or garbage) is discarded, with a warning, and rewritten.
+    """
+    data = text.encode()
     try:
-        if path.exists():  # a stale or truncated file: replace it
+        old = path.read_bytes()
+    except FileNotFoundError:
+        old = None
+    if old == data:
+        return
+    if old is not None:
+        _warn_cache(f"compiled-loop cache entry {path} could not be read (not the generated module); rebuilt")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    tmp.write_bytes(data)
+    try:
+        if old is not None:
             os.replace(tmp, path)
         else:
             try:
@@ -208,25 +416,87 @@ def _write_once(path: Path, text: str) -> None:
             except FileExistsError:
                 pass
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        tmp.unlink(missing_ok=True)
 
 
-def _load(src: _codegen.Source, key: str) -> types.ModuleType:
+def _exec_module(name: str, text: str, filename: str) -> types.ModuleType:
+    """Run module ``text`` (compiled here, so no stale or corrupt ``.pyc`` is ever read)."""
+    mod = types.ModuleType(name)
+    if os.path.exists(filename):
+        mod.__file__ = filename
+    sys.modules[name] = mod
+    exec(builtins.compile(text, filename, "exec"), mod.__dict__)
+    return mod
+
+
+def _module_on_disk(src: _codegen.Source, key: str) -> types.ModuleType | None:
+    """The generated module from the cache directory (written if new), or None if the directory is unusable."""
+    path = _module_path(key)
+    try:
+        _write_once(path, src.text)
+        return _exec_module(f"levitas_gen_{key[:32]}", src.text, str(path))
+    except (OSError, RuntimeError) as err:  # RuntimeError: numba finds no writable place for its cache
+        where = str(cache_dir())
+        if where not in _warned_dirs:
+            _warned_dirs.add(where)
+            _warn_cache(
+                f"the compiled-loop cache directory {where} (${CACHE_ENV}) cannot be used ({err}); compiling in "
+                f"memory, without a disk cache: set {CACHE_ENV} to a writable directory"
+            )
+        return None
+
+
+def _module_in_memory(src: _codegen.Source, key: str) -> types.ModuleType:
+    return _exec_module(f"levitas_mem_{key[:32]}", _codegen.uncached(src.text), f"<levitas step loop {key[:12]}>")
+
+
+def _load(src: _codegen.Source, key: str, graphs: Sequence[dict], sched: Schedule) -> types.ModuleType:
     mod = _modules.get(key)
     if mod is not None:
         return mod
-    path = _module_path(key)
-    _write_once(path, src.text)
-    name = f"levitas_gen_{key[:32]}"
-    spec = importlib.util.spec_from_file_location(name, path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    for j, fn in enumerate(src.kernels):
-        setattr(mod, f"K{j}", _jit(fn))
+    mod = _module_on_disk(src, key) or _module_in_memory(src, key)
+    _bind_kernels(mod, src, graphs, sched)
     _modules[key] = mod
     return mod
+
+
+def _bind_kernels(mod: types.ModuleType, src: _codegen.Source, graphs: Sequence[dict], sched: Schedule) -> None:
+    for j, fn in enumerate(src.kernels):
+        try:
+            disp = _jit(fn, graphs[j])
+        except _Stale as err:
+            names = src.users[j]
+            kinds = sorted({sched.leaf(n).block.kind for n in names})
+            raise NotCompilableError(
+                f"the kernel of block(s) {', '.join(map(repr, names))} ({', '.join(kinds)}) calls {err}, compiled "
+                "earlier in this process with other values of the globals it reads (numba freezes them as "
+                "constants), and it cannot be compiled anew; pass such values as parameters, or use "
+                "engine='interpreted'",
+                names,
+            ) from None
+        setattr(mod, f"K{j}", disp)
+
+
+def _unreadable_cache(disp) -> tuple[str, Exception] | None:
+    """The file of ``disp``'s numba cache that cannot be read, and why; None if it reads (numba's cache, guarded)."""
+    cache = getattr(disp, "_cache", None)
+    files = getattr(cache, "_cache_file", None)
+    if files is None:
+        return None
+    try:
+        index = files._load_index()
+    except Exception as err:  # truncated, garbage: pickle raises anything
+        return files._index_path, err
+    for name in index.values():
+        try:
+            files._load_data(name)
+        except Exception as err:
+            return files._data_path(name), err
+    try:
+        cache.load_overload(_STEP_SIG(), disp.targetctx)
+    except Exception as err:  # the data unpickles but its object code does not load
+        return (files._data_path(next(iter(index.values()))) if index else files._index_path), err
+    return None
 
 
 def _kernel_error(mod, src: _codegen.Source, sched: Schedule, exc: Exception) -> NotCompilableError:
@@ -306,12 +576,20 @@ class CompiledDiagram:
         The generated module.
     """
 
-    def __init__(self, sched: Schedule, src: _codegen.Source, key: str, module: types.ModuleType) -> None:
+    def __init__(
+        self, sched: Schedule, src: _codegen.Source, key: str, module: types.ModuleType, graphs: Sequence[dict] = ()
+    ) -> None:
         self.sched = sched
         self.src = src
         self.key = key
         self.module = module
-        self.path = Path(module.__file__)
+        self.graphs = list(graphs)
+
+    @property
+    def path(self) -> Path | None:
+        """The generated module in ``cache_dir()``, or None when it was compiled in memory."""
+        f = getattr(self.module, "__file__", None)
+        return Path(f) if f else None
 
     @property
     def step(self):
@@ -367,12 +645,32 @@ class CompiledDiagram:
         )
 
     def ensure_compiled(self) -> CompiledDiagram:
-        """Compile (or load from the disk cache) the step loop now rather than at the first run."""
-        if not self.step.signatures:
-            try:
-                self.step.compile(_STEP_SIG())
-            except Exception as exc:  # a TypingError, LoweringError, ... from some kernel
+        """Compile (or load from the disk cache) the step loop now rather than at the first run.
+
+        A cache entry numba cannot read (a corrupt index or object file) is
+        discarded, with a ``CacheWarning`` naming it, and the loop rebuilt.
+        """
+        if self.step.signatures:
+            return self
+        try:
+            self.step.compile(_STEP_SIG())
+            return self
+        except Exception as exc:  # a TypingError, LoweringError, ... from some kernel; or an unreadable cache
+            bad = _unreadable_cache(self.step)
+            if bad is None:
                 raise _kernel_error(self.module, self.src, self.sched, exc) from exc
+        path, err = bad
+        _warn_cache(f"compiled-loop cache entry {path} could not be read ({type(err).__name__}: {err}); rebuilt")
+        try:
+            os.remove(path)
+        except OSError:  # cannot discard it: compile this loop in memory instead
+            self.module = _module_in_memory(self.src, self.key)
+            _bind_kernels(self.module, self.src, self.graphs, self.sched)
+            _modules[self.key] = self.module
+        try:
+            self.step.compile(_STEP_SIG())
+        except Exception as exc:
+            raise _kernel_error(self.module, self.src, self.sched, exc) from exc
         return self
 
     # -- runs --------------------------------------------------------------
@@ -505,7 +803,8 @@ def _error(plan: Plan, status, k, which, code, sig, xc, xd, ub, rec, n_rec, info
     )
 
 
-def _prepare(diagram) -> tuple[Schedule, _codegen.Source, str]:
+def _prepare(diagram) -> tuple[Schedule, _codegen.Source, str, list[dict]]:
+    """The schedule, the generated module, its cache key and the kernels' call graphs (``_graph``)."""
     sched = diagram if isinstance(diagram, Schedule) else Schedule.build(diagram)
     bad = python_only_blocks(sched)
     if bad:
@@ -516,7 +815,22 @@ def _prepare(diagram) -> tuple[Schedule, _codegen.Source, str]:
             bad,
         )
     src = _codegen.generate(sched)
-    return sched, src, structure_key(src)
+    graphs = []
+    for j, fn in enumerate(src.kernels):
+        try:
+            graphs.append(_graph(fn))
+        except _Unkeyable as err:
+            names = src.users[j]
+            kinds = sorted({sched.leaf(n).block.kind for n in names})
+            raise NotCompilableError(
+                f"the kernel of block(s) {', '.join(map(repr, names))} ({', '.join(kinds)}) reads global "
+                f"{err.label!r} of {err.fn.__module__}.{err.fn.__qualname__}, a {type(err.value).__name__}: numba "
+                "would freeze it into the compiled loop and the cache cannot tell when it changes; pass it as a "
+                "parameter (or a number, an array or a tuple of them), or use engine='interpreted'",
+                names,
+            ) from None
+    digests = [g[getattr(fn, "py_func", fn)].digest for fn, g in zip(src.kernels, graphs)]
+    return sched, src, structure_key(src, digests), graphs
 
 
 def compile(diagram: Diagram | Block | Schedule) -> CompiledDiagram:  # noqa: A001 - the issue's name
@@ -541,16 +855,17 @@ def compile(diagram: Diagram | Block | Schedule) -> CompiledDiagram:  # noqa: A0
     >>> cd.simulate(0.1, 1e-3, params={"g.k": 3.0})["g.y"].shape
     (101,)
     """
-    sched, src, key = _prepare(diagram)
-    mod = _load(src, key)
-    return CompiledDiagram(sched, src, key, mod).ensure_compiled()
+    sched, src, key, graphs = _prepare(diagram)
+    mod = _load(src, key, graphs, sched)
+    return CompiledDiagram(sched, src, key, mod, graphs).ensure_compiled()
 
 
 def status(diagram: Diagram | Block | Schedule) -> str:
     """How ready a compiled loop is: ``"hot"`` (in this process), ``"warm"`` (on disk), ``"cold"`` or ``"python"``.
 
-    ``"python"`` means a Python-only block; ``simulate(engine="auto")`` uses
-    this to weigh compile time against run time.
+    ``"python"`` means a block that cannot be compiled (Python-only, or a kernel
+    reading a global the cache cannot fingerprint); ``simulate(engine="auto")``
+    uses this to weigh compile time against run time.
 
     Examples
     --------
@@ -559,10 +874,13 @@ def status(diagram: Diagram | Block | Schedule) -> str:
     True
     """
     try:
-        _, src, key = _prepare(diagram)
+        _, src, key, _ = _prepare(diagram)
     except NotCompilableError:
         return "python"
     mod = _modules.get(key)
     if mod is not None and mod.step.signatures:
         return "hot"
-    return "warm" if _module_path(key).exists() else "cold"
+    try:
+        return "warm" if _module_path(key).exists() else "cold"
+    except OSError:  # an unreadable cache directory: compiling will fall back to memory
+        return "cold"
