@@ -284,21 +284,12 @@ def choose_engine(sched: Schedule, n_stage_evals: int, engine: str = "auto"):
         return compiler.compile(sched)
     estimate = n_stage_evals * len(sched.leaves) * INTERPRETED_CALL_COST
     state = compiler.status(sched)
-    if state == "python":
-        if estimate > AUTO_THRESHOLDS["warm"]:
-            names = compiler.python_only_blocks(sched)
-            kinds = sorted({sched.leaf(n).block.kind for n in names})
-            warnings.warn(
-                f"engine='auto': running interpreted, Python-only block(s) {', '.join(map(repr, names))} "
-                f"({', '.join(kinds)}) cannot be compiled",
-                EngineFallbackWarning,
-                stacklevel=3,
-            )
+    if state == "python" and estimate <= AUTO_THRESHOLDS["warm"]:
         return None
-    if estimate <= AUTO_THRESHOLDS[state]:
+    if state != "python" and estimate <= AUTO_THRESHOLDS[state]:
         return None
     try:
-        return compiler.compile(sched)
+        return compiler.compile(sched)  # for "python", only to raise why it cannot
     except compiler.NotCompilableError as err:
         warnings.warn(f"engine='auto': running interpreted, {err}", EngineFallbackWarning, stacklevel=3)
         return None
