@@ -10,8 +10,10 @@ import pytest
 
 from blocks import (
     LTI,
+    SIMULATION_PARAMS,
     WZOH,
     Constant,
+    CurrentSensor,
     Delay,
     DiscreteLTI,
     Function,
@@ -19,7 +21,11 @@ from blocks import (
     GaussianNoise,
     HighPass,
     Integrator,
+    KalmanObserver,
+    LevitatedBall,
     LowPass,
+    LuenbergerMomentumObserver,
+    Playback,
     Product,
     Pulse,
     Sine,
@@ -261,6 +267,51 @@ BAD = [
         r"GaussianNoise: parameter sample_period must be > 0",
     ),
 ]
+
+# Construction errors that used to come from int(), numpy or python-control without the block's name (issue 12).
+UNNAMED_BEFORE = [
+    (lambda: LTI(control.tf([1, 0, 0], [1, 1])), ValueError, r"LTI: sys has no state-space realization \(.*non-proper"),
+    (
+        lambda: DiscreteLTI(control.tf([1, 0, 0], [1, 1]), 0.1),
+        ValueError,
+        r"DiscreteLTI: sys has no state-space realization .*needs a proper transfer function",
+    ),
+    (lambda: LTI(([[1.0]], "b", [[1.0]], [[0.0]])), TypeError, r"LTI: parameter B must be a real number"),
+    (lambda: GaussianNoise(1.0, seed="abc"), TypeError, r"GaussianNoise: parameter seed must be an integer in"),
+    (lambda: GaussianNoise(1.0, seed=None), TypeError, r"GaussianNoise: parameter seed must be an integer in"),
+    (lambda: UniformNoise(0, 1, seed=[1]), TypeError, r"UniformNoise: parameter seed must be an integer in"),
+    (lambda: CurrentSensor(seed="1"), TypeError, r"CurrentSensor: parameter seed must be an integer in"),
+    (lambda: Sum(3), ValueError, r"Sum: signs must be a non-empty string of '\+' and '-', got 3"),
+    (lambda: Gain(1, size="2"), TypeError, r"Gain: parameter size must be a positive integer, got '2'"),
+    (lambda: Product("2"), TypeError, r"Product: parameter n must be a positive integer, got '2'"),
+    (lambda: Integrator(x0=[]), ValueError, r"Integrator: x0 must have at least one entry"),
+    (lambda: Constant([]), ValueError, r"Constant: value must have at least one entry"),
+    (lambda: LowPass(1.0, x0=[1.0, 2.0]), ValueError, r"LowPass: x0 takes 1 value \(the filter's state\), got 2"),
+    (lambda: HighPass(1.0, x0=[]), ValueError, r"HighPass: x0 takes 1 value"),
+    (lambda: LowPass("2"), TypeError, r"LowPass: parameter a must be a real number, got '2'"),
+    (lambda: Constant(["1", 2]), TypeError, r"Constant: parameter value must be a real number or an array"),
+    (
+        lambda: GaussianNoise(1.0, sample_period="x"),
+        TypeError,
+        r"GaussianNoise: parameter sample_period must be a real",
+    ),
+    (lambda: Function(lambda t, u, p, y: None, inputs=-1), ValueError, r"Function: inputs must be a number .* >= 0"),
+    (lambda: Function(lambda t, u, p, y: None, outputs=0), ValueError, r"Function: outputs must be a number .* >= 1"),
+    (lambda: Playback("ab", [1.0, 2.0]), TypeError, r"Playback: parameter t must be a real number"),
+    (lambda: LevitatedBall(SIMULATION_PARAMS, x0="abc"), TypeError, r"LevitatedBall: parameter x0 must be a real"),
+    (lambda: LuenbergerMomentumObserver(SIMULATION_PARAMS, 1.0, 1.0, z0=5.0), ValueError, r"z0 = \(z1, z2\) takes 2"),
+    (
+        lambda: KalmanObserver(SIMULATION_PARAMS, sample_period=1e-3, sigma_points=5),
+        ValueError,
+        r"KalmanObserver: sigma_points = \(alpha, beta, kappa\) takes 3 finite values",
+    ),
+]
+
+
+@pytest.mark.parametrize("make, exc, pattern", UNNAMED_BEFORE, ids=[p for _, _, p in UNNAMED_BEFORE])
+def test_construction_errors_name_the_block_and_what_is_valid(make, exc, pattern):
+    with pytest.raises(exc, match=pattern):
+        make()
 
 
 @pytest.mark.parametrize("make, exc, pattern", BAD, ids=[p for _, _, p in BAD])

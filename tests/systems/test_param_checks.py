@@ -1,0 +1,423 @@
+"""Parameter overrides are held to the checks of the block's construction (issue 12).
+
+Every override path builds the parameter vector through ``systems.simulate._params``
+(``simulate``, ``simulate_batch``, ``CompiledDiagram.simulate``, the bridge,
+``seed_params``) or ``Block.with_params``; both run the check each block declares
+with its parameter (``blocks.Param``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from functools import partial
+
+import control
+import numpy as np
+import pytest
+
+import blocks
+from blocks import (
+    IDAPBC,
+    LTI,
+    WZOH,
+    AdaptiveFlux,
+    AlgebraicFlux,
+    BacksteppingIntegral,
+    Block,
+    Constant,
+    CurrentSensor,
+    Delay,
+    FluxErrorGain,
+    FluxObserver,
+    FluxPosition,
+    Function,
+    Gain,
+    GaussianNoise,
+    GradientEstimator,
+    HighPass,
+    IntegralStateFeedback,
+    KalmanObserver,
+    KKLMomentumObserver,
+    LevitatedBall,
+    LowPass,
+    LuenbergerMomentumObserver,
+    Param,
+    Playback,
+    ProbingSignal,
+    Pulse,
+    ScheduledGain,
+    Sine,
+    Step,
+    Sum,
+    TimeSwitch,
+    UniformNoise,
+    VirtualOutput,
+)
+from blocks._checks import positive
+from blocks.plant import SIMULATION_PARAMS as P
+from systems import (
+    Diagram,
+    DiagramError,
+    compile_diagram,
+    linearize,
+    seed_params,
+    simulate,
+    simulate_batch,
+    to_control,
+)
+
+# -- the issue's cases, on every path -------------------------------------------------------------
+
+
+def _filtered_noise() -> Diagram:
+    d = Diagram()
+    d.add("src", Sine(1.0, 5.0))
+    d.add("n", GaussianNoise(0.1, seed=3))
+    d.add("s", Sum("++"))
+    d.add("f", LowPass(10.0))
+    d.connect("src.y", "s.u1")
+    d.connect("n.y", "s.u2")
+    d.connect("s.y", "f.u")
+    return d
+
+
+ISSUE = [
+    ({"f.a": -10}, r"block 'f' \(LowPass\): parameter a must be > 0, got -10"),
+    ({"f.a": 0}, r"block 'f' \(LowPass\): parameter a must be > 0, got 0"),
+    ({"n.std": -0.1}, r"block 'n' \(GaussianNoise\): parameter std must be >= 0, got -0\.1"),
+    ({"n.seed": 3.5}, r"block 'n' \(GaussianNoise\): parameter seed must be an integer in \[0, 2\*\*53\), got 3\.5"),
+    ({"n.seed": -5}, r"block 'n' \(GaussianNoise\): parameter seed must be an integer in \[0, 2\*\*53\), got -5"),
+    ({"n.seed": 2**60}, r"parameter seed must be an integer in \[0, 2\*\*53\), got 1\.15"),
+    ({"src.frequency": -5}, r"block 'src' \(Sine\): parameter frequency must be >= 0, got -5"),
+    ({"s.signs": [1.0, 2.0]}, r"block 's' \(Sum\): parameter signs must be each -1 or \+1, got \[1\.0, 2\.0\]"),
+]
+
+
+@pytest.mark.parametrize(
+    "params, match", ISSUE, ids=[next(iter(p)) + "=" + str(next(iter(p.values()))) for p, _ in ISSUE]
+)
+def test_simulate_refuses_what_the_constructor_refuses(params, match):
+    with pytest.raises(ValueError, match=match):
+        simulate(_filtered_noise(), 0.01, 1e-3, params=params, engine="interpreted")
+
+
+def test_a_wrongly_typed_override_says_what_is_valid():
+    with pytest.raises(
+        ValueError, match=r"'n\.seed' takes 1 finite value\(s\) \(an integer in \[0, 2\*\*53\)\), got 'abc'"
+    ):
+        simulate(_filtered_noise(), 0.01, 1e-3, params={"n.seed": "abc"}, engine="interpreted")
+    with pytest.raises(ValueError, match=r"'f\.a' takes 1 finite value\(s\) \(> 0\), got '2'"):
+        simulate(_filtered_noise(), 0.01, 1e-3, params={"f.a": "2"}, engine="interpreted")
+
+
+def test_valid_overrides_still_run_as_the_rebuilt_diagram():
+    d = _filtered_noise()
+    over = simulate(d, 0.05, 1e-3, params={"f.a": 20.0, "n.seed": 7.0, "n.std": 0.0}, engine="interpreted")
+    rebuilt = _filtered_noise()
+    rebuilt.blocks["f"] = LowPass(20.0)
+    rebuilt.blocks["n"] = GaussianNoise(0.0, seed=7)
+    ref = simulate(rebuilt, 0.05, 1e-3, engine="interpreted")
+    np.testing.assert_array_equal(over["f.y"], ref["f.y"])
+
+
+def test_batches_refuse_bad_runs_by_run_and_bad_seeds_by_index():
+    d = _filtered_noise()
+    with pytest.raises(ValueError, match=r"run 1: block 'src' \(Sine\): parameter frequency must be >= 0, got -5"):
+        simulate_batch(d, 0.01, 1e-3, params={"src.frequency": [5, -5]}, engine="interpreted")
+    with pytest.raises(ValueError, match=r"run 0: block 'f' \(LowPass\): parameter a must be > 0"):
+        simulate_batch(d, 0.01, 1e-3, params=[{"f.a": -1.0}], engine="interpreted")
+    # the seeds path: the block's own seed is an override like any other, the run seeds are checked too
+    with pytest.raises(ValueError, match=r"run 1: block 'n' \(GaussianNoise\): parameter seed must be an integer"):
+        simulate_batch(d, 0.01, 1e-3, params={"n.seed": [1, 2.5]}, seeds=[1, 2], engine="interpreted")
+    with pytest.raises(TypeError, match=r"simulate_batch: parameter seeds\[1\] must be an integer in \[0, 2\*\*64\)"):
+        simulate_batch(d, 0.01, 1e-3, seeds=[1, "x"], engine="interpreted")
+    for bad in (-1, 2**64, 1.5):
+        with pytest.raises(ValueError, match=r"seeds\[0\] must be an integer in \[0, 2\*\*64\)"):
+            simulate_batch(d, 0.01, 1e-3, seeds=[bad], engine="interpreted")
+
+
+def test_compiled_runs_and_the_bridge_refuse_them_too():
+    d = Diagram()
+    d.add("src", Sine(1.0, 5.0))
+    d.add("f", LowPass(10.0))
+    d.connect("src.y", "f.u")
+    with pytest.raises(ValueError, match=r"block 'f' \(LowPass\): parameter a must be > 0, got -1"):
+        compile_diagram(d).simulate(0.01, 1e-3, params={"f.a": -1.0})
+    d.expose_output("y", "f.y")
+    with pytest.raises(ValueError, match=r"block 'f' \(LowPass\): parameter a must be > 0, got -1"):
+        linearize(d, params={"f.a": -1.0})
+    with pytest.raises(ValueError, match=r"block 'f' \(LowPass\): parameter a must be > 0, got -1"):
+        to_control(d, params={"f.a": -1.0})
+
+
+def test_a_nested_block_is_named_by_its_path():
+    inner = Diagram()
+    inner.add("f", LowPass(10.0))
+    inner.expose_input("u", "f.u")
+    inner.expose_output("y", "f.y")
+    outer = Diagram()
+    outer.add("src", Constant(1.0))
+    outer.add("filt", inner)
+    outer.connect("src.y", "filt.u")
+    with pytest.raises(ValueError, match=r"block 'filt\.f' \(LowPass\): parameter a must be > 0"):
+        simulate(outer, 0.01, 1e-3, params={"filt.f.a": -1.0}, engine="interpreted")
+
+
+# -- relations, arrays, structure -----------------------------------------------------------------
+
+
+def test_relations_are_checked_after_all_overrides():
+    un = UniformNoise(0.0, 1.0)
+    with pytest.raises(
+        ValueError, match=r"block 'block' \(UniformNoise\): parameters low = 2\.0, high = 1\.0 must satisfy low <= high"
+    ):
+        seed_params(un, 0, {"block.low": 2.0})
+    assert seed_params(un, 0, {"block.low": 2.0, "block.high": 3.0})  # low passes high only together
+    with pytest.raises(ValueError, match=r"UniformNoise: parameters low = 2\.0, high = 1\.0 must satisfy low <= high"):
+        un.with_params(low=2.0)
+    assert un.with_params(low=2.0, high=3.0).param("low") == 2.0
+
+
+def test_array_parameters_keep_their_checks():
+    s = Sum("++")
+    assert s.with_params(signs=[1.0, -1.0]).signs == "+-" and s.signs == "++"
+    with pytest.raises(ValueError, match=r"Sum: parameter signs must be each -1 or \+1, got \[1\.0, 0\.0\]"):
+        s.with_params(signs=[1.0, 0.0])
+    pb = Playback([0.0, 1.0, 2.0], [1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match=r"Playback: t must be strictly increasing; t\[1\] = 2\.0 >= t\[2\] = 1\.0"):
+        pb.with_params(t=[0.0, 2.0, 1.0])
+    assert pb.with_params(t=[0.0, 0.5, 1.0], values=[4.0, 5.0, 6.0]).param("t").tolist() == [0.0, 0.5, 1.0]
+    kf = KalmanObserver(P, "ekf", sample_period=1e-3)
+    with pytest.raises(ValueError, match=r"KalmanObserver: Q must be positive definite"):
+        kf.with_params(Q=np.diag([1.0, 1.0, -1.0, 1.0]))
+    with pytest.raises(ValueError, match=r"KalmanObserver: Q must be symmetric"):
+        kf.with_params(Q=np.triu(np.ones((4, 4))))
+    with pytest.raises(ValueError, match=r"KalmanObserver: R_meas must be positive definite"):
+        kf.with_params(R_meas=0.0)
+    assert Constant([1.0, 2.0]).with_params(value=[-3.0, 4.0]).param("value").tolist() == [-3.0, 4.0]
+    isf = IntegralStateFeedback(P, 220.0, 3401.0, 1119.0, 45349.0)
+    with pytest.raises(ValueError, match=r"IntegralStateFeedback: parameter lam_star must be > 0"):
+        isf.with_params(lam_star=-0.1)
+
+
+def test_structure_cannot_be_overridden_on_any_path():
+    lti0 = LTI(([[-1.0]], [[1.0]], [[1.0]], [[0.0]]))
+    for name, value, what in [("n", 2.0, "a state-space dimension"), ("D", [[1.0]], "a nonzero D")]:
+        with pytest.raises(DiagramError, match=rf"parameter 'block\.{name}' of block 'block' \(LTI\) sets {what}"):
+            seed_params(lti0, 0, {f"block.{name}": value})
+        with pytest.raises(ValueError, match=rf"LTI: parameter {name} sets {what}"):
+            lti0.with_params(**{name: value})
+    lti1 = LTI(([[-1.0]], [[1.0]], [[1.0]], [[0.5]]))  # built with feedthrough: D may change
+    assert lti1.with_params(D=[[2.0]], A=[[-3.0]]).param("D").tolist() == [[2.0]]
+    for blk, name in [(Delay(0.1), "d"), (WZOH(0.1), "w")]:
+        with pytest.raises(ValueError, match=rf"{blk.kind}: parameter {name} sets a delay length"):
+            blk.with_params(**{name: 0.2})
+        with pytest.raises(DiagramError, match=r"sets a delay length"):
+            seed_params(blk, 0, {f"block.{name}": 0.2})
+    with pytest.raises(ValueError, match=r"Playback: parameter interpolate sets the interpolation, which hold= sets"):
+        Playback([0.0, 1.0], [1.0, 2.0]).with_params(interpolate=1.0)
+    assert Delay(0.1).with_params(d=0.1).param("d") == 0.1  # the same value is no change
+
+
+def test_a_custom_block_declares_its_checks_with_param():
+    def scale(t, u, p, y):
+        y[0] = p[0] * u[0]
+
+    f = Function(scale, params={"k": Param(2.0, positive, unit="V/A")})
+    assert f.param_checks["k"].valid == "> 0" and f.param_units["k"] == "V/A"
+    with pytest.raises(ValueError, match=r"Function: parameter k must be > 0, got -1"):
+        Function(scale, params={"k": Param(-1.0, positive)})
+    with pytest.raises(ValueError, match=r"block 'block' \(Function\): parameter k must be > 0, got -1"):
+        seed_params(f, 0, {"block.k": -1.0})
+    plain = Function(scale, params={"k": 2.0})  # a plain value: any finite number
+    assert plain.param_checks["k"].valid == "finite" and plain.with_params(k=-1.0).param("k") == -1.0
+
+
+# -- every scalar parameter of every library block: override <=> constructor ------------------------
+
+PROBES = (-5.0, -0.1, 0.0, 0.5, 1.0, 1.5, 3.0, 2.0**60)
+
+
+def _on_ball(build, name, v):
+    return build(replace(P, **{name: v}))
+
+
+def _ball(build, names: str) -> dict:
+    """Factories of ``build(ball)`` with the ball constant ``name`` set to v, for each name."""
+    return {n: partial(_on_ball, build, n) for n in names}
+
+
+# block kind -> (parameter -> a factory building the block with that parameter's argument set to v)
+SCALARS = {
+    "Step": {"time": lambda v: Step(v), "before": lambda v: Step(1.0, before=v), "after": lambda v: Step(1.0, after=v)},
+    "Pulse": {
+        "low": lambda v: Pulse(v, 1.0, 0.1),
+        "high": lambda v: Pulse(0.0, v, 0.1),
+        "period": lambda v: Pulse(0.0, 1.0, v),
+        "duty": lambda v: Pulse(0.0, 1.0, 0.1, duty=v),
+        "delay": lambda v: Pulse(0.0, 1.0, 0.1, delay=v),
+    },
+    "Sine": {
+        "amplitude": lambda v: Sine(v, 1.0),
+        "frequency": lambda v: Sine(1.0, v),
+        "phase": lambda v: Sine(1.0, 1.0, phase=v),
+        "offset": lambda v: Sine(1.0, 1.0, offset=v),
+    },
+    "Gain": {"k": lambda v: Gain(v)},
+    "ScheduledGain": {
+        "initial": lambda v: ScheduledGain(v, 1.0, 0.5),
+        "final": lambda v: ScheduledGain(2.0, v, 0.5),
+        "tau": lambda v: ScheduledGain(2.0, 1.0, v),
+    },
+    "TimeSwitch": {"time": lambda v: TimeSwitch(v)},
+    "LowPass": {"a": lambda v: LowPass(v)},
+    "HighPass": {"a": lambda v: HighPass(v)},
+    "UniformNoise": {
+        "low": lambda v: UniformNoise(v, 1.0),
+        "high": lambda v: UniformNoise(0.0, v),
+        "seed": lambda v: UniformNoise(0.0, 1.0, seed=v),
+    },
+    "GaussianNoise": {
+        "std": lambda v: GaussianNoise(v),
+        "mean": lambda v: GaussianNoise(1.0, mean=v),
+        "seed": lambda v: GaussianNoise(1.0, seed=v),
+    },
+    "CurrentSensor": {
+        "noise": lambda v: CurrentSensor(noise=v),
+        "seed": lambda v: CurrentSensor(seed=v),
+        "quantum": lambda v: CurrentSensor(quantum=v),
+    },
+    "ProbingSignal": {
+        "A0": lambda v: ProbingSignal(v, 0.01),
+        "eps": lambda v: ProbingSignal(1.0, v),
+        "delay": lambda v: ProbingSignal(1.0, 0.01, delay=v),
+    },
+    "GradientEstimator": {"gamma": lambda v: GradientEstimator(v), "start": lambda v: GradientEstimator(1.0, start=v)},
+    "VirtualOutput": {"eps": lambda v: VirtualOutput(v, -5e-4), "l": lambda v: VirtualOutput(0.01, v)},
+    "AlgebraicFlux": {"l": lambda v: AlgebraicFlux(v)},
+    "FluxObserver": {
+        **_ball(lambda b: FluxObserver(b, 8000.0), "k"),
+        "gamma_lambda": lambda v: FluxObserver(P, v),
+    },
+    "KKLMomentumObserver": {
+        **_ball(lambda b: KKLMomentumObserver(b, 30.0), "mgk"),
+        "gamma_p": lambda v: KKLMomentumObserver(P, v),
+        "force": lambda v: KKLMomentumObserver(P, 30.0, force=v),
+    },
+    "LuenbergerMomentumObserver": {
+        **_ball(lambda b: LuenbergerMomentumObserver(b, 700.0, 1e4), "mgk"),
+        "c1": lambda v: LuenbergerMomentumObserver(P, v, 1e4),
+        "c2": lambda v: LuenbergerMomentumObserver(P, 700.0, v),
+    },
+    "IDAPBC": {
+        **_ball(lambda b: IDAPBC(b, 200.7, 33.4), "mgk"),
+        "Kp": lambda v: IDAPBC(P, v, 33.4),
+        "alpha": lambda v: IDAPBC(P, 200.7, v),
+    },
+    "BacksteppingIntegral": {
+        **_ball(lambda b: BacksteppingIntegral(b, 1.0, 340.0, 3.0), "mgRck"),
+        "Ki": lambda v: BacksteppingIntegral(P, v, 340.0, 3.0),
+        "gamma1": lambda v: BacksteppingIntegral(P, 1.0, v, 3.0),
+        "gamma2": lambda v: BacksteppingIntegral(P, 1.0, 340.0, v),
+    },
+    "IntegralStateFeedback": {
+        "k1": lambda v: IntegralStateFeedback(P, v, 1.0, 1.0, 1.0),
+        "k2": lambda v: IntegralStateFeedback(P, 1.0, v, 1.0, 1.0),
+        "k3": lambda v: IntegralStateFeedback(P, 1.0, 1.0, v, 1.0),
+        "ki": lambda v: IntegralStateFeedback(P, 1.0, 1.0, 1.0, v),
+    },
+    "FluxPosition": {
+        "eps": lambda v: FluxPosition(v, 5e-5, -5e-4),
+        "db": lambda v: FluxPosition(0.01, v, -5e-4),
+        "l": lambda v: FluxPosition(0.01, 5e-5, v),
+    },
+    "FluxErrorGain": {"eps": lambda v: FluxErrorGain(v, -5e-4), "l": lambda v: FluxErrorGain(0.01, v)},
+    "AdaptiveFlux": _ball(lambda b: AdaptiveFlux(b, 0.1, 2.0), "k"),
+    "LevitatedBall": _ball(LevitatedBall, "mgRck"),
+    "KalmanObserver": {
+        **_ball(lambda b: KalmanObserver(b, "ekf", 1e-3), "mgck"),
+        "R_meas": lambda v: KalmanObserver(P, "ekf", 1e-3, R_meas=v),
+    },
+}
+# what the table leaves to the tests above: array parameters, structure, a value derived from others
+ELSEWHERE = {
+    "Constant": {"value"},
+    "Sum": {"signs"},
+    "LTI": {"n", "m", "r", "A", "B", "C", "D"},
+    "DiscreteLTI": {"n", "m", "r", "A", "B", "C", "D"},
+    "Delay": {"d"},
+    "WZOH": {"w"},
+    "Playback": {"interpolate", "t", "values"},
+    "KalmanObserver": {"Q"},
+    "IntegralStateFeedback": {"lam_star"},
+    "Function": {"*"},  # the user's own parameters
+    "Product": set(),
+    "Integrator": set(),
+    "ZeroOrderHold": set(),
+}
+DEFAULTS = {"UniformNoise": {"low": 0.0, "high": 1.0}}  # the other bound's value in the base block
+
+
+def _base(kind: str, name: str) -> Block:
+    """The block built with a valid value of the argument behind ``name``."""
+    valid = DEFAULTS.get(kind, {}).get(name, -5e-4 if name == "l" else 1.0)
+    return SCALARS[kind][name](valid)
+
+
+def _outcome(make):
+    try:
+        return make(), None
+    except (TypeError, ValueError) as err:
+        return None, str(err)
+
+
+CASES = [(kind, name, v) for kind, table in SCALARS.items() for name in table for v in PROBES]
+
+
+@pytest.mark.parametrize("kind, name, v", CASES, ids=[f"{k}.{n}={v:g}" for k, n, v in CASES])
+def test_an_override_is_accepted_exactly_when_the_constructor_accepts_the_value(kind, name, v):
+    make = SCALARS[kind][name]
+    base = _base(kind, name)
+    built, ctor_error = _outcome(lambda: make(v))
+    copy, copy_error = _outcome(lambda: base.with_params(**{name: v}))
+    over, over_error = _outcome(lambda: seed_params(base, 0, {f"block.{name}": v}))
+    assert (ctor_error is None) == (copy_error is None) == (over_error is None), (ctor_error, copy_error, over_error)
+    if ctor_error is None:
+        np.testing.assert_array_equal(copy.p, built.p)  # the very numbers the constructor stores
+    else:
+        assert copy_error.startswith(f"{kind}: ") and name in copy_error
+        assert over_error.startswith(f"block 'block' ({kind}): ") and name in over_error
+
+
+def _library_blocks() -> dict[str, type]:
+    return {
+        n: c
+        for n in blocks.__all__
+        if isinstance(c := getattr(blocks, n), type) and issubclass(c, Block) and c is not Block
+    }
+
+
+def test_the_tables_cover_every_parameter_of_every_library_block():
+    """A new block, or a new parameter, must get its place in the tables above (and so a check test)."""
+    samples = {kind: _base(kind, next(iter(table))) for kind, table in SCALARS.items()}
+    samples.update(
+        Constant=Constant(1.0),
+        Sum=Sum(),
+        LTI=LTI(control.tf([1.0], [1.0, 1.0])),
+        DiscreteLTI=blocks.DiscreteLTI(control.tf([1.0], [1.0, 1.0]), 0.1),
+        Delay=Delay(0.1),
+        WZOH=WZOH(0.1),
+        Playback=Playback([0.0, 1.0], [1.0, 2.0]),
+        Function=Function(lambda t, u, p, y: None),
+        Product=blocks.Product(),
+        Integrator=blocks.Integrator(),
+        ZeroOrderHold=blocks.ZeroOrderHold(0.1),
+    )
+    assert set(samples) == set(_library_blocks())
+    for kind, blk in samples.items():
+        covered = set(SCALARS.get(kind, {})) | ELSEWHERE.get(kind, set())
+        assert "*" in covered or set(blk.param_names) == covered, kind
+        for name in blk.param_names:  # what a block catalogue reads
+            assert blk.param_checks[name].valid and name in blk.param_units
+    assert math.isclose(LevitatedBall(P).param("m"), P.m) and LevitatedBall(P).param_units["R"] == "Ohm"
