@@ -12,6 +12,7 @@ construction and at every override (``simulate(params=...)``, batches,
 
 from __future__ import annotations
 
+import math
 import numbers
 from collections.abc import Callable
 
@@ -104,7 +105,8 @@ def integer(valid: str, accepts: Callable[[int], bool]) -> Check:
             value = value.item()
         if not isinstance(value, numbers.Real):
             raise TypeError(f"{who}: parameter {name} must be {valid}, got {value!r}")
-        if isinstance(value, bool) or not np.isfinite(value) or int(value) != value:
+        whole = isinstance(value, numbers.Integral) or (math.isfinite(value) and int(value) == value)
+        if isinstance(value, bool) or not whole:
             raise ValueError(f"{who}: parameter {name} must be {valid}, got {value!r}")
         return int(value)
 
