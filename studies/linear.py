@@ -359,7 +359,7 @@ def run(ctx: StudyContext) -> None:
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", TimePeriodicWarning)
-        plain = linearize(sf, t=t_lin, pade_order=pade)
+        plain = linearize(sf, t=t_lin, x="initial", pade_order=pade)  # the plant block at its rest point
     idx = [plain.state_labels.index(f"ball.{s}") for s in ("lambda", "q_minus_c", "p")]
     Ap = plain.A[np.ix_(idx, idx)]
     coeff = np.poly(Ap)

@@ -47,3 +47,15 @@ def test_sensorless_example_runs_and_holds_the_ball():
     res = namespace["res"]
     assert res.t[-1] == 10.0  # a lost ball would have stopped the run (magnet) ...
     assert -3e-3 < res["q"].min() and res["q"].max() < 2e-3  # ... or shown here (the reference is 0 / -1 mm)
+
+
+def test_docs_stand_on_the_repository_alone():
+    # a reader of the repository has no folder outside it: the paper is cited, not pointed at
+    root = Path(__file__).resolve().parents[1]
+    pages = [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+    for page in pages:
+        text = page.read_text()
+        for outside in ("../shared", "/work/", "NOTES.md"):
+            assert outside not in text, f"{page.name} names {outside!r}, outside the repository"
+    paper = (root / "docs" / "paper.md").read_text()
+    assert "Conference on Decision and Control" in paper and "2018" in paper
