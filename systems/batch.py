@@ -16,9 +16,10 @@ import numpy as np
 
 from .diagram import Diagram
 from .errors import SimulationError
+from .methods import seconds, step_size
 from .result import Result
 from .schedule import Schedule
-from .simulate import ENGINES, Plan, _params, _run, choose_engine, n_steps_for
+from .simulate import Plan, _params, _run, check_engine, choose_engine, make_result, record_buffer
 
 __all__ = ["run_seed", "seed_params", "simulate_batch"]
 
@@ -126,21 +127,19 @@ def _runs(sched: Schedule, params, seeds) -> np.ndarray:
     return Ps
 
 
-def _stack(results: list[Result], errors: dict[int, str], seeds) -> Result:
+def _stack(plan: Plan, rec: np.ndarray, results: list[Result], errors: dict[int, str], seeds) -> Result:
+    """One Result over the runs, whose signals view the batch record ``rec`` (runs, samples, values).
+
+    Samples after a failed run's last one are NaN.
+    """
+    n = max(len(res) for res in results)
+    for r, res in enumerate(results):
+        rec[r, len(res) : n] = np.nan
     longest = max(results, key=len)
-    n = len(longest)
-    data = {}
-    for name in longest.signals:
-        first = longest[name]
-        arr = np.full((len(results), *first.shape), np.nan)
-        for r, res in enumerate(results):
-            arr[r, : len(res)] = res[name]
-        data[name] = arr
     info = dict(longest.info, runs=len(results), seeds=seeds, errors=errors)
     info.pop("run", None)
     info.pop("seed", None)
-    aliases = getattr(longest, "_aliases", {})
-    return Result(longest.t[:n], data, aliases, info)
+    return make_result(plan, rec, n, info)
 
 
 def simulate_batch(
@@ -200,23 +199,25 @@ def simulate_batch(
     >>> len(res), bool(res[0]["block.y"][3] != res[1]["block.y"][3])
     (2, True)
     """
-    if engine not in ENGINES:
-        raise ValueError(f"unknown engine {engine!r}; valid engines: {', '.join(ENGINES)}")
+    check_engine(engine)
     if on_error not in ("raise", "keep"):
         raise ValueError(f"on_error must be 'raise' or 'keep', got {on_error!r}")
-    n_steps = n_steps_for(t_final, dt)
+    seconds("t_final", t_final)  # the arguments' types, before any work on the diagram
+    step_size(dt)
     sched = Schedule.build(diagram)
     sched.check_connected()
-    plan = Plan(sched, dt, method, record, record_every)
+    plan = Plan(sched, dt, method, record, record_every, t_final=t_final)
+    n_steps = plan.n_steps
     Ps = _runs(sched, params, seeds)
+    rec = record_buffer(plan, n_steps, Ps.shape[0])  # every run's record, checked before any run
     compiled = choose_engine(sched, n_steps * plan.method.stages * Ps.shape[0], engine)
     if compiled is not None:
-        outcomes = compiled.run_batch(plan, Ps, n_steps, progress, threads)
+        outcomes = compiled.run_batch(plan, Ps, n_steps, progress, threads, rec)
     else:
         outcomes = []
         for r in range(Ps.shape[0]):
             try:
-                res = _run(plan, Ps[r], n_steps, False)
+                res = _run(plan, Ps[r], n_steps, False, rec[r])
             except SimulationError as err:
                 res = err
             (res.result if isinstance(res, SimulationError) else res).info["run"] = r
@@ -239,4 +240,4 @@ def simulate_batch(
     if first is not None and on_error == "raise":
         first.results = results
         raise first
-    return _stack(results, errors, seed_list) if stack else results
+    return _stack(plan, rec, results, errors, seed_list) if stack else results

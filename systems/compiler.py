@@ -40,7 +40,7 @@ from .diagram import Diagram
 from .errors import DiagramError, SimulationError
 from .result import Result
 from .schedule import Schedule
-from .simulate import Plan, _describe, _first_nonfinite, _params, _result, n_steps_for
+from .simulate import Plan, _params, divergence_error, guard_error, make_result, record_buffer
 
 __all__ = ["CompiledDiagram", "NotCompilableError", "cache_dir", "compile", "python_only_blocks"]
 
@@ -615,10 +615,9 @@ class CompiledDiagram:
             "ridx": _int_array(plan.record_index),
         }
 
-    def _single_args(self, plan: Plan, P: np.ndarray, n_steps: int) -> tuple:
+    def _single_args(self, plan: Plan, P: np.ndarray, n_steps: int, rec: np.ndarray | None = None) -> tuple:
         sched, L = self.sched, self._layout(plan)
         xc, xd = sched.initial_states()
-        rows = n_steps // plan.record_every + 1
         return (
             n_steps,
             plan.dt,
@@ -641,7 +640,7 @@ class CompiledDiagram:
             np.zeros(L["dsize"]),
             L["ridx"],
             plan.record_every,
-            np.zeros((rows, L["ridx"].size)),
+            record_buffer(plan, n_steps) if rec is None else rec,
         )
 
     def ensure_compiled(self) -> CompiledDiagram:
@@ -674,12 +673,17 @@ class CompiledDiagram:
         return self
 
     # -- runs --------------------------------------------------------------
-    def run(self, plan: Plan, P: np.ndarray, n_steps: int, progress: bool = False) -> Result:
-        """Run ``n_steps`` of ``plan`` with parameter vector ``P``; the engine behind ``simulate``."""
+    def run(
+        self, plan: Plan, P: np.ndarray, n_steps: int, progress: bool = False, rec: np.ndarray | None = None
+    ) -> Result:
+        """Run ``n_steps`` of ``plan`` with parameter vector ``P``; the engine behind ``simulate``.
+
+        ``rec`` is the record to write (``simulate.record_buffer``), allocated here if None.
+        """
         if plan.sched is not self.sched and _codegen.generate(plan.sched).text != self.src.text:
             raise ValueError("the plan was built for a diagram of another structure; compile that diagram")
         self.ensure_compiled()
-        args = self._single_args(plan, P, n_steps)
+        args = self._single_args(plan, P, n_steps, rec)
         (n, dt, a, b, c, P, xc, xd, sig, ub, xs, xn, ub0, kst, per, dN, doff, dinit, dbuf, ridx, re, rec) = args
         info = {"dt": plan.dt, "method": plan.method.name, "engine": "compiled", "steps": n_steps}
         bar = None
@@ -699,31 +703,42 @@ class CompiledDiagram:
                 )  # fmt: skip
                 if status == _codegen.SHAPE:  # _single_args sizes them from the same schedule
                     raise RuntimeError(f"compiled step loop {self.key[:12]}: an array of the wrong size")
+                if status == _codegen.GUARD:
+                    raise guard_error(plan, which, code, k, make_result(plan, rec, n_rec, info))
                 if status != _codegen.OK:
-                    raise _error(plan, status, k, which, code, sig, xc, xd, ub, rec, n_rec, info)
+                    raise divergence_error(plan, P, k, sig, xc, xd, ub, make_result(plan, rec, n_rec, info))
                 if bar is not None:
                     bar.update(min(k1, n_steps) - bar.n)
         finally:
             if bar is not None:
                 bar.close()
-        return _result(plan, rec, n_rec, info)
+        return make_result(plan, rec, n_rec, info)
 
     def run_batch(
-        self, plan: Plan, Ps: np.ndarray, n_steps: int, progress: bool = False, threads: int | None = None
+        self,
+        plan: Plan,
+        Ps: np.ndarray,
+        n_steps: int,
+        progress: bool = False,
+        threads: int | None = None,
+        rec: np.ndarray | None = None,
     ) -> list[Result | SimulationError]:
         """Run every row of ``Ps``, in parallel threads; a Result per run, or the SimulationError it stopped with.
 
         The step loop releases the GIL (``nogil=True``), so a thread pool runs
         as many runs at once as there are threads, each with its own arrays.
+        Run ``r`` records into ``rec[r]`` (``simulate.record_buffer(plan, n_steps, runs)``).
         """
         self.ensure_compiled()
         Ps = np.atleast_2d(np.asarray(Ps, dtype=float))
         R = Ps.shape[0]
         threads = max(1, min(R, threads or _cpu_count()))
+        if rec is None:
+            rec = record_buffer(plan, n_steps, R)
 
         def one(r: int) -> Result | SimulationError:
             try:
-                res = self.run(plan, Ps[r], n_steps)
+                res = self.run(plan, Ps[r], n_steps, rec=rec[r])
             except SimulationError as err:
                 err.result.info["run"] = r
                 return err
@@ -777,30 +792,13 @@ class CompiledDiagram:
         >>> float(compile(d).simulate(1.0, 0.25, record=["i.y"])["i.y"][-1])
         1.0
         """
-        n_steps = n_steps_for(t_final, dt)
         self.sched.check_connected()
-        plan = Plan(self.sched, dt, method, record, record_every)
-        return self.run(plan, _params(self.sched, params), n_steps, progress)
+        plan = Plan(self.sched, dt, method, record, record_every, t_final=t_final)
+        P = _params(self.sched, params)
+        return self.run(plan, P, plan.n_steps, progress, record_buffer(plan, plan.n_steps))
 
     def __repr__(self) -> str:
         return f"<CompiledDiagram {self.key[:12]}: {len(self.sched.leaves)} leaves, {len(self.src.kernels)} kernels>"
-
-
-def _error(plan: Plan, status, k, which, code, sig, xc, xd, ub, rec, n_rec, info) -> SimulationError:
-    """The SimulationError the interpreted engine raises for the same stop."""
-    sched = plan.sched
-    t = k * plan.dt
-    part = _result(plan, rec, n_rec, info)
-    if status == _codegen.GUARD:
-        leaf = sched.leaves[which]
-        msg = leaf.block.guard_messages.get(int(code), f"guard code {code}")
-        return SimulationError(
-            f"{_describe(leaf)} stopped the run at t = {t:.6g} s (step {k}): {msg}", t=t, block=leaf.name, result=part
-        )
-    bad = _first_nonfinite(sched, sig, xc, xd, ub)
-    return SimulationError(
-        f"{bad[2]} at t = {t:.6g} s (step {k}); the run diverged", t=t, block=bad[0], port=bad[1], result=part
-    )
 
 
 def _prepare(diagram) -> tuple[Schedule, _codegen.Source, str, list[dict]]:

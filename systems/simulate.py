@@ -21,8 +21,9 @@ the same steps in one numba loop generated from the schedule
 
 from __future__ import annotations
 
+import sys
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from blocks.base import _no_derivative, _no_output
 from .diagram import Diagram
 from .errors import DiagramError, SimulationError
 from .methods import method as get_method
-from .methods import step_count, whole_steps
+from .methods import seconds, step_count, step_size, whole_steps
 from .result import Result
 from .schedule import Schedule
 
@@ -57,43 +58,71 @@ def _describe(leaf) -> str:
 
 
 class Plan:
-    """A schedule bound to a step ``dt`` and a method: integer step counts, recording."""
+    """A schedule bound to a step ``dt`` and a method: integer step counts, recording.
 
-    def __init__(self, sched: Schedule, dt: float, method: str, record, record_every: int):
+    With ``t_final``, ``n_steps`` is the run's step count. Every sample period,
+    delay and ``t_final`` must be a whole number of steps; the error for one
+    that is not suggests a ``dt`` valid for all of them.
+    """
+
+    def __init__(
+        self, sched: Schedule, dt: float, method: str, record, record_every: int, t_final: float | None = None
+    ) -> None:
         self.sched = sched
-        self.dt = float(dt)
+        self.dt = dt = step_size(dt)
         self.method = get_method(method)
-        if isinstance(record_every, bool) or int(record_every) != record_every or record_every < 1:
-            raise ValueError(f"record_every must be an integer >= 1, got {record_every!r}")
+        if (
+            isinstance(record_every, (bool, np.bool_))
+            or not isinstance(record_every, (int, float, np.integer, np.floating))
+            or int(record_every) != record_every
+            or record_every < 1
+        ):
+            raise ValueError(
+                f"record_every must be an integer >= 1 (record every that many steps), got {record_every!r}"
+            )
         self.record_every = int(record_every)
-        self.period_steps = {}
-        for leaf in sched.leaves:
-            if leaf.kind == "discrete":
-                T = leaf.block.sample_period
-                self.period_steps[leaf.name] = (
-                    1 if T is None else whole_steps(T, dt, f"{_describe(leaf)}: sample_period")
-                )
+        periods = {leaf.name: leaf.block.sample_period for leaf in sched.leaves if leaf.kind == "discrete"}
+        grid = [T for T in periods.values() if T is not None] + [line.delay for line in sched.delays]
+        if t_final is not None:
+            self.n_steps = step_count(t_final, dt, grid)
+            grid.append(float(t_final))
+        self.period_steps = {
+            name: 1 if T is None else whole_steps(T, dt, f"{_describe(sched.leaf(name))}: sample_period", grid)
+            for name, T in periods.items()
+        }
         self.delay_steps = [
-            whole_steps(line.delay, dt, f"block {line.leaf!r}: delay of input {line.port!r}") for line in sched.delays
+            whole_steps(line.delay, dt, f"block {line.leaf!r}: delay of input {line.port!r}", grid)
+            for line in sched.delays
         ]
+        self._plan_record(sched, record)
+
+    def _plan_record(self, sched: Schedule, record) -> None:
+        """The names recorded (as the user gave them), their slices of the signals, and every alias of them."""
         if record is None:
-            names = [f"{lf.name}.{p.name}" for lf in sched.leaves for p in lf.block.outputs]
-            self.record_names = names
+            self.record_names = [f"{lf.name}.{p.name}" for lf in sched.leaves for p in lf.block.outputs]
             self.aliases = {a: f"{ln}.{p}" for a, (ln, p) in sched.flat.aliases.items()}
+            canon = self.record_names
         else:
-            if isinstance(record, str):
-                record = [record]
-            self.record_names, self.aliases = [], {}
-            for addr in record:
-                canon, _ = sched.signal(addr)
-                if canon not in self.record_names:
-                    self.record_names.append(canon)
-                if addr != canon:
-                    self.aliases[addr] = canon
-        self.record_slices = [sched.signal(n)[1] for n in self.record_names]
+            names = [record] if isinstance(record, str) else list(record) if isinstance(record, Iterable) else None
+            if names is None or not all(isinstance(a, str) for a in names):
+                raise TypeError(f"record must be a signal name or a list of signal names, got {record!r}")
+            named = {}  # canonical leaf output -> the first name given for it
+            for addr in names:
+                named.setdefault(sched.signal(addr)[0], addr)
+            self.record_names, canon = list(named.values()), list(named)
+            self.aliases = {}
+            for a, (ln, p) in sched.flat.aliases.items():  # every address of a recorded signal, both ways
+                name = named.get(f"{ln}.{p}")
+                if name is not None and a != name:
+                    self.aliases[a] = name
+        self.record_slices = [sched.signal(n)[1] for n in canon]
         self.record_index = np.concatenate(
             [np.arange(s.start, s.stop) for s in self.record_slices] or [np.zeros(0, int)]
         )
+
+    def record_rows(self, n_steps: int) -> int:
+        """Samples recorded by a run of ``n_steps``: at ``k = 0, record_every, ...``."""
+        return n_steps // self.record_every + 1
 
 
 def _params(sched: Schedule, params: Mapping | None) -> np.ndarray:
@@ -144,15 +173,18 @@ def _check_not_structural(sched: Schedule, addr: str) -> None:
 
 
 def n_steps_for(t_final: float, dt: float) -> int:
-    """The number of steps of a run: ``round(t_final / dt)``, after ``methods.step_count``'s checks.
+    """The number of steps of a run, ``t_final / dt``, which must be whole up to rounding (``methods.step_count``).
 
     Examples
     --------
-    >>> n_steps_for(1.0, 0.35), n_steps_for(0.3, 0.1)
-    (3, 3)
+    >>> n_steps_for(0.3, 0.1)
+    3
+    >>> n_steps_for(1.0, 0.35)
+    Traceback (most recent call last):
+    ...
+    ValueError: t_final = 1 s is 2.85714 steps of dt = 0.35 s; it must be a whole number of steps: use 0.7 or 1.05 s, ...
     """
-    step_count(t_final, dt)  # validates both
-    return max(1, round(t_final / dt))
+    return step_count(t_final, dt)
 
 
 def _first_nonfinite(sched: Schedule, sig, xc, xd, ub=None) -> tuple[str, str, str] | None:
@@ -182,13 +214,151 @@ def _first_nonfinite(sched: Schedule, sig, xc, xd, ub=None) -> tuple[str, str, s
     return None
 
 
-def _result(plan: Plan, rec: np.ndarray, n: int, info: dict) -> Result:
+#: numpy's names of floating-point events (``np.seterrcall``), as a divergence error says them
+_FP_EVENTS = {
+    "overflow": "a floating-point overflow",
+    "divide by zero": "a division by zero",
+    "invalid value": "an invalid operation (nan)",
+}
+
+
+def _how_it_arose(plan: Plan, P: np.ndarray, name: str, t: float, sig, xc, xd, ub) -> str:
+    """What made leaf ``name``'s value non-finite, as ``": ..."``; ``""`` when it only inherited one.
+
+    A non-finite state overflowed (inf) or met an invalid operation (nan). A
+    non-finite output from finite inputs and state is evaluated again, in
+    Python, to hear numpy name the event; the same in both engines, which
+    stopped at the same values.
+    """
+    leaf = plan.sched.leaf(name)
+    x = (xc if leaf.kind == "continuous" else xd)[leaf.x]
+    if not np.all(np.isfinite(x)):
+        i = int(np.flatnonzero(~np.isfinite(x))[0])
+        state = leaf.block.state_names[i]
+        how = f"overflowed to {x[i]}" if np.isinf(x[i]) else "became nan (an invalid operation)"
+        return f": the state {state!r} of {_describe(leaf)} {how}"
+    u = ub[leaf.u]
+    if not np.all(np.isfinite(u)) or leaf.block.output is _no_output:
+        return ""
+    events = []
+    with np.errstate(
+        over="call", divide="call", invalid="call", under="ignore", call=lambda kind, _: events.append(kind)
+    ):
+        try:
+            leaf.block.output(t, x.copy(), u.copy(), P[leaf.p].copy(), np.zeros(leaf.y.stop - leaf.y.start))
+        except ArithmeticError as err:  # math.exp and the like raise where numpy gives inf
+            events.append(f"{type(err).__name__}: {err}")
+        except Exception:  # the kernel cannot run on its own here: no more to say
+            return ""
+    if not events:
+        return ""
+    return f": {_FP_EVENTS.get(events[0], events[0])} in {_describe(leaf)}"
+
+
+def divergence_error(plan: Plan, P: np.ndarray, k: int, sig, xc, xd, ub, partial: Result) -> SimulationError:
+    """The SimulationError of a run found non-finite at step ``k`` (the same for both engines)."""
+    t = k * plan.dt
+    name, port, what = _first_nonfinite(plan.sched, sig, xc, xd, ub)
+    how = _how_it_arose(plan, P, name, t, sig, xc, xd, ub)
+    return SimulationError(
+        f"{what} at t = {t:.6g} s (step {k}); the run diverged{how}", t=t, block=name, port=port, result=partial
+    )
+
+
+def guard_error(plan: Plan, leaf_index: int, code: float, k: int, partial: Result) -> SimulationError:
+    """The SimulationError of a block's guard returning ``code`` at step ``k`` (the same for both engines)."""
+    leaf = plan.sched.leaves[leaf_index]
+    t = k * plan.dt
+    msg = leaf.block.guard_messages.get(int(code), f"guard code {code}")
+    return SimulationError(
+        f"{_describe(leaf)} stopped the run at t = {t:.6g} s (step {k}): {msg}", t=t, block=leaf.name, result=partial
+    )
+
+
+# -- the record: allocated once, checked first, viewed by the Result ------------------------
+
+
+def available_memory() -> int | None:
+    """Bytes this process can still allocate: the system's available memory, within its cgroup's limit.
+
+    None when neither is known (Linux's ``/proc`` and cgroup files are read);
+    then no record is refused for its size before numpy tries.
+
+    Examples
+    --------
+    >>> m = available_memory(); m is None or m >= 0
+    True
+    """
+    found = []
+    try:
+        with open("/proc/meminfo") as fh:
+            found += [int(ln.split()[1]) * 1024 for ln in fh if ln.startswith("MemAvailable:")]
+    except (OSError, ValueError, IndexError):
+        pass
+    for limit, usage in (
+        ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),  # cgroup v2
+        ("/sys/fs/cgroup/memory/memory.limit_in_bytes", "/sys/fs/cgroup/memory/memory.usage_in_bytes"),  # v1
+    ):
+        try:
+            with open(limit) as a, open(usage) as b:
+                cap, used = a.read().strip(), int(b.read())
+        except (OSError, ValueError):
+            continue
+        if cap.isdigit():
+            found.append(max(0, int(cap) - used))
+    return min(found) if found else None
+
+
+def _size(n: float) -> str:
+    for unit in ("bytes", "KiB", "MiB", "GiB"):
+        if n < 1024:
+            return f"{n:.3g} {unit}"
+        n /= 1024
+    return f"{n:.3g} TiB"
+
+
+def record_buffer(plan: Plan, n_steps: int, runs: int | None = None) -> np.ndarray:
+    """The zeroed record of a run, ``(samples, values)``, or of ``runs`` runs, ``(runs, samples, values)``.
+
+    The engines write each sample into it once, and the Results view it (no
+    copy). Its size is checked first against ``available_memory()``: a record
+    that cannot fit fails at once, with its size and the fix, not after the run.
+
+    Examples
+    --------
+    >>> from blocks import Gain
+    >>> record_buffer(Plan(Schedule.build(Gain(1.0)), 0.1, "rk4", None, 1, t_final=1.0), 10).shape
+    (11, 1)
+    """
+    rows, cols, r = plan.record_rows(n_steps), plan.record_index.size, runs or 1
+    need = 8 * r * rows * (cols + 1)  # the samples, and each run's time grid
+    avail = available_memory()
+    if avail is None or need <= avail:
+        try:
+            return np.zeros((rows, cols) if runs is None else (runs, rows, cols))
+        except MemoryError:
+            pass
+    per = 8 * r * (cols + 1)  # bytes per recorded sample
+    fit = (avail or 0) // per - 1  # samples after the first that would fit
+    every = f"; record_every >= {-(-n_steps // fit)} would fit" if fit >= 1 and cols else ""
+    have = "could not be allocated" if avail is None or need <= avail else f"is more than the {_size(avail)} available"
+    raise MemoryError(
+        f"the record of {'this run' if runs is None else f'these {runs} runs'} needs {_size(need)} "
+        f"({rows} samples x {cols} recorded values{'' if runs is None else f' x {runs} runs'} x 8 bytes), which "
+        f"{have}: record fewer signals (record=[...]) or one sample every N steps (record_every=N{every})"
+    )
+
+
+def make_result(plan: Plan, rec: np.ndarray, n: int, info: dict) -> Result:
+    """The Result of the first ``n`` samples of record ``rec``: each signal is a view of it, not a copy.
+
+    ``rec`` is one run's record, or a batch's with a leading run axis (``record_buffer``).
+    """
     t = np.arange(n) * plan.record_every * plan.dt
     data, col = {}, 0
     for name, s in zip(plan.record_names, plan.record_slices):
         w = s.stop - s.start
-        block = rec[:n, col : col + w]
-        data[name] = block[:, 0].copy() if w == 1 else block.copy()
+        data[name] = rec[..., :n, col] if w == 1 else rec[..., :n, col : col + w]  # (runs,) samples, (width)
         col += w
     return Result(t, data, plan.aliases, info)
 
@@ -211,12 +381,18 @@ def simulate(
     ----------
     diagram : Diagram or Block
     t_final, dt : float
-        Seconds; the run takes ``round(t_final / dt)`` steps (``n_steps_for``).
+        Seconds; the run takes ``t_final / dt`` steps, which must be a whole
+        number up to rounding (``n_steps_for``), as must every sample period
+        and delay of the diagram in steps of ``dt``.
     method : {"euler", "heun", "rk4"}
-    record : list of str, optional
-        Signal addresses to record; all leaf outputs when None.
+    record : str or list of str, optional
+        Signal addresses to record; all leaf outputs when None. The Result
+        lists them by the names given here; every other address of the same
+        signal is an alias.
     record_every : int
-        Record every that many steps.
+        Record every that many steps. The record (samples x recorded values x
+        8 bytes) is allocated before the run and must fit in the available
+        memory; ``record`` and ``record_every`` make it smaller.
     progress : bool
         Show a tqdm progress bar.
     params : mapping, optional
@@ -237,6 +413,11 @@ def simulate(
     ------
     DiagramError
         Ill-formed diagram, or a delay or sample period not a multiple of ``dt``.
+    TypeError, ValueError
+        An argument of the wrong type or value (``t_final`` not a whole number
+        of steps); the message names it and what is valid.
+    MemoryError
+        The record does not fit in the available memory (before the run).
     SimulationError
         A non-finite value or a block guard; ``err.result`` holds the partial run.
     systems.compiler.NotCompilableError
@@ -251,17 +432,29 @@ def simulate(
     >>> float(simulate(d, 1.0, 0.125, engine="interpreted")["i.y"][-1])
     2.0
     """
-    if engine not in ENGINES:
-        raise ValueError(f"unknown engine {engine!r}; valid engines: {', '.join(ENGINES)}")
-    n_steps = n_steps_for(t_final, dt)
+    check_engine(engine)
+    seconds("t_final", t_final)  # the arguments' types, before any work on the diagram
+    step_size(dt)
     sched = Schedule.build(diagram)
     sched.check_connected()
-    plan = Plan(sched, dt, method, record, record_every)
+    plan = Plan(sched, dt, method, record, record_every, t_final=t_final)
     P = _params(sched, params)
-    compiled = choose_engine(sched, n_steps * plan.method.stages, engine)
+    rec = record_buffer(plan, plan.n_steps)  # before compiling or running: a record too large fails now
+    compiled = choose_engine(sched, plan.n_steps * plan.method.stages, engine)
     if compiled is not None:
-        return compiled.run(plan, P, n_steps, progress)
-    return _run(plan, P, n_steps, progress)
+        return compiled.run(plan, P, plan.n_steps, progress, rec)
+    return _run(plan, P, plan.n_steps, progress, rec)
+
+
+def check_engine(engine, valid: Sequence[str] = ENGINES) -> None:
+    """Raise a ValueError naming the valid engines unless ``engine`` is one of them.
+
+    Examples
+    --------
+    >>> check_engine("auto")
+    """
+    if not isinstance(engine, str) or engine not in valid:
+        raise ValueError(f"unknown engine {engine!r}; valid engines: {', '.join(valid)}")
 
 
 def choose_engine(sched: Schedule, n_stage_evals: int, engine: str = "auto"):
@@ -315,7 +508,7 @@ def _gather(dst: np.ndarray, src: np.ndarray):
     return d, s
 
 
-def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
+def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool, rec: np.ndarray | None = None) -> Result:
     """The reference semantics of a run; ``systems._codegen`` replays it statement by statement.
 
     The loops are specialised at set-up (slices for contiguous copies, per
@@ -324,7 +517,47 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
     ``Schedule.read_signals``, whose input copies join the late gather there)
     but do the same floating-point operations in the
     same order as the plain formulation in the module docstring.
+
+    ``rec`` is the record to write (``record_buffer``), allocated here if None.
+    numpy's floating-point warnings are not printed: a divergence error says
+    what happened, and a run that stays finite warns once at its end.
     """
+    events = _FloatingPointEvents()
+    with np.errstate(over="call", divide="call", invalid="call", call=events):
+        res = _steps(plan, P, n_steps, progress, rec)
+    events.report()
+    return res
+
+
+class _FloatingPointEvents:
+    """numpy's floating-point events in an interpreted run (``np.seterrcall``): counted, the first located."""
+
+    def __init__(self) -> None:
+        self.count, self.first = 0, None
+
+    def __call__(self, kind: str, flag: int) -> None:
+        self.count += 1
+        if self.first is None:
+            frame = run = sys._getframe(1)  # the kernel (or helper) where it happened
+            while run is not None and run.f_code is not _steps.__code__:
+                run = run.f_back
+            t = run.f_locals.get("t") if run is not None else None
+            self.first = kind, f"{frame.f_code.co_qualname} ({frame.f_globals.get('__name__')})", t
+
+    def report(self) -> None:
+        if self.first is not None:
+            kind, where, t = self.first
+            when = "" if t is None else f" at t = {t:.6g} s"
+            warnings.warn(
+                f"numpy reported {self.count} floating-point event(s) in the run, the first {kind} in {where}"
+                f"{when}; the run stayed finite",
+                RuntimeWarning,
+                stacklevel=4,
+            )
+
+
+def _steps(plan: Plan, P: np.ndarray, n_steps: int, progress: bool, rec: np.ndarray | None) -> Result:
+    """``_run``'s loop."""
     sched, m, dt = plan.sched, plan.method, plan.dt
     S = m.stages
     NS, NC = sched.n_signals, sched.n_cont
@@ -378,7 +611,7 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
             if not blk.hold_output:
                 commits.append((xv, xnv, T))
         if blk.guard is not None:
-            guards.append((blk.guard, xv, uv, pv, leaf))
+            guards.append((blk.guard, xv, uv, pv, sched.leaves.index(leaf)))
     late = [sched.late_gather()]  # what fed blocks already gathered is not copied twice
     late_gathers = []  # at stage 0, then at the later stages
     for pairs in (late, late + gathered_late):
@@ -398,7 +631,8 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
     mul, add = np.multiply, np.add
 
     re = plan.record_every
-    rec = np.zeros((n_steps // re + 1, plan.record_index.size))
+    if rec is None:
+        rec = record_buffer(plan, n_steps)
     ridx = plan.record_index
     record_all = np.array_equal(ridx, np.arange(sched.n_signals))
     n_rec = 0
@@ -450,28 +684,12 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
             if gdst is not None:
                 ub[gdst] = sig[gsrc]
             if s == 0:
-                for g, xv, uv, pv, leaf in guards:
+                for g, xv, uv, pv, i in guards:
                     code = g(t, xv, uv, pv)
                     if code:
-                        msg = leaf.block.guard_messages.get(int(code), f"guard code {code}")
-                        part = _result(plan, rec, n_rec, info)
-                        raise SimulationError(
-                            f"{_describe(leaf)} stopped the run at t = {t:.6g} s (step {k}): {msg}",
-                            t=t,
-                            block=leaf.name,
-                            result=part,
-                        )
-                if not isfinite(checked.sum()):
-                    bad = _first_nonfinite(sched, sig, xc, xd, ub)
-                    if bad is not None:
-                        part = _result(plan, rec, n_rec, info)
-                        raise SimulationError(
-                            f"{bad[2]} at t = {t:.6g} s (step {k}); the run diverged",
-                            t=t,
-                            block=bad[0],
-                            port=bad[1],
-                            result=part,
-                        )
+                        raise guard_error(plan, i, code, k, make_result(plan, rec, n_rec, info))
+                if not isfinite(checked.sum()) and not isfinite(checked).all():
+                    raise divergence_error(plan, P, k, sig, xc, xd, ub, make_result(plan, rec, n_rec, info))
                 if k % re == 0:
                     if record_all:
                         rec[n_rec] = sig
@@ -499,7 +717,7 @@ def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool) -> Result:
             bar.update(min(tick, n_steps - bar.n))
     if bar is not None:
         bar.close()
-    return _result(plan, rec, n_rec, info)
+    return make_result(plan, rec, n_rec, info)
 
 
 __all__ = ["simulate", "choose_engine", "DiagramError", "EngineFallbackWarning", "SimulationError"]

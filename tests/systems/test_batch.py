@@ -127,3 +127,21 @@ def test_bad_requests(diagram):
         simulate_batch(diagram, T, DT, params={"k.k": [1.0, 2.0], "lp.a": [1.0]})
     with pytest.raises(ValueError, match="on_error"):
         simulate_batch(diagram, T, DT, seeds=[1], on_error="ignore")
+
+
+def test_batch_and_compiled_runs_check_their_arguments_as_simulate_does(diagram):
+    with pytest.raises(TypeError, match=r"t_final must be a number of seconds .*got '0\.2' \(str\)"):
+        simulate_batch(diagram, "0.2", DT, seeds=[1])
+    # before: 200.5 steps ran as 200, without a word
+    with pytest.raises(ValueError, match=r"t_final = 0\.2005 s is 200\.5 steps of dt = 0\.001 s.*use 0\.2 or 0\.201 s"):
+        simulate_batch(diagram, 0.2005, DT, seeds=[1])
+    with pytest.raises(ValueError, match=r"t_final = 0\.2005 s is 200\.5 steps"):
+        compiler.compile(diagram).simulate(0.2005, DT)
+    with pytest.raises(ValueError, match=r"unknown engine 'fast'"):
+        simulate_batch(diagram, T, DT, seeds=[1], engine="fast")
+
+
+def test_batch_records_by_the_names_given(diagram):
+    runs = simulate_batch(diagram, T, DT, seeds=[1, 2], record=["dl.u", "ig.y"], stack=True)
+    assert runs.signals == ["dl.u", "ig.y"] and runs["lp.y"] is runs["dl.u"]  # before: "lp.y", "ig.y"
+    assert runs["dl.u"].shape == (2, round(T / DT) + 1)

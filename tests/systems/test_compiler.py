@@ -209,7 +209,7 @@ def test_structure_key_tracks_kernels_not_values():
     assert key(Gain(1.0)) == key(Gain(-4.0)) != key(Gain(1.0, size=2))
 
 
-@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # the overflow is in the error, not printed
 def test_divergence_matches(rich):
     d, cd = rich
     params = {"kg.k": 3000.0}  # ig grows as e^{3000 t}: inf near t = 0.24 s
@@ -419,7 +419,7 @@ def test_unread_outputs_are_skipped_after_stage_0(monkeypatch):
     assert np.ptp(pc["two.b"]) > 0
 
 
-@pytest.mark.filterwarnings("ignore:divide by zero:RuntimeWarning")
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # the division is in the error, not printed
 def test_division_by_zero_in_an_unread_output_diverges_alike():
     d = _pruned_diagram()
     errs = []
@@ -428,7 +428,7 @@ def test_division_by_zero_in_an_unread_output_diverges_alike():
             simulate(d, 0.2, DT, engine=engine, record=["lp.y"])
         errs.append(info.value)
     ei, ec = errs
-    assert str(ec) == str(ei) and "diverged" in str(ec)
+    assert str(ec) == str(ei) and str(ec).endswith("diverged: a division by zero in block 'recip' (Function)")
     assert (ec.block, ec.port) == (ei.block, ei.port) == ("recip", "y") and ec.t == ei.t == pytest.approx(0.05)
     assert_same(ei.result, ec.result, matmul=())
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import re
+import warnings
 
 import control
 import numpy as np
@@ -601,10 +603,52 @@ def test_bad_t_final(t_final):
         simulate(_small(), t_final, 1e-3)
 
 
-def test_step_count_is_round_of_t_final_over_dt():
-    # the docstring: "the run takes round(t_final / dt) steps"; 1 / 0.35 = 2.86 -> 3 steps
-    res = simulate(_small(), 1.0, 0.35)
-    assert len(res) == 4
+@pytest.mark.parametrize("dt, near, step", [(0.35, "0.7 or 1.05", "0.3333333333"), (0.3, "0.9 or 1.2", "0.25")])
+def test_t_final_must_be_a_whole_number_of_steps(dt, near, step):
+    # before: t_final = 1 ran 3 steps of 0.35 s (to 1.05 s) or of 0.3 s (to 0.9 s), without a word
+    with pytest.raises(ValueError, match=rf"t_final = 1 s is .* steps of dt = {dt} s.*use {near} s, or dt = {step} s"):
+        simulate(_small(), 1.0, dt)
+    assert len(simulate(_small(), 1.0, float(step))) == round(1.0 / float(step)) + 1  # the suggested dt divides it
+    assert len(simulate(_small(), 3 * dt, dt)) == 4  # 3 * 0.35 / 0.35 = 3.0000000000000004: rounding only
+
+
+def test_suggested_t_final_step_divides_the_sample_periods_too():
+    d = _small()
+    d.add("hold", ZeroOrderHold(0.01))
+    d.connect("gain.y", "hold.u")
+    with pytest.raises(ValueError, match=r"t_final = 0\.05 s .* or dt = (\S+) s \(which divides it and every") as info:
+        simulate(d, 0.05, 0.003)
+    dt = float(re.search(r"or dt = (\S+) s", str(info.value)).group(1))
+    assert dt == pytest.approx(0.0025, rel=1e-9)  # the largest step <= 0.003 dividing 0.05 and 0.01
+    assert len(simulate(d, 0.05, dt)) == 21
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, pattern",
+    [
+        ({"t_final": "1"}, TypeError, r"t_final must be a number of seconds .*got '1' \(str\)"),
+        ({"t_final": True}, TypeError, r"t_final must be a number of seconds .*got True \(bool\)"),
+        ({"t_final": [1.0]}, TypeError, r"t_final must be a number of seconds"),
+        ({"dt": "0.01"}, TypeError, r"dt must be a number of seconds .*got '0\.01' \(str\)"),
+        ({"dt": None}, TypeError, r"dt must be a number of seconds .*got None"),
+        ({"method": 4}, ValueError, r"unknown method 4; valid methods: euler, heun, rk4"),
+        ({"method": ["rk4"]}, ValueError, r"unknown method \['rk4'\]; valid methods"),
+        ({"engine": ["auto"]}, ValueError, r"unknown engine \['auto'\]; valid engines: auto, compiled, interpreted"),
+        ({"engine": None}, ValueError, r"unknown engine None; valid engines"),
+        ({"record_every": None}, ValueError, r"record_every must be an integer >= 1"),
+        ({"record": 5}, TypeError, r"record must be a signal name or a list of signal names, got 5"),
+        ({"record": ["gain.y", 5]}, TypeError, r"record must be a signal name or a list of signal names"),
+    ],
+)
+def test_arguments_of_the_wrong_type_are_named(kwargs, error, pattern):
+    args = {"t_final": 1.0, "dt": 1e-2, "engine": "interpreted", **kwargs}
+    with pytest.raises(error, match=pattern):
+        _simulate(_small(), args.pop("t_final"), args.pop("dt"), **args)
+
+
+def test_numpy_numbers_are_valid_arguments():
+    res = simulate(_small(), np.float64(0.5), np.float32(0.125), record_every=np.int64(2))
+    assert len(res) == 3 and res.info["dt"] == 0.125
 
 
 def test_unknown_method():
@@ -659,10 +703,26 @@ def test_delay_not_a_multiple_of_dt_names_nearest_values():
         simulate(d2, 0.1, 1e-3)
 
 
+def test_suggested_dt_for_a_delay_satisfies_every_other_period_and_delay():
+    d = Diagram()
+    d.add("s", Sine(1.0, 1.0))
+    d.add("lag", Delay(0.0075))
+    d.add("hold", ZeroOrderHold(0.01))
+    d.connect("s.y", "lag.u")
+    d.connect("lag.y", "hold.u")
+    # before: "dt = 0.0009375 s (which divides it)", which the 0.01 s sampler then rejected
+    with pytest.raises(DiagramError, match=r"'lag'.*delay.*0\.0075 s.*use 0\.007 or 0\.008 s, or dt = (\S+) s") as info:
+        simulate(d, 0.05, 1e-3)
+    dt = float(re.search(r"or dt = (\S+) s", str(info.value)).group(1))
+    assert dt == pytest.approx(0.0075 / 9, rel=1e-9)  # 0.0075 / 9 = 0.01 / 12 = 0.05 / 60
+    res = simulate(d, 0.05, dt, record=["lag.y", "hold.y"])
+    assert len(res) == 61 and np.ptp(res["hold.y"]) > 0
+
+
 # -- divergence and guards -------------------------------------------------------------------
 
 
-@pytest.mark.filterwarnings("ignore:overflow encountered")
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # numpy's overflow warnings are folded into the error
 def test_divergence_names_time_block_port_and_keeps_the_samples_before():
     lam, dt = 1000.0, 1e-3
     d = Diagram()
@@ -675,6 +735,7 @@ def test_divergence_names_time_block_port_and_keeps_the_samples_before():
     k = round(err.t / dt)
     assert err.block == "plant" and err.port == "y"
     assert "plant" in str(err) and f"t = {err.t:.6g}" in str(err)
+    assert str(err).endswith("the run diverged: the state 'x' of block 'plant' (LTI) overflowed to inf")
     part = err.result
     assert len(part) == k and np.array_equal(part.t, np.arange(k) * dt)
     # RK4 on x' = lam x + 1 is the recurrence x <- R x + (R - 1) / lam, R = 1 + z + ... + z^4/24
@@ -684,6 +745,43 @@ def test_divergence_names_time_block_port_and_keeps_the_samples_before():
     np.testing.assert_allclose(part["plant.y"], expected, rtol=1e-12)  # k * eps growth ~ 1e-13
     # it stopped at the overflow (stage derivatives reach 1e3 x first), not before
     assert part["plant.y"][-1] > 1e300
+
+
+def _squares(t, u, p, y):
+    y[0] = u[0] * u[0]
+
+
+def test_an_overflow_in_a_block_is_named_by_the_error_not_printed():
+    d = Diagram()
+    d.add("ig", Integrator(2.0))
+    d.add("sq", Function(_squares))
+    d.connect("sq.y", "ig.u")
+    d.connect("ig.y", "sq.u")  # x' = x^2 from 2: x = 2 / (1 - 2 t), which blows up at t = 0.5
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # before: numpy's "overflow encountered in scalar multiply", printed
+        with pytest.raises(SimulationError) as info:
+            simulate(d, 1.0, 1e-3)
+    err = info.value
+    assert (err.block, err.port) == ("sq", "y") and 0.49 < err.t < 0.51
+    assert str(err).endswith("the run diverged: a floating-point overflow in block 'sq' (Function)")
+
+
+def _overflow_then_zero(t, u, p, y):
+    y[0] = 1.0 / (u[0] * 1e300 * 1e300)  # 1 / inf = 0: numpy reports the overflow, the value stays finite
+
+
+def test_an_overflow_in_a_run_that_stays_finite_warns_once():
+    d = Diagram()
+    d.add("c", Constant(1.0))
+    d.add("f", Function(_overflow_then_zero))
+    d.connect("c.y", "f.u")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = simulate(d, 0.01, 1e-3)
+    assert np.all(res["f.y"] == 0.0)
+    assert len(caught) == 1 and caught[0].category is RuntimeWarning, [str(w.message) for w in caught]
+    assert "11 floating-point event(s)" in str(caught[0].message)  # one per step: f.y is read by no block
+    assert "the first overflow in _overflow_then_zero" in str(caught[0].message)
 
 
 def _inf_after_half(t, u, p, y):

@@ -70,10 +70,16 @@ def test_aliases_of_exposed_ports_and_inputs(res):
 
 
 def test_recording_a_subset_by_alias(res):
-    r = simulate(_diagram(), 0.5, 1e-2, record=["final", "sub.u", "vec.y"])
-    assert sorted(r.signals) == ["out.y", "src.y", "vec.y"]
+    r = simulate(_diagram(), 0.5, 1e-2, record=["final", "sub.u", "vec.y", "out.y"])
+    assert r.signals == ["final", "sub.u", "vec.y"]  # the names recorded (before: "out.y", "src.y", "vec.y")
     assert np.array_equal(r["final"], res["out.y"])
     assert np.array_equal(r["sub.u"], res["src.y"])
+    # every other address of a recorded signal is an alias of it: its leaf output, exposed ports, inputs
+    for alias, name in [("out.y", "final"), ("src.y", "sub.u"), ("sub.lp.u", "sub.u"), ("out.u", None)]:
+        if name is None:
+            assert alias not in r  # out.u is sub.k.y, not recorded
+        else:
+            assert alias in r and r[alias] is r[name], alias
     with pytest.raises(KeyError, match=r"signal 'sub\.k\.y' was not recorded"):
         r["sub.k.y"]
     one = simulate(_diagram(), 0.5, 1e-2, record="vec.y")
