@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -130,3 +132,104 @@ def test_save_load_round_trip_without_the_npz_suffix(res, tmp_path):
     res.save(path)
     back = Result.load(path)
     assert np.array_equal(back["sub.y"], res["sub.y"])
+
+
+def test_info_keeps_arrays_numpy_scalars_and_containers_through_save_and_load(tmp_path):
+    info = {
+        "gains": np.array([[1.5, -2.0], [0.25, 3.0]]),
+        "mask": np.array([True, False]),
+        "names": np.array(["a", "bc"]),
+        "k": np.float64(2.5),
+        "n": np.int32(7),
+        "flag": np.bool_(True),
+        "zero_d": np.array(4.0),
+        "pair": (1, "two"),
+        "errors": {3: "run 3 diverged", 5: "run 5 diverged"},  # int keys: strings after a JSON round trip
+        "nested": {"w": [np.arange(3), {"x": None}], "nan": float("nan")},
+        "plain": [1, 2.5, "s", True, None],
+    }
+    r = Result(np.arange(3.0), {"a.y": np.ones(3)}, info=info)
+    path = tmp_path / "info.npz"
+    r.save(path)
+    back = Result.load(path).info
+    assert set(back) == set(info)
+    for key in ("gains", "mask", "names", "zero_d"):  # before: their str(), e.g. "[[ 1.5 -2. ] ..."
+        a, b = info[key], back[key]
+        assert type(b) is np.ndarray and b.dtype == a.dtype and b.shape == a.shape and np.array_equal(a, b), key
+    for key in ("k", "n", "flag"):
+        assert type(back[key]) is type(info[key]) and back[key] == info[key], key
+    assert back["pair"] == (1, "two") and back["errors"] == info["errors"] and back["plain"] == info["plain"]
+    w = back["nested"]["w"]
+    assert np.array_equal(w[0], np.arange(3)) and w[1] == {"x": None} and np.isnan(back["nested"]["nan"])
+
+
+@pytest.mark.parametrize(
+    "info, where",
+    [
+        ({"obj": object()}, r"info\['obj'\] is a object"),
+        ({"a": [1, {2, 3}]}, r"info\['a'\]\[1\] is a set"),
+        ({"arr": np.array([None, 1], dtype=object)}, r"info\['arr'\] is an array of Python objects"),
+        ({"f": len}, r"info\['f'\] is a builtin_function_or_method"),
+    ],
+)
+def test_info_that_cannot_round_trip_is_refused_by_key_before_writing(tmp_path, info, where):
+    path = tmp_path / "bad.npz"
+    r = Result(np.arange(3.0), {"a.y": np.ones(3)}, info=info)
+    with pytest.raises(TypeError, match=rf"Result\.save: {where}"):  # before: saved as its str(), silently
+        r.save(path)
+    assert not path.exists()
+
+
+def _damaged(tmp_path, res, kind):
+    good = tmp_path / "good.npz"
+    res.save(good)
+    data = good.read_bytes()
+    path = tmp_path / f"{kind}.npz"
+    if kind == "truncated":
+        path.write_bytes(data[: len(data) // 2])
+    elif kind == "flipped":
+        raw = bytearray(data)
+        raw[len(raw) // 3] ^= 0xFF  # inside a compressed entry: the zip's CRC catches it
+        path.write_bytes(bytes(raw))
+    elif kind == "empty":
+        path.write_bytes(b"")
+    elif kind == "text":
+        path.write_text("time,value\n0,1\n")
+    elif kind == "npy":
+        with open(path, "wb") as f:
+            np.save(f, np.arange(4.0))
+    elif kind == "foreign":
+        with open(path, "wb") as f:
+            np.savez(f, x=np.arange(3.0), y=np.ones(2))
+    elif kind == "bad meta":
+        with open(path, "wb") as f:
+            np.savez(f, t=np.arange(3.0), _meta=np.array("not json"))
+    elif kind == "missing signal":
+        with open(path, "wb") as f:
+            np.savez(f, t=np.arange(3.0), _meta=np.array('{"signals": ["a.y"], "aliases": {}, "info": {}}'))
+    return path
+
+
+@pytest.mark.parametrize(
+    "kind, what",
+    [
+        ("truncated", r"is not an npz file written by Result\.save \(BadZipFile"),
+        ("flipped", r"is damaged \((BadZipFile|error)"),
+        ("empty", r"is not an npz file written by Result\.save \(EOFError"),
+        ("text", r"is not an npz file written by Result\.save"),
+        ("npy", r"holds a single \.npy array"),
+        ("foreign", r"is not a Result written by Result\.save: it has no '_meta' entry \(its entries: x, y\)"),
+        ("bad meta", r"its '_meta' entry is not the metadata Result\.save writes"),
+        ("missing signal", r"entries 'sig:a\.y' listed in its metadata are missing"),
+    ],
+)
+def test_load_of_a_file_that_is_not_a_result_names_it_and_what_is_wrong(res, tmp_path, kind, what):
+    path = _damaged(tmp_path, res, kind)
+    # before: BadZipFile, EOFError, numpy's allow_pickle hint, KeyError '_meta', ...
+    with pytest.raises(ValueError, match=rf"^Result\.load: {re.escape(str(path))} .*{what}"):
+        Result.load(path)
+
+
+def test_load_of_a_missing_file():
+    with pytest.raises(FileNotFoundError, match=r"Result\.load: no file '/nonexistent/run\.npz'"):
+        Result.load("/nonexistent/run.npz")
