@@ -298,12 +298,16 @@ class _Stale(Exception):
     """A function compiled earlier in this process with other values cannot be replaced by a fresh copy."""
 
 
-def _fresh(kernel, nodes: dict, stale: set):
-    """A copy of ``kernel`` calling fresh copies of the functions numba compiled with older values.
+def _fresh(kernel, nodes: dict, stale: set) -> tuple[types.FunctionType, set]:
+    """A copy of ``kernel`` calling fresh copies of the functions numba compiled with older values,
+    and the functions copied.
 
     numba keeps one compiled version per function object (for a ``register_jitable`` function, in
     its registration), with the globals it read frozen in. A function whose values changed since,
     and every function on a call path to it, is copied (same code, a new object) and compiled anew.
+    A ``register_jitable`` function runs as plain Python in the interpreted engine, so its copy
+    agrees with it; a numba dispatcher keeps its frozen values for Python callers too, so no copy
+    could agree with the interpreted engine, and a change below one is refused (``_Stale``).
     """
     from numba import njit
 
@@ -323,12 +327,9 @@ def _fresh(kernel, nodes: dict, stale: set):
 
     def stand_in(obj):
         fn = getattr(obj, "py_func", obj)
-        if _is_dispatcher(obj):
-            opts = {k: v for k, v in obj.targetoptions.items() if k != "cache"}  # never numba's disk cache
-        else:
-            opts = _jitable_options(fn)
-            if opts is None:
-                raise _Stale(f"{fn.__module__}.{fn.__qualname__}")
+        opts = None if _is_dispatcher(obj) else _jitable_options(fn)
+        if opts is None:  # a numba dispatcher keeps its frozen values for Python callers too: no copy agrees
+            raise _Stale(f"{fn.__module__}.{fn.__qualname__}")
         opts.pop("nopython", None)  # njit's own
         return njit(copy(fn), **opts)
 
@@ -358,7 +359,7 @@ def _fresh(kernel, nodes: dict, stale: set):
         made[fn] = new
         return new
 
-    return copy(kernel)
+    return copy(kernel), copied
 
 
 def _jit(kernel, nodes: dict):
@@ -372,11 +373,9 @@ def _jit(kernel, nodes: dict):
         from numba import njit
 
         stale = {fn for fn, node in nodes.items() if _frozen.get(fn, node.digest) != node.digest}
-        if stale:
-            fn = _fresh(kernel, nodes, stale)
-        else:
-            fn = kernel
-            for f, node in nodes.items():
+        fn, copied = _fresh(kernel, nodes, stale) if stale else (kernel, set())
+        for f, node in nodes.items():
+            if f not in copied:  # compiled now, if not before: its values are today's
                 _frozen.setdefault(f, node.digest)
         _dispatchers[key] = njit(fn, **_KERNEL_OPTIONS)
     return _dispatchers[key]

@@ -20,6 +20,7 @@ import warnings
 
 import numpy as np
 import pytest
+from numba import njit
 from numba.extending import register_jitable
 
 from blocks import Constant, Function, Integrator
@@ -47,6 +48,31 @@ def _calls_helper(t, u, p, y):
     y[0] = _scaled(u[0])
 
 
+def _also_calls_helper(t, u, p, y):
+    y[0] = _scaled(u[0]) + 1.0
+
+
+@register_jitable
+def _gained(v):
+    return GAIN[0] * v
+
+
+def _calls_both(t, u, p, y):
+    y[0] = _scaled(u[0]) + _gained(u[0])
+
+
+LUT = np.array([1.5])
+
+
+@njit
+def _lut(v):
+    return LUT[0] * v
+
+
+def _calls_a_dispatcher(t, u, p, y):
+    y[0] = _lut(u[0])
+
+
 def _integrated(fn) -> Diagram:
     """1 -> fn -> integrator: the integrator's value at T is T times fn(1), exact up to rounding."""
     d = Diagram()
@@ -71,9 +97,9 @@ def _both(d: Diagram) -> tuple[float, float]:
 
 @pytest.fixture
 def restore():
-    saved = GAIN.copy(), SCALE.copy()
+    saved = GAIN.copy(), SCALE.copy(), LUT.copy()
     yield
-    GAIN[:], SCALE[:] = saved
+    GAIN[:], SCALE[:], LUT[:] = saved
 
 
 def test_a_mutated_global_array_is_seen_by_the_compiled_engine(restore):
@@ -93,6 +119,29 @@ def test_a_helper_called_by_global_name_is_compiled_anew(restore):
     assert _both(d)[0] == pytest.approx(10.0, abs=1e-12)
     SCALE[0] = -4.0  # read inside the register_jitable helper, whose compiled copy numba keeps
     assert _both(d)[0] == pytest.approx(-4.0, abs=1e-12)
+
+
+def test_a_helper_compiled_for_one_kernel_is_not_reused_stale_by_another(restore):
+    assert _both(_integrated(_calls_helper))[0] == pytest.approx(10.0, abs=1e-12)  # _scaled compiled, SCALE = 10
+    SCALE[0] = -4.0
+    # a kernel never compiled before still reaches numba's compiled _scaled, frozen with 10
+    assert _both(_integrated(_also_calls_helper))[0] == pytest.approx(-3.0, abs=1e-12)
+    # _gained is compiled for the first time within a fresh copy of a kernel: its values are recorded too
+    assert _both(_integrated(_calls_both))[0] == pytest.approx(-2.0, abs=1e-12)
+    GAIN[0] = 3.0
+    assert _both(_integrated(_calls_both))[0] == pytest.approx(-1.0, abs=1e-12)
+
+
+def test_a_changed_global_below_a_numba_dispatcher_is_refused(restore, monkeypatch):
+    d = _integrated(_calls_a_dispatcher)
+    assert _both(d)[0] == pytest.approx(1.5, abs=1e-12)
+    LUT[0] = 2.5  # _lut keeps 1.5, for the interpreted engine's Python calls as well: no copy can agree
+    with pytest.raises(compiler.NotCompilableError, match=r"'f' \(Function\) calls .*_lut, compiled earlier"):
+        compiler.compile(d)
+    monkeypatch.setitem(simulate_mod.AUTO_THRESHOLDS, "cold", 0.0)
+    monkeypatch.setitem(simulate_mod.AUTO_THRESHOLDS, "warm", 0.0)
+    with pytest.warns(EngineFallbackWarning, match=r"_lut"):
+        assert simulate(d, 1.0, 0.01, record=["i.y"]).info["engine"] == "interpreted"
 
 
 def _factory(k: float):
