@@ -71,18 +71,17 @@ class Plan:
         self.sched = sched
         self.dt = dt = step_size(dt)
         self.method = get_method(method)
-        if (
-            isinstance(record_every, (bool, np.bool_))
-            or not isinstance(record_every, (int, float, np.integer, np.floating))
-            or int(record_every) != record_every
-            or record_every < 1
-        ):
+        whole = isinstance(record_every, (int, np.integer)) or (
+            isinstance(record_every, (float, np.floating)) and float(record_every).is_integer()
+        )
+        if not whole or isinstance(record_every, (bool, np.bool_)) or record_every < 1:
             raise ValueError(
                 f"record_every must be an integer >= 1 (record every that many steps), got {record_every!r}"
             )
         self.record_every = int(record_every)
         periods = {leaf.name: leaf.block.sample_period for leaf in sched.leaves if leaf.kind == "discrete"}
         grid = [T for T in periods.values() if T is not None] + [line.delay for line in sched.delays]
+        self.n_steps = None
         if t_final is not None:
             self.n_steps = step_count(t_final, dt, grid)
             grid.append(float(t_final))
@@ -222,7 +221,7 @@ _FP_EVENTS = {
 }
 
 
-def _how_it_arose(plan: Plan, P: np.ndarray, name: str, t: float, sig, xc, xd, ub) -> str:
+def _how_it_arose(plan: Plan, P: np.ndarray, name: str, t: float, xc, xd, ub) -> str:
     """What made leaf ``name``'s value non-finite, as ``": ..."``; ``""`` when it only inherited one.
 
     A non-finite state overflowed (inf) or met an invalid operation (nan). A
@@ -259,7 +258,7 @@ def divergence_error(plan: Plan, P: np.ndarray, k: int, sig, xc, xd, ub, partial
     """The SimulationError of a run found non-finite at step ``k`` (the same for both engines)."""
     t = k * plan.dt
     name, port, what = _first_nonfinite(plan.sched, sig, xc, xd, ub)
-    how = _how_it_arose(plan, P, name, t, sig, xc, xd, ub)
+    how = _how_it_arose(plan, P, name, t, xc, xd, ub)
     return SimulationError(
         f"{what} at t = {t:.6g} s (step {k}); the run diverged{how}", t=t, block=name, port=port, result=partial
     )
@@ -720,4 +719,13 @@ def _steps(plan: Plan, P: np.ndarray, n_steps: int, progress: bool, rec: np.ndar
     return make_result(plan, rec, n_rec, info)
 
 
-__all__ = ["simulate", "choose_engine", "DiagramError", "EngineFallbackWarning", "SimulationError"]
+__all__ = [
+    "simulate",
+    "choose_engine",
+    "available_memory",
+    "n_steps_for",
+    "record_buffer",
+    "DiagramError",
+    "EngineFallbackWarning",
+    "SimulationError",
+]

@@ -656,7 +656,7 @@ def test_unknown_method():
         simulate(_small(), 1.0, 1e-2, method="rk5")
 
 
-@pytest.mark.parametrize("every", [0, -2, 1.5, True, "2"])
+@pytest.mark.parametrize("every", [0, -2, 1.5, True, "2", math.nan, math.inf, None])
 def test_bad_record_every(every):
     with pytest.raises((ValueError, TypeError), match=r"record_every"):
         simulate(_small(), 1.0, 1e-2, record_every=every)
