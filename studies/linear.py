@@ -561,8 +561,8 @@ def run(ctx: StudyContext) -> None:
     ctx.write(
         "## 4. Certainty equivalence (sensorless loop), averaged\n\n"
         + table(ce_rows)
-        + "\nThe same loop keeping more harmonics (`harmonics=`; the flux-based scheme of the `sensorless` "
-        "study needs two for its slow modes): the fast unstable pair is not a truncation effect.\n\n"
+        + "\nThe same loop keeping more harmonics (`harmonics=`"
+        "): the fast unstable pair is not a truncation effect.\n\n"
         + table(harm_rows)
         + "\nLoop gain at the controller output (loop cut between `ctrl.u` and the voltage sum):\n\n"
         + table(margins)

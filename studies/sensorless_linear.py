@@ -3,10 +3,10 @@
 The loops are noise-free with the constant reference 0, linearized about the
 averaged orbit (``linearize(..., averaged=True, harmonics=HARMONICS)``) at
 ``t_lin``, where the gain schedules have reached ``L1``, ``rho1``. The
-first-harmonic model (``harmonics=1``) gets the slow sensorless modes wrong:
+models with one, two and three harmonics (``HARMONICS_CHECK``) are compared:
 the scheme's position estimate multiplies first harmonics, and the second
-harmonics it makes feed back into the mean; two harmonics are needed, and
-three change the slow poles by less than 1e-3 1/s (``HARMONICS_CHECK``). Margins:
+harmonics it makes feed back into the mean, so the truncation is checked
+rather than assumed. Margins:
 the loop cut between the controller's output and the voltage sum
 (``sensorless_loop(cut=True)``), ``L = -G`` from the frequency response over
 the slow band below the first-harmonic images at ``+- j omega``; the delay
@@ -206,6 +206,20 @@ def _margin_verdict(checks: list[dict]) -> str:
     return "; ".join(verdicts).capitalize() + "."
 
 
+def _truncation_verdict(spread: dict, H: int, H_check: int) -> str:
+    """What the slow poles' moves between one, ``H`` and ``H_check`` harmonics say about the truncation."""
+    one = max(v[0] for v in spread.values())
+    more = max(v[1] for v in spread.values())
+    if one < 0.05:
+        verdict = "the first-harmonic truncation is enough for the slow modes"
+    else:
+        verdict = f"the first-harmonic truncation is not enough for the slow modes; {H} are"
+    return (
+        f"From one to {H} harmonics the slow poles move by at most {one:.2g} 1/s, from {H} to {H_check} by "
+        f"{more:.2g} 1/s, in every row: {verdict}."
+    )
+
+
 def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> str:
     """Poles of the averaged state-feedback and sensorless loops and margins; the report section."""
     band = math.pi / T.eps  # half the probing frequency [rad/s]
@@ -271,12 +285,15 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
     # study's probing and at a smaller one
     A0_small = 2.0
     decay = []
+    harmonic_spread = {}  # (loop, A0) -> the largest move of its slow poles: one to H harmonics, H to the check
     for mode, A0 in (("state-feedback", T.A0), ("sensorless", T.A0), ("sensorless", A0_small)):
         row = {"loop": mode, "A0 [V]": A0}
-        for h in (1, H, HARMONICS_CHECK):
-            row[f"{h}-harmonic model, slowest"] = ", ".join(
-                fmt_pole(p) for p in _slowest(model(mode, h, A0)[1], 2, band)
-            )
+        poles = {h: _slowest(model(mode, h, A0)[1], 2, band) for h in (1, H, HARMONICS_CHECK)}
+        for h, ps in poles.items():
+            row[f"{h}-harmonic model, slowest"] = ", ".join(fmt_pole(p) for p in ps)
+        harmonic_spread[(mode, A0)] = tuple(
+            max(abs(a - b) for a, b in zip(poles[lo], poles[hi])) for lo, hi in ((1, H), (H, HARMONICS_CHECK))
+        )
         slowest = _slowest(model(mode, H, A0)[1], 2, band)
         pair = (slowest[0], slowest[0].conjugate()) if slowest[0].imag > 1e-9 else tuple(slowest)
         fit = slow_decay(ctx, mode, A0)
@@ -287,7 +304,10 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
             row[f"{H}-harmonic product / fit's"] = (pair[0] * pair[1]).real / abs(f) ** 2
         decay.append({**row, **fit})
     freq = frequency_check(ctx, t_lin, pade, {h: model("state-feedback", h)[0] for h in (1, H)})
-    worst_h = max(max(abs(r[f"{H}-harmonic model: error [dB]"]), abs(r[f"{H}-harmonic: [deg]"])) for r in freq)
+    worst_h, worst_1 = (
+        max(max(abs(r[f"{h}-harmonic model: error [dB]"]), abs(r[f"{h}-harmonic: [deg]"])) for r in freq)
+        for h in (H, 1)
+    )
     ctx.headline["linear"] = {
         "harmonics": H,
         "q_over_r": freq,
@@ -298,6 +318,7 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         "images": images,
         "margins": mrows,
         "first_harmonic_delay_margins_ms": first,
+        "harmonic_spread": {f"{m} at {a:g} V": list(v) for (m, a), v in harmonic_spread.items()},
         "delay_checks": checks,
     }
     return (
@@ -325,30 +346,26 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         "flux/resistance estimator and the WZOH (participation labels are indicative). That pair is not a "
         "mode of the loop: a second harmonic growing at that rate would show in `x2f` within seconds, and "
         "the simulated second harmonic of `x2f` stays at the 1e-8 m level (below).\n\n"
-        f"**How many harmonics.** The model above keeps {H} harmonics of every signal. The first-harmonic model "
-        "(the usual dynamic-phasor truncation) gets the slow sensorless modes wrong. The scheme's position estimate "
-        "`x2f = y / lam_hat + eps S db / lam_a` and the flux-error estimate multiply first harmonics: the "
-        "products have second harmonics, which the next product with a first harmonic brings back to the mean. "
-        "That path is of the same order as the first-harmonic terms the scheme is built on, whatever A0, so it "
-        "does not shrink with the probing. Noise-free runs from `R_hat(0) = 2`, reference 0, 30 s; `R_hat` after "
-        "3 s fitted by a damped pair; the harmonics of `x2f` over the last second by lock-in:\n\n"
+        f"**How many harmonics.** The model above keeps {H} harmonics of every signal. The scheme's position "
+        "estimate `x2f = y / lam_hat + eps S db / lam_a` and the flux-error estimate multiply first harmonics: the "
+        "products have second harmonics, which the next product with a first harmonic brings back to the mean, "
+        "at the order of the terms the scheme is built on. Whether the first-harmonic truncation is enough is "
+        "therefore measured, against the simulated decay. Noise-free runs from `R_hat(0) = 2`, reference 0, "
+        "30 s; `R_hat` after 3 s fitted by a damped pair; the harmonics of `x2f` over the last second by "
+        "lock-in:\n\n"
         + table(decay)
-        + f"\nWith one harmonic the model puts the sensorless loop's slowest poles far apart and, at A0 = "
-        f"{A0_small:g} V, predicts an unstable pair where the simulation holds the ball. With {H} harmonics the "
-        "slow modes sit near the design's -L1/2 = -0.5 in both cases, as the simulated decay does, and "
-        f"{HARMONICS_CHECK} harmonics change them by less than 1e-3 1/s. Under state feedback the number of "
-        "harmonics barely matters: the position is measured, not demodulated. What remains between the "
-        f"{H}-harmonic model and the fits (two real poles against a lightly damped pair) is, in the "
-        "coefficients of the pair's characteristic polynomial, of the same size in the sensorless loop as "
-        "under state feedback (the sum and product columns, 7-12 % in all three rows), where nothing is "
-        "demodulated: the error the averaged model makes anyway, not the truncation's.\n\n"
+        + f"\n{_truncation_verdict(harmonic_spread, H, HARMONICS_CHECK)} What remains between the models and the "
+        "fits (two real poles against a lightly damped pair) is, in the coefficients of the pair's "
+        "characteristic polynomial, of the same size in the sensorless loop as under state feedback (the sum "
+        "and product columns), where nothing is demodulated: the error the averaged model makes anyway, not "
+        "the truncation's.\n\n"
         "**The reference response, `q / r`, against simulation.** The loop takes its reference as an input "
         "(`reference=Gain(1.0)`); a tone of 0.1 mm on it, noise-free, 16 s, lock-in over the whole periods of "
         "the last 6 s, against both models:\n\n"
         + table(freq, ".4g")
-        + f"\nThe {H}-harmonic model is within {worst_h:.2g} (dB or deg) of the simulation at every tone; the "
-        "first-harmonic model is off by decibels and tens of degrees through the controller's band. The "
-        "controller poles of the sensorless table above are the model's, and this is their check.\n\n"
+        + f"\nThe {H}-harmonic model is within {worst_h:.2g} (dB or deg) of the simulation at every tone, the "
+        f"first-harmonic model within {worst_1:.2g}. The controller poles of the sensorless table above are the "
+        "model's, and this is their check.\n\n"
         "**Margins, loop cut at the controller output** (the voltage `u_C` the controller would drive; the "
         "observer fed the applied voltage `u_C_in + s` or the one it commanded, `u_C + s`):\n\n"
         + table(mrows)
@@ -358,7 +375,7 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         "Participation labels are indicative: the Pade states of the delay lines share most modes.\n\n"
         "**The delay margins checked by simulation:** the cut closed through `Delay(tau)` (noise-free, "
         "reference 0, from the usual start):\n\n" + table(checks) + "\n" + _margin_verdict(checks) + " The "
-        "first-harmonic model gave "
+        "first-harmonic model gives "
         f"{first['applied']:.3g} ms (applied) and {first['commanded']:.3g} ms (commanded). An actuator that delays "
         "the probing too is worse than either: it shifts the ripple against the observer's `S(t)` "
         "(section 2's actuator rows, and docs/sensorless.md).\n"
