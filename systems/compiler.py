@@ -658,10 +658,12 @@ class CompiledDiagram:
             if bad is None:
                 raise _kernel_error(self.module, self.src, self.sched, exc) from exc
         path, err = bad
-        _warn_cache(f"compiled-loop cache entry {path} could not be read ({type(err).__name__}: {err}); rebuilt")
+        why = f"compiled-loop cache entry {path} could not be read ({type(err).__name__}: {err})"
         try:
             os.remove(path)
-        except OSError:  # cannot discard it: compile this loop in memory instead
+            _warn_cache(f"{why}; rebuilt")
+        except OSError as cannot:  # cannot discard it: compile this loop in memory instead
+            _warn_cache(f"{why}, nor removed ({cannot}); compiling this loop in memory")
             self.module = _module_in_memory(self.src, self.key)
             _bind_kernels(self.module, self.src, self.graphs, self.sched)
             _modules[self.key] = self.module

@@ -147,3 +147,17 @@ def test_a_corrupt_numba_cache_file_is_discarded_and_rebuilt(cache_copy, monkeyp
         cd = compiler.compile(_diagram())
     assert sum(cd.step.stats.cache_hits.values()) == 1
     _check_runs_right(cd)
+
+
+def test_a_corrupt_entry_that_cannot_be_removed_compiles_in_memory(cache_copy, monkeypatch):
+    index = _entry(cache_copy, "__pycache__/*.nbi")
+    index.write_bytes(b"\x00garbage")
+
+    def refuse(path, *args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr(compiler.os, "remove", refuse)  # as on a read-only cache
+    with pytest.warns(compiler.CacheWarning, match=rf"{index.name} could not be read .*nor removed.*in memory"):
+        cd = compiler.compile(_diagram())
+    assert cd.path is None and compiler.status(_diagram()) == "hot"
+    _check_runs_right(cd)
