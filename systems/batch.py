@@ -14,6 +14,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from blocks._checks import integer
+
 from .diagram import Diagram
 from .errors import SimulationError
 from .methods import seconds, step_size
@@ -24,6 +26,7 @@ from .simulate import Plan, _params, _run, check_engine, choose_engine, make_res
 __all__ = ["run_seed", "seed_params", "simulate_batch"]
 
 _M64 = (1 << 64) - 1
+_SEED64 = integer("an integer in [0, 2**64)", lambda v: 0 <= v < 2**64)
 _GOLDEN = 0x9E3779B97F4A7C15
 
 
@@ -50,10 +53,8 @@ def run_seed(seed: int, block_seed: int) -> int:
     >>> 0 <= run_seed(2**40, 3) < 2**53
     True
     """
-    for name, v in (("seed", seed), ("block_seed", block_seed)):
-        if isinstance(v, bool) or int(v) != v or not 0 <= v < 2**64:
-            raise ValueError(f"{name} must be an integer in [0, 2**64), got {v!r}")
-    z = (_mix64(int(seed) & _M64) + (int(block_seed) + 1) * _GOLDEN) & _M64
+    seed, block_seed = (_SEED64("run_seed", name, v) for name, v in (("seed", seed), ("block_seed", block_seed)))
+    z = (_mix64(seed & _M64) + (block_seed + 1) * _GOLDEN) & _M64
     return _mix64(z) >> 11
 
 

@@ -145,3 +145,13 @@ def test_batch_records_by_the_names_given(diagram):
     runs = simulate_batch(diagram, T, DT, seeds=[1, 2], record=["dl.u", "ig.y"], stack=True)
     assert runs.signals == ["dl.u", "ig.y"] and runs["lp.y"] is runs["dl.u"]  # before: "lp.y", "ig.y"
     assert runs["dl.u"].shape == (2, round(T / DT) + 1)
+
+
+def test_run_seed_names_a_seed_of_the_wrong_kind():
+    for bad in ("x", None, 1.5, -1, 2**64, True):
+        with pytest.raises(
+            (TypeError, ValueError), match=r"run_seed: parameter seed must be an integer in \[0, 2\*\*64\)"
+        ):
+            run_seed(bad, 0)
+    with pytest.raises(ValueError, match=r"parameter block_seed must be"):
+        run_seed(1, -2)
