@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from blocks import Block
+from blocks._checks import finite
 
 from ._bridge_flat import FlatModel
 from ._bridge_leaf import LinearizationError, check_pade_order, continuous_kernel, plain_leaf, scalar_names
@@ -385,16 +386,8 @@ def _vector(what: str, value, names: list[str], default: np.ndarray) -> np.ndarr
 
 
 def _finite(what: str, value) -> float:
-    """``value`` as a finite float, or a ValueError naming ``what``."""
-    try:
-        if isinstance(value, (str, bytes, bool)):
-            raise TypeError
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what} must be a real number, got {value!r}") from None
-    if not np.isfinite(v):
-        raise ValueError(f"{what} must be finite, got {value!r}")
-    return v
+    """``value`` as a finite float, or an error naming ``what``."""
+    return finite("the operating point", what, value)
 
 
 def _point(m: _Models, t: float, x, u, guess=None) -> tuple[np.ndarray, np.ndarray]:

@@ -396,13 +396,13 @@ def test_a_variable_at_zero_up_to_rounding_gets_a_resolving_step():
 def test_operating_point_time_and_values_must_be_finite():
     d = _through(LowPass(2.0))
     for bad in (float("nan"), float("inf"), "1"):
-        with pytest.raises(ValueError, match=r"t \(the time of the operating point, s\) must be"):
+        with pytest.raises((TypeError, ValueError), match=r"t \(the time of the operating point, s\) must be"):
             linearize(d, t=bad)
-        with pytest.raises(ValueError, match=r"t \(the time of the operating point, s\) must be"):
+        with pytest.raises((TypeError, ValueError), match=r"t \(the time of the operating point, s\) must be"):
             operating_point(d, t=bad)
     with pytest.raises(ValueError, match=r"x\['f.x'\] must be finite"):
         linearize(d, x={"f.x": float("nan")})
-    with pytest.raises(ValueError, match=r"u\['u'\] must be a real number"):
+    with pytest.raises(TypeError, match=r"u\['u'\] must be a real number"):
         linearize(d, u={"u": "a"})
 
 
