@@ -220,16 +220,30 @@ class FlatModel:
                 out.append((i, U_[:, null], U_[:, ~null]))
         return out
 
-    def relative_residual(self, J: np.ndarray, X: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """``|r|`` row by row against the size of the terms that cancel in it, ``|J| |X|``.
+    def relative_residual(self, t: float, J: np.ndarray, X: np.ndarray, U: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """``|r|`` row by row against the size of the terms that cancel in it.
 
-        The harmonic coordinates of one state (``x``, ``x_re1``, ``x_im1``) are
-        quadrature sums of the same samples: each row is judged against the
-        largest terms of its group, as the rounding of each is.
+        That is ``|J| |X|``, or where a quadrature sums the derivative (a
+        harmonic model) the size of its samples, if larger: the rounding of
+        those sums is the floor no Newton step gets below. The harmonic
+        coordinates of one state (``x``, ``x_re1``, ``x_im1``) are sums of the
+        same samples: each row is judged against the largest terms of its
+        group, as the rounding of each is.
         """
-        scale = np.abs(J) @ np.abs(X)
+        scale = np.maximum(np.abs(J) @ np.abs(X), self.term_sizes(t, X, U))
         scale = _group_max(scale, self._state_groups) + 1e-12 * (scale.max() if scale.size else 0.0) + 1e-300
         return np.abs(r) / scale
+
+    def term_sizes(self, t: float, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Per state, the size of the samples a quadrature sums into its derivative (0 where none does)."""
+        out = np.zeros(self.n_x)
+        for i, m in enumerate(self.models):
+            sizes = getattr(m.kernel, "magnitudes", None)
+            if sizes is None or not m.nk:
+                continue
+            x, u = self._xs(X, i), U[self.u_off[i] : self.u_off[i] + m.n_in]
+            out[self.x_off[i] : self.x_off[i] + m.nk] = sizes(t, x[: m.nk], m._uk(x, u))[: m.nk]
+        return out
 
     @functools.cached_property
     def _state_groups(self) -> np.ndarray:
@@ -285,7 +299,7 @@ class FlatModel:
             current, J = False, None
             for _ in range(iterations):
                 J, current = jac(X, U), True
-                rel = relative(J, X, r)[sub]
+                rel = relative(t, J, X, U, r)[sub]
                 if not rel.size or rel.max() < 1e-13:
                     break
                 Jsub = J[np.ix_(sub, sub)]
@@ -320,6 +334,15 @@ class FlatModel:
                     if np.all(np.isfinite(rn)) and np.linalg.norm(solve(rn[sub] / rs)) <= (1.0 - lam / 4.0) * size:
                         accepted = True
                         break
+                    # near the solution the natural test weighs rounding that J^-1 amplifies (an increment of
+                    # 1e-13 that solves to 1e-16 can fail it): there the relative residual itself decides
+                    if (
+                        rel.max() < 1e-6
+                        and np.all(np.isfinite(rn))
+                        and relative(t, J, Xn, U_n, rn)[sub].max() < 0.25 * rel.max()
+                    ):
+                        accepted = True
+                        break
                     lam /= 2.0
                 if not accepted:
                     break
@@ -328,7 +351,7 @@ class FlatModel:
 
         r = residual(X, dX)
         X, U, r, J = newton(X, U, r, np.arange(self.n_x), max_iter)
-        worst_rows = relative(J if J is not None else jac(X, U), X, r)
+        worst_rows = relative(t, J if J is not None else jac(X, U), X, U, r)
         worst = worst_rows.max() if worst_rows.size else 0.0
         if not worst <= 1e-8:
             k = int(np.argmax(worst_rows))

@@ -442,9 +442,9 @@ def _warn_periodic(m: _Models, t: float) -> None:
         )
 
 
-def _warn_moving(fm: FlatModel, A: np.ndarray, X: np.ndarray, dX: np.ndarray) -> None:
+def _warn_moving(fm: FlatModel, t: float, A: np.ndarray, X: np.ndarray, U: np.ndarray, dX: np.ndarray) -> None:
     """Warn when the initial state, the default operating point, is not an equilibrium."""
-    rel = fm.relative_residual(A, X, dX)
+    rel = fm.relative_residual(t, A, X, U, dX)
     if rel.size and rel.max() > 1e-8:
         k = int(np.argmax(rel))
         warnings.warn(
@@ -596,5 +596,5 @@ def linearize(
             rows += r
     A, B, C, D = fm.assemble(jacs, out_rows=rows)
     if x is None and not m.averaged:
-        _warn_moving(fm, A, X, dX)
+        _warn_moving(fm, t, A, X, U, dX)
     return _ss(A, B, C, D, states=list(fm.state_names), inputs=list(fm.in_names), outputs=out_names)

@@ -28,17 +28,22 @@ MODELS = textwrap.dedent(
     from blocks import Constant
     from systems import paper_loop
     from systems.bridge import linearize, operating_point
+    from systems.sensorless import SENSORLESS_TUNING
     from systems.sensorless_loop import sensorless_loop
 
     warnings.simplefilter("ignore")
     out = {}
-    for h in (1, 2):
-        ref = Constant(0.0)
-        op_sf = operating_point(sensorless_loop("state-feedback", reference=ref), t=20.0, averaged=True, harmonics=h)
-        ce = sensorless_loop("sensorless", reference=ref)
+    # the study's probing (5 V) with one and two harmonics, and weaker ones whose Newton search once
+    # stalled at a relative residual of 1.2e-8 under one kernel and passed under another
+    for A0, h in ((5.0, 1), (5.0, 2), (1.0, 1), (2.0, 1)):
+        ref, tuning = Constant(0.0), SENSORLESS_TUNING.with_(A0=A0)
+        sf = sensorless_loop("state-feedback", reference=ref, tuning=tuning)
+        op_sf = operating_point(sf, t=20.0, averaged=True, harmonics=h)
+        ce = sensorless_loop("sensorless", reference=ref, tuning=tuning)
         op = operating_point(ce, t=20.0, averaged=True, guess=op_sf, harmonics=h)
-        out[f"sensorless_x{h}"] = op.x
-        out[f"sensorless_A{h}"] = linearize(ce, t=20.0, x=op.x, averaged=True, harmonics=h).A
+        tag = "" if A0 == 5.0 else f"_{A0:g}V"
+        out[f"sensorless_x{h}{tag}"] = op.x
+        out[f"sensorless_A{h}{tag}"] = linearize(ce, t=20.0, x=op.x, averaged=True, harmonics=h).A
     loop = paper_loop("state-feedback")
     out["paper_A"] = linearize(loop, t=1.0, averaged=True).A
     out["paper_plain_A"] = linearize(loop, t=1.0, x="initial").A
