@@ -1,33 +1,22 @@
-"""The block library: the protocol and primitive blocks, organised by kind."""
+"""The block library: the protocol and the generic blocks, organised by kind.
+
+The paper's blocks (the levitated ball, its observers and controllers) are in
+:mod:`blocks.maglev`.
+"""
 
 from .base import Block, DelayedInput, Param, Port, Relation
 from .continuous import LTI, HighPass, Integrator, LowPass
-from .controllers import IDAPBC, BacksteppingIntegral, IntegralStateFeedback
 from .delays import WZOH, Delay
 from .discrete import DiscreteLTI, ZeroOrderHold
 from .estimators import GradientEstimator
 from .functions import Function, Gain, Product, ScheduledGain, Sum, TimeSwitch
-from .kalman import KALMAN_STATES, KalmanObserver
 from .noise import GaussianNoise, UniformNoise
-from .observers import (
-    AlgebraicFlux,
-    FluxObserver,
-    KKLMomentumObserver,
-    LuenbergerMomentumObserver,
-    VirtualOutput,
-    project_below,
-)
-from .plant import EXPERIMENT_PARAMS, SIMULATION_PARAMS, BallParams, LevitatedBall
 from .playback import Playback
 from .probing import ProbingSignal
-from .sensorless import AdaptiveFlux, FluxErrorGain, FluxPosition, ripple_correction
 from .sensors import CurrentSensor
 from .sources import Constant, Pulse, Sine, Step
 
 __all__ = [
-    "KalmanObserver",
-    "KALMAN_STATES",
-    "Playback",
     "Block",
     "DelayedInput",
     "Param",
@@ -37,10 +26,13 @@ __all__ = [
     "Step",
     "Pulse",
     "Sine",
+    "ProbingSignal",
     "Gain",
     "Sum",
     "Product",
     "Function",
+    "ScheduledGain",
+    "TimeSwitch",
     "Integrator",
     "LTI",
     "LowPass",
@@ -49,28 +41,25 @@ __all__ = [
     "ZeroOrderHold",
     "Delay",
     "WZOH",
+    "GradientEstimator",
     "UniformNoise",
     "GaussianNoise",
-    "BallParams",
-    "SIMULATION_PARAMS",
-    "EXPERIMENT_PARAMS",
-    "LevitatedBall",
-    "ProbingSignal",
     "CurrentSensor",
-    "GradientEstimator",
-    "project_below",
-    "VirtualOutput",
-    "AlgebraicFlux",
-    "FluxObserver",
-    "KKLMomentumObserver",
-    "LuenbergerMomentumObserver",
-    "IDAPBC",
-    "BacksteppingIntegral",
-    "IntegralStateFeedback",
-    "ScheduledGain",
-    "TimeSwitch",
-    "FluxPosition",
-    "FluxErrorGain",
-    "AdaptiveFlux",
-    "ripple_correction",
+    "Playback",
 ]
+
+
+def __getattr__(name: str):
+    # the paper's blocks were exported from here before blocks.maglev held them
+    from . import maglev
+
+    if name in maglev.__all__:
+        import warnings
+
+        warnings.warn(
+            f"blocks.{name} moved to blocks.maglev.{name}; import it from there (the old name goes in the next release)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(maglev, name)
+    raise AttributeError(f"module 'blocks' has no attribute {name!r}")

@@ -36,7 +36,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from ._checks import Check, finite_array, positive
+from .validate import Check, finite_array, positive
 
 __all__ = ["Block", "DelayedInput", "Param", "Port", "Relation"]
 
@@ -74,7 +74,7 @@ class DelayedInput:
 class Param:
     """A parameter's declaration: its value, the check of its valid values and its unit.
 
-    The block runs ``check(block, name, value)`` (a :class:`blocks._checks.Check`
+    The block runs ``check(block, name, value)`` (a :class:`blocks.validate.Check`
     such as ``positive``) on the value at construction and on every override
     of the parameter (``simulate(params=...)``, batches, ``with_params``), so
     an override can set no value the constructor would refuse. A plain value
@@ -94,7 +94,7 @@ class Param:
 
     Examples
     --------
-    >>> from blocks._checks import positive
+    >>> from blocks.validate import positive
     >>> blk = Block(outputs={"y": 1}, params={"a": Param(2.0, positive, unit="1/s")})
     >>> blk.param_checks["a"].valid, blk.param_units["a"]
     ('> 0', '1/s')

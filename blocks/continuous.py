@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._checks import finite_array, positive
-from ._linalg import copy_into, pack_ss, ss_output, ss_state
 from .base import Block, Param
+from .linalg import copy_into, pack_ss, ss_output, ss_state
+from .validate import finite_array, positive
 
 __all__ = ["Integrator", "LTI", "LowPass", "HighPass", "as_state_space", "to_state_space"]
 

@@ -10,9 +10,9 @@ between step values would cost RK4 two orders).
 
 from __future__ import annotations
 
-from ._checks import finite, positive, positive_int
-from ._linalg import copy_into
 from .base import Block, DelayedInput, Param
+from .linalg import copy_into
+from .validate import finite, positive, positive_int
 
 _LENGTH = "a delay length (the delay buffers are sized from the block's construction)"
 

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._checks import positive, positive_int
-from ._linalg import copy_into, pack_ss, ss_output, ss_state, unpack_ss
 from .base import Block
 from .continuous import LTI, as_state_space, to_state_space
+from .linalg import copy_into, pack_ss, ss_output, ss_state, unpack_ss
+from .validate import positive, positive_int
 
 __all__ = ["DiscreteLTI", "ZeroOrderHold"]
 

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from ._checks import finite, nonnegative, positive
-from ._time import reached
 from .base import Block, Param
+from .timing import reached
+from .validate import finite, nonnegative, positive
 
 __all__ = ["GradientEstimator"]
 

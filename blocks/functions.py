@@ -7,9 +7,9 @@ from collections.abc import Callable
 
 from numba.extending import register_jitable
 
-from ._checks import each_of, finite, nonnegative, positive, positive_int
-from ._time import reached
 from .base import Block, Param
+from .timing import reached
+from .validate import each_of, finite, nonnegative, positive, positive_int
 
 __all__ = ["Gain", "Sum", "Product", "Function", "ScheduledGain", "TimeSwitch"]
 
@@ -128,7 +128,7 @@ class ScheduledGain(Block):
     ``g(t) = final + (initial - final) exp(-t / tau)``.
 
     A high gain first clears initial errors fast, a low one then keeps noise
-    out (the flux and resistance gains of ``systems.sensorless``). Linearized
+    out (the flux and resistance gains of ``systems.maglev.sensorless``). Linearized
     at a time ``t``, it is the gain ``g(t)``; at ``t >> tau``, ``final``.
 
     Parameters

@@ -12,11 +12,11 @@ import operator
 
 import numpy as np
 
-from ._checks import finite, nonnegative, positive_int
-from ._checks import seed as check_seed
-from ._rng import standard_normal, uniform01
 from .base import Block, Param, Relation
+from .rng import standard_normal, uniform01
 from .sources import Constant
+from .validate import finite, nonnegative, positive_int
+from .validate import seed as check_seed
 
 __all__ = ["UniformNoise", "GaussianNoise"]
 

@@ -13,16 +13,16 @@ from __future__ import annotations
 import numpy as np
 from numba.extending import register_jitable
 
-from ._checks import Check, real_array
-from ._time import reached
 from .base import Block, Param
+from .timing import reached
+from .validate import Check, real_array
 
 __all__ = ["Playback"]
 
 
 @register_jitable
 def _locate(t, ts, n):
-    """The last index ``j`` with ``t_j <= t`` (``blocks._time.reached``), -1 before the first sample.
+    """The last index ``j`` with ``t_j <= t`` (``blocks.timing.reached``), -1 before the first sample.
 
     Engine times and recorded times land on each other only up to rounding, and a
     held replay must pick the sample recorded at the same step, not the one before.

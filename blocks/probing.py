@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import math
 
-from ._checks import nonnegative, positive
 from .base import Block, Param
+from .validate import nonnegative, positive
 
 __all__ = ["ProbingSignal"]
 

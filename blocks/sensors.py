@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import math
 
-from ._checks import nonnegative
-from ._checks import seed as check_seed
-from ._rng import uniform01
 from .base import Block, Param
 from .functions import Gain
+from .rng import uniform01
+from .validate import nonnegative
+from .validate import seed as check_seed
 
 __all__ = ["CurrentSensor"]
 
@@ -20,7 +20,7 @@ class CurrentSensor(Block):
     when given, and held in between (Simulink's "Uniform Random Number" block
     with a sample time, as in Section VI-A); the current itself passes through
     at every stage. Samples are the counter-based stream ``seed`` of
-    ``blocks._rng``, identical in every engine.
+    ``blocks.rng``, identical in every engine.
 
     Parameters
     ----------

@@ -13,11 +13,11 @@ import math
 
 import numpy as np
 
-from ._checks import finite, finite_array, in_range, nonnegative, positive
-from ._linalg import copy_into
-from ._time import TOL as _TOL
-from ._time import reached
 from .base import Block, Param
+from .linalg import copy_into
+from .timing import TOL as _TOL
+from .timing import reached
+from .validate import finite, finite_array, in_range, nonnegative, positive
 
 __all__ = ["Constant", "Step", "Pulse", "Sine"]
 

@@ -1,8 +1,8 @@
 """The paper's state-feedback loop with the observer, fused by hand into one numba loop.
 
 The reference the compiled engine is held to in the ``bench`` study: the
-diagram ``systems.loops.paper_loop("state-feedback", noise=...)`` (plant,
-probing, current sensor, the composed :class:`systems.observer.AdaptiveObserver`,
+diagram ``systems.maglev.loops.paper_loop("state-feedback", noise=...)`` (plant,
+probing, current sensor, the composed :class:`systems.maglev.observer.AdaptiveObserver`,
 IDA-PBC, pulse reference) written out equation by equation, with the engine's
 step semantics (``systems.simulate._run``, ``docs/architecture.md``):
 
@@ -33,8 +33,8 @@ import math
 import numpy as np
 from numba import njit
 
-from blocks._rng import uniform01
-from blocks.observers import project_below
+from blocks.maglev.observers import project_below
+from blocks.rng import uniform01
 
 __all__ = ["fused_params", "fused_paper", "run_fused"]
 
@@ -56,7 +56,7 @@ def fused_params(loop) -> np.ndarray:
     sample period, another reference or estimator).
     """
     from blocks import Pulse
-    from systems.observer import AdaptiveObserver
+    from systems.maglev.observer import AdaptiveObserver
 
     if getattr(loop, "mode", None) != "state-feedback":
         raise ValueError("fused_params: only the state-feedback paper_loop is fused")

@@ -55,12 +55,12 @@ from typing import Literal
 
 import numpy as np
 
-from blocks import SIMULATION_PARAMS, KalmanObserver
+from blocks.maglev import SIMULATION_PARAMS, KalmanObserver
 from blocks.playback import Playback
 from systems import Diagram, SimulationError, simulate
-from systems.loops import REFERENCE_HIGH, ClosedLoop, paper_loop, pulse_reference
-from systems.observer import SIMULATION_TUNING, AdaptiveObserver
-from systems.sliding_window import SLIDING_WINDOW_TUNING, SlidingWindowObserver
+from systems.maglev.loops import REFERENCE_HIGH, ClosedLoop, paper_loop, pulse_reference
+from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver
+from systems.maglev.sliding_window import SLIDING_WINDOW_TUNING, SlidingWindowObserver
 
 from .common import StudyContext, table
 from .paper_observer import (
@@ -506,7 +506,7 @@ def loop_mode_hz() -> float:
     >>> round(loop_mode_hz(), 1)
     15.6
     """
-    from systems.loops import IDA_PBC_GAINS
+    from systems.maglev.loops import IDA_PBC_GAINS
 
     poles = state_feedback_poles(IDA_PBC_GAINS["Kp"], IDA_PBC_GAINS["alpha"], SIMULATION_PARAMS)
     return float(np.max(np.abs(poles.imag)) / (2.0 * math.pi))

@@ -129,7 +129,7 @@ def _fused():
     """The chain's RK4 loop written by hand: the reference a compiled diagram is held to."""
     from numba import njit
 
-    from blocks._rng import standard_normal
+    from blocks.rng import standard_normal
 
     @njit(cache=False, nogil=True)
     def fused(n_steps, dt, std, out):
@@ -328,7 +328,7 @@ CHILD = """
 import json, time
 t0 = time.perf_counter()
 from systems import compiler
-from systems.loops import paper_loop
+from systems.maglev.loops import paper_loop
 loop = paper_loop("state-feedback", noise=0.003)
 t1 = time.perf_counter()
 state = compiler.status(loop)
@@ -360,7 +360,7 @@ def measure(out_dir: str | Path, **settings) -> dict:
     res: dict = {"settings": cfg}
 
     # 1. compiled against hand-fused, per step: the paper's loop (the target), then the chain
-    from systems.loops import paper_loop
+    from systems.maglev.loops import paper_loop
 
     from ._fused_paper import run_fused
 

@@ -47,11 +47,12 @@ import math
 import control
 import numpy as np
 
-from blocks import IDAPBC, SIMULATION_PARAMS, Constant, CurrentSensor, LevitatedBall, ProbingSignal, Sine, Sum
+from blocks import Constant, CurrentSensor, ProbingSignal, Sine, Sum
+from blocks.maglev import IDAPBC, SIMULATION_PARAMS, LevitatedBall
 from systems import Diagram, SimulationError, simulate
 from systems.bridge import linearize, operating_point
-from systems.loops import IDA_PBC_GAINS
-from systems.observer import SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
+from systems.maglev.loops import IDA_PBC_GAINS
+from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
 
 from .common import StudyContext, table
 from .paper_observer import state_feedback_polynomial

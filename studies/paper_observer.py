@@ -64,9 +64,9 @@ from typing import Literal
 
 import numpy as np
 
-from blocks import SIMULATION_PARAMS
+from blocks.maglev import SIMULATION_PARAMS
 from systems import SimulationError
-from systems.loops import (
+from systems.maglev.loops import (
     REFERENCE_DELAY,
     REFERENCE_HIGH,
     REFERENCE_LOW,
@@ -75,9 +75,9 @@ from systems.loops import (
     paper_loop,
     pulse_reference,
 )
-from systems.observer import SIMULATION_TUNING, AdaptiveObserver
+from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver
+from systems.maglev.sliding_window import SLIDING_WINDOW_TUNING, SlidingWindowObserver
 from systems.simulate import EngineFallbackWarning
-from systems.sliding_window import SLIDING_WINDOW_TUNING, SlidingWindowObserver
 
 from .common import StudyContext, table
 from .settings import ENGINE, Rule, Setting, SettingError, Settings, each, non_negative, positive, whole_steps
@@ -142,7 +142,7 @@ def observer_loop(
     x0 : (lambda0, q0, p0), optional
         Initial plant state; the paper's by default.
     reference : Block, optional
-        :func:`systems.loops.pulse_reference` by default.
+        :func:`systems.maglev.loops.pulse_reference` by default.
     luenberger_gains : (c1, c2), optional
         Gains of ``obsL``; the KKL-matched default of ``ObserverTuning``.
 

@@ -40,24 +40,16 @@ import math
 
 import numpy as np
 
-from blocks import (
-    IDAPBC,
-    SIMULATION_PARAMS,
-    WZOH,
-    Constant,
-    CurrentSensor,
-    LevitatedBall,
-    ProbingSignal,
-    Sum,
-)
-from systems.loops import (
+from blocks import WZOH, Constant, CurrentSensor, ProbingSignal, Sum
+from blocks.maglev import IDAPBC, SIMULATION_PARAMS, LevitatedBall
+from systems.maglev.loops import (
     IDA_PBC_GAINS,
     ClosedLoop,
     paper_loop,
     pulse_reference,
     switched,
 )
-from systems.observer import SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
+from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
 
 from .common import StudyContext, table
 from .paper_observer import (
@@ -135,10 +127,10 @@ def engaged_loop(
 ) -> ClosedLoop:
     """The IDA-PBC loop fed the true states until ``t_engage``, the observer's estimates after.
 
-    The wiring of :func:`systems.loops.paper_loop` (plant ``ball``, probing
+    The wiring of :func:`systems.maglev.loops.paper_loop` (plant ``ball``, probing
     ``probe``, ``sensor``, observer ``obs``, reference ``ref``, controller
     ``ctrl``, ``u = u_C + s``) with a switch ``sw_<signal>``
-    (:func:`systems.loops.switched`) in front of each of the controller's
+    (:func:`systems.maglev.loops.switched`) in front of each of the controller's
     ``(lam, q, p, i, R)`` inputs; the same exposed outputs.
     Before ``t_engage`` it is the state-feedback loop, after it the sensorless
     one of eq. 36 with the observer already running.
@@ -151,7 +143,7 @@ def engaged_loop(
     gains : mapping, optional
         ``Kp``, ``alpha``; the paper's by default.
     x0, noise, noise_period, seed, reference
-        As in :func:`systems.loops.paper_loop`.
+        As in :func:`systems.maglev.loops.paper_loop`.
     average_estimates : bool
         Feed the controller ``lambda_hat``, ``q_hat``, ``p_hat`` averaged over
         one probing period (``WZOH(eps)`` blocks ``avg_lam``, ``avg_q``,

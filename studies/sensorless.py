@@ -2,7 +2,7 @@
 and the paper's certainty-equivalence design, with robustness, the linear analysis and ablations.
 
 All runs: the paper's simulation plant (Table I) with ``R`` in ``resistances``,
-the 0 / -1 mm pulse reference of period 4 s (``systems.loops.pulse_reference``),
+the 0 / -1 mm pulse reference of period 4 s (``systems.maglev.loops.pulse_reference``),
 ``t_final`` = 10 s at ``dt`` = 1e-4 s (100 steps per probing period of the
 scheme, ``eps = 1/100``), the uniform 3 mA current noise drawn at a 10 kHz ADC
 rate (``noise_period`` = 1e-4 s) with seeds ``0 .. seeds - 1``.
@@ -34,11 +34,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from blocks import SIMULATION_PARAMS, Delay, Gain
-from systems.loops import paper_loop, pulse_reference
-from systems.observer import SIMULATION_TUNING
-from systems.sensorless import SENSORLESS_TUNING
-from systems.sensorless_loop import POLES, integral_gains, sensorless_loop
+from blocks import Delay, Gain
+from blocks.maglev import SIMULATION_PARAMS
+from systems.maglev.loops import paper_loop, pulse_reference
+from systems.maglev.observer import SIMULATION_TUNING
+from systems.maglev.sensorless import SENSORLESS_TUNING
+from systems.maglev.sensorless_loop import POLES, integral_gains, sensorless_loop
 
 from .common import StudyContext, table
 from .paper_observer import error_stats, run_cached, steady_windows, window_mask

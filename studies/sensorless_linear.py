@@ -21,11 +21,12 @@ import math
 import numpy as np
 import scipy.optimize
 
-from blocks import SIMULATION_PARAMS, Constant, Delay, Gain, Sine
+from blocks import Constant, Delay, Gain, Sine
+from blocks.maglev import SIMULATION_PARAMS
 from systems import Diagram, SimulationError, simulate
 from systems.bridge import linearize, operating_point
-from systems.sensorless import SENSORLESS_TUNING
-from systems.sensorless_loop import POLES, sensorless_loop
+from systems.maglev.sensorless import SENSORLESS_TUNING
+from systems.maglev.sensorless_loop import POLES, sensorless_loop
 
 from .common import StudyContext, table
 from .linear import cut_margins, damping, error_db_deg, fmt_pole, lock_in, participation

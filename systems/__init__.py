@@ -1,64 +1,63 @@
-"""Systems made of blocks: diagrams, the scheduler and the paper's assembled systems."""
+"""The engine: diagrams, the schedule, the interpreted and compiled simulators, batches, the python-control bridge.
+
+Generic: nothing here knows the levitated ball. The paper's observers and loops
+are in :mod:`systems.maglev`.
+"""
 
 from .batch import run_seed, seed_params, simulate_batch
-from .bridge import LinearizationError, TimePeriodicWarning, initial_state, linearize, operating_point, to_control
+from .bridge import (
+    LinearizationError,
+    OperatingPointWarning,
+    TimePeriodicWarning,
+    initial_state,
+    linearize,
+    operating_point,
+    to_control,
+)
 from .compiler import CompiledDiagram, NotCompilableError
-from .compiler import compile as compile  # systems.compile, as the issue names it; kept out of __all__
 from .compiler import compile as compile_diagram
 from .diagram import Diagram
 from .errors import DiagramError, SimulationError
-from .loops import ClosedLoop, experiment_loop, paper_loop, pulse_reference
-from .observer import EXPERIMENT_TUNING, SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
-from .prop5 import MonolithicObserver, Prop5Observer
 from .result import Result
 from .schedule import Schedule
-from .sensorless import SENSORLESS_TUNING, SensorlessObserver, SensorlessTuning
-from .sensorless_loop import integral_gains, sensorless_loop
 from .simulate import EngineFallbackWarning, simulate
-from .sliding_window import (
-    SLIDING_WINDOW_TUNING,
-    SlidingWindowObserver,
-    SlidingWindowTuning,
-    SlidingWindowVirtualOutput,
-)
 
 __all__ = [
+    "Diagram",
+    "DiagramError",
+    "Schedule",
+    "simulate",
+    "SimulationError",
+    "EngineFallbackWarning",
+    "Result",
+    "simulate_batch",
+    "run_seed",
+    "seed_params",
+    "compile_diagram",
+    "CompiledDiagram",
+    "NotCompilableError",
     "to_control",
     "linearize",
     "operating_point",
     "initial_state",
     "LinearizationError",
+    "OperatingPointWarning",
     "TimePeriodicWarning",
-    "compile_diagram",
-    "CompiledDiagram",
-    "NotCompilableError",
-    "EngineFallbackWarning",
-    "simulate_batch",
-    "run_seed",
-    "seed_params",
-    "Diagram",
-    "DiagramError",
-    "Result",
-    "Schedule",
-    "SimulationError",
-    "simulate",
-    "AdaptiveObserver",
-    "ObserverTuning",
-    "SIMULATION_TUNING",
-    "EXPERIMENT_TUNING",
-    "Prop5Observer",
-    "MonolithicObserver",
-    "ClosedLoop",
-    "paper_loop",
-    "experiment_loop",
-    "pulse_reference",
-    "SlidingWindowVirtualOutput",
-    "SlidingWindowObserver",
-    "SlidingWindowTuning",
-    "SLIDING_WINDOW_TUNING",
-    "SensorlessObserver",
-    "SensorlessTuning",
-    "SENSORLESS_TUNING",
-    "sensorless_loop",
-    "integral_gains",
 ]
+
+
+def __getattr__(name: str):
+    # the paper's systems were exported from here before systems.maglev held them
+    import importlib
+
+    maglev = importlib.import_module(".maglev", __name__)
+    if name in maglev.__all__:
+        import warnings
+
+        warnings.warn(
+            f"systems.{name} moved to systems.maglev.{name}; import it from there (the old name goes in the next release)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(maglev, name)
+    raise AttributeError(f"module 'systems' has no attribute {name!r}")

@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from blocks._checks import integer
+from blocks.validate import integer
 
 from .diagram import Diagram
 from .errors import SimulationError
@@ -31,7 +31,7 @@ _GOLDEN = 0x9E3779B97F4A7C15
 
 
 def _mix64(z: int) -> int:
-    """The SplitMix64 finalizer on Python ints (as ``blocks._rng``)."""
+    """The SplitMix64 finalizer on Python ints (as ``blocks.rng``)."""
     z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _M64
     z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _M64
     return z ^ (z >> 31)
@@ -104,7 +104,7 @@ def _runs(sched: Schedule, params, seeds) -> np.ndarray:
             f"params must be a list of mappings or a mapping of per-run sequences, got {type(params).__name__}"
         )
     if seeds is not None:
-        from blocks._checks import integer
+        from blocks.validate import integer
 
         valid = integer("an integer in [0, 2**64)", lambda v: 0 <= v < 2**64)
         seeds = [valid("simulate_batch", f"seeds[{r}]", s) for r, s in enumerate(seeds)]

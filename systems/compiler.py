@@ -1,6 +1,6 @@
 """Compiled diagrams: one numba step loop per diagram structure, cached on disk.
 
-``compile(diagram)`` generates (``systems._codegen``) a module holding one
+``compile(diagram)`` generates (``systems.codegen``) a module holding one
 jitted step loop for the diagram's schedule, writes it to the cache directory
 under a name hashed from the structure and from the source of every kernel it
 calls, imports it from there and lets numba cache the machine code next to it
@@ -35,7 +35,7 @@ import numpy as np
 
 from blocks import Block
 
-from . import _codegen
+from . import codegen
 from .diagram import Diagram
 from .errors import DiagramError, SimulationError
 from .result import Result
@@ -240,14 +240,14 @@ def _graph(kernel) -> dict[types.FunctionType, _Node]:
     return nodes
 
 
-def structure_key(src: _codegen.Source, digests: Sequence[bytes]) -> str:
+def structure_key(src: codegen.Source, digests: Sequence[bytes]) -> str:
     """The cache key of generated module ``src``: its text, its kernels' ``digests`` and the toolchain."""
     import numba
 
     h = hashlib.sha256()
-    h.update(f"levitas-gen {_codegen.GENERATOR_VERSION} numba {numba.__version__} numpy {np.__version__} ".encode())
+    h.update(f"levitas-gen {codegen.GENERATOR_VERSION} numba {numba.__version__} numpy {np.__version__} ".encode())
     h.update(f"python {sys.version_info[:3]} kernels {sorted(_KERNEL_OPTIONS.items())}\n".encode())
-    h.update(_module_digest(_codegen.__name__))
+    h.update(_module_digest(codegen.__name__))
     h.update(src.text.encode())
     for d in digests:
         h.update(b"\0kernel\0" + d)
@@ -272,7 +272,7 @@ class CacheWarning(UserWarning):
 #: Kernels are only called from the step loop: no Python or C entry points to build; no
 #: reference counting of the views they receive (an atomic increment and decrement per
 #: array argument and call, half the loop's time before generator version 5); numpy's
-#: error model, as the step loop's (``_codegen.STEP_OPTIONS``).
+#: error model, as the step loop's (``codegen.STEP_OPTIONS``).
 _KERNEL_OPTIONS = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True, "_nrt": False, "error_model": "numpy"}
 
 
@@ -428,7 +428,7 @@ def _exec_module(name: str, text: str, filename: str) -> types.ModuleType:
     return mod
 
 
-def _module_on_disk(src: _codegen.Source, key: str) -> types.ModuleType | None:
+def _module_on_disk(src: codegen.Source, key: str) -> types.ModuleType | None:
     """The generated module from the cache directory (written if new), or None if the directory is unusable."""
     path = _module_path(key)
     try:
@@ -445,11 +445,11 @@ def _module_on_disk(src: _codegen.Source, key: str) -> types.ModuleType | None:
         return None
 
 
-def _module_in_memory(src: _codegen.Source, key: str) -> types.ModuleType:
-    return _exec_module(f"levitas_mem_{key[:32]}", _codegen.uncached(src.text), f"<levitas step loop {key[:12]}>")
+def _module_in_memory(src: codegen.Source, key: str) -> types.ModuleType:
+    return _exec_module(f"levitas_mem_{key[:32]}", codegen.uncached(src.text), f"<levitas step loop {key[:12]}>")
 
 
-def _load(src: _codegen.Source, key: str, graphs: Sequence[dict], sched: Schedule) -> types.ModuleType:
+def _load(src: codegen.Source, key: str, graphs: Sequence[dict], sched: Schedule) -> types.ModuleType:
     mod = _modules.get(key)
     if mod is not None:
         return mod
@@ -459,7 +459,7 @@ def _load(src: _codegen.Source, key: str, graphs: Sequence[dict], sched: Schedul
     return mod
 
 
-def _bind_kernels(mod: types.ModuleType, src: _codegen.Source, graphs: Sequence[dict], sched: Schedule) -> None:
+def _bind_kernels(mod: types.ModuleType, src: codegen.Source, graphs: Sequence[dict], sched: Schedule) -> None:
     for j, fn in enumerate(src.kernels):
         try:
             disp = _jit(fn, graphs[j])
@@ -498,7 +498,7 @@ def _unreadable_cache(disp) -> tuple[str, Exception] | None:
     return None
 
 
-def _kernel_error(mod, src: _codegen.Source, sched: Schedule, exc: Exception) -> NotCompilableError:
+def _kernel_error(mod, src: codegen.Source, sched: Schedule, exc: Exception) -> NotCompilableError:
     """Find which kernel numba rejects, to name its blocks."""
     from numba import float64
     from numba import types as nbt
@@ -576,7 +576,7 @@ class CompiledDiagram:
     """
 
     def __init__(
-        self, sched: Schedule, src: _codegen.Source, key: str, module: types.ModuleType, graphs: Sequence[dict] = ()
+        self, sched: Schedule, src: codegen.Source, key: str, module: types.ModuleType, graphs: Sequence[dict] = ()
     ) -> None:
         self.sched = sched
         self.src = src
@@ -681,7 +681,7 @@ class CompiledDiagram:
 
         ``rec`` is the record to write (``simulate.record_buffer``), allocated here if None.
         """
-        if plan.sched is not self.sched and _codegen.generate(plan.sched).text != self.src.text:
+        if plan.sched is not self.sched and codegen.generate(plan.sched).text != self.src.text:
             raise ValueError("the plan was built for a diagram of another structure; compile that diagram")
         self.ensure_compiled()
         args = self._single_args(plan, P, n_steps, rec)
@@ -702,11 +702,11 @@ class CompiledDiagram:
                     k0, k1, n, dt, a, b, c, P, xc, xd, sig, ub, xs, xn, ub0, kst, per, dN, doff, dinit, dbuf, ridx, re,
                     rec, n_rec,
                 )  # fmt: skip
-                if status == _codegen.SHAPE:  # _single_args sizes them from the same schedule
+                if status == codegen.SHAPE:  # _single_args sizes them from the same schedule
                     raise RuntimeError(f"compiled step loop {self.key[:12]}: an array of the wrong size")
-                if status == _codegen.GUARD:
+                if status == codegen.GUARD:
                     raise guard_error(plan, which, code, k, make_result(plan, rec, n_rec, info))
-                if status != _codegen.OK:
+                if status != codegen.OK:
                     raise divergence_error(plan, P, k, sig, xc, xd, ub, make_result(plan, rec, n_rec, info))
                 if bar is not None:
                     bar.update(min(k1, n_steps) - bar.n)
@@ -802,7 +802,7 @@ class CompiledDiagram:
         return f"<CompiledDiagram {self.key[:12]}: {len(self.sched.leaves)} leaves, {len(self.src.kernels)} kernels>"
 
 
-def _prepare(diagram) -> tuple[Schedule, _codegen.Source, str, list[dict]]:
+def _prepare(diagram) -> tuple[Schedule, codegen.Source, str, list[dict]]:
     """The schedule, the generated module, its cache key and the kernels' call graphs (``_graph``)."""
     sched = diagram if isinstance(diagram, Schedule) else Schedule.build(diagram)
     bad = python_only_blocks(sched)
@@ -813,7 +813,7 @@ def _prepare(diagram) -> tuple[Schedule, _codegen.Source, str, list[dict]]:
             "and cannot be compiled; use engine='interpreted'",
             bad,
         )
-    src = _codegen.generate(sched)
+    src = codegen.generate(sched)
     graphs = []
     for j, fn in enumerate(src.kernels):
         try:

@@ -508,7 +508,7 @@ def _gather(dst: np.ndarray, src: np.ndarray):
 
 
 def _run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool, rec: np.ndarray | None = None) -> Result:
-    """The reference semantics of a run; ``systems._codegen`` replays it statement by statement.
+    """The reference semantics of a run; ``systems.codegen`` replays it statement by statement.
 
     The loops are specialised at set-up (slices for contiguous copies, per
     stage call lists, no zero Butcher coefficients, no calls of empty kernels,

@@ -25,13 +25,13 @@ def test_docstring_examples_run():
     import importlib
     import pkgutil
 
-    root = Path(__file__).resolve().parents[1]
     failed, attempted = [], 0
     for pkg in ("blocks", "systems", "studies"):
-        for info in pkgutil.iter_modules([str(root / pkg)]):
-            if info.name == "__main__":
+        top = importlib.import_module(pkg)
+        for info in [None, *pkgutil.walk_packages(top.__path__, prefix=f"{pkg}.")]:
+            if info is not None and info.name.endswith("__main__"):
                 continue
-            module = importlib.import_module(f"{pkg}.{info.name}")
+            module = top if info is None else importlib.import_module(info.name)
             result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
             attempted += result.attempted
             if result.failed:

@@ -12,33 +12,22 @@ import numpy as np
 import pytest
 
 import blocks
+import blocks.maglev
 from blocks import (
-    IDAPBC,
     LTI,
-    SIMULATION_PARAMS,
     WZOH,
-    AdaptiveFlux,
-    AlgebraicFlux,
-    BacksteppingIntegral,
     Block,
     Constant,
     CurrentSensor,
     Delay,
     DiscreteLTI,
-    FluxErrorGain,
-    FluxObserver,
-    FluxPosition,
     Function,
     Gain,
     GaussianNoise,
     GradientEstimator,
     HighPass,
-    IntegralStateFeedback,
     Integrator,
-    KKLMomentumObserver,
-    LevitatedBall,
     LowPass,
-    LuenbergerMomentumObserver,
     ProbingSignal,
     Product,
     Pulse,
@@ -48,8 +37,22 @@ from blocks import (
     Sum,
     TimeSwitch,
     UniformNoise,
-    VirtualOutput,
     ZeroOrderHold,
+)
+from blocks.maglev import (
+    IDAPBC,
+    SIMULATION_PARAMS,
+    AdaptiveFlux,
+    AlgebraicFlux,
+    BacksteppingIntegral,
+    FluxErrorGain,
+    FluxObserver,
+    FluxPosition,
+    IntegralStateFeedback,
+    KKLMomentumObserver,
+    LevitatedBall,
+    LuenbergerMomentumObserver,
+    VirtualOutput,
 )
 
 KERNELS = ("output", "derivative", "update", "guard")
@@ -113,10 +116,11 @@ TIMES = (0.0, 0.07, 0.37, 1.234)
 
 def _block_classes() -> list[type]:
     found = []
-    for name in blocks.__all__:
-        obj = getattr(blocks, name)
-        if isinstance(obj, type) and issubclass(obj, Block) and obj is not Block:
-            found.append(obj)
+    for pkg in (blocks, blocks.maglev):
+        for name in pkg.__all__:
+            obj = getattr(pkg, name)
+            if isinstance(obj, type) and issubclass(obj, Block) and obj is not Block:
+                found.append(obj)
     return found
 
 

@@ -10,7 +10,6 @@ import pytest
 
 from blocks import (
     LTI,
-    SIMULATION_PARAMS,
     WZOH,
     Constant,
     CurrentSensor,
@@ -21,10 +20,7 @@ from blocks import (
     GaussianNoise,
     HighPass,
     Integrator,
-    KalmanObserver,
-    LevitatedBall,
     LowPass,
-    LuenbergerMomentumObserver,
     Playback,
     Product,
     Pulse,
@@ -34,6 +30,7 @@ from blocks import (
     UniformNoise,
     ZeroOrderHold,
 )
+from blocks.maglev import SIMULATION_PARAMS, KalmanObserver, LevitatedBall, LuenbergerMomentumObserver
 from systems import Diagram
 from systems import simulate as _simulate
 

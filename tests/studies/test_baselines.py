@@ -12,8 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from blocks import SIMULATION_PARAMS as P
 from blocks import Constant, Gain
+from blocks.maglev import SIMULATION_PARAMS as P
 from studies import run_study
 from studies.baselines import (
     ESTIMATORS,
@@ -24,9 +24,9 @@ from studies.baselines import (
     make_kalman,
     replay_kalman,
 )
-from systems.loops import paper_loop
-from systems.observer import SIMULATION_TUNING as T
-from systems.sliding_window import SLIDING_WINDOW_TUNING, SlidingWindowObserver
+from systems.maglev.loops import paper_loop
+from systems.maglev.observer import SIMULATION_TUNING as T
+from systems.maglev.sliding_window import SLIDING_WINDOW_TUNING, SlidingWindowObserver
 
 SHORT = {
     "steps_per_period": 20,

@@ -16,7 +16,7 @@ import pytest
 
 from studies._fused_paper import fused_params, run_fused
 from systems import compiler
-from systems.loops import paper_loop, pulse_reference
+from systems.maglev.loops import paper_loop, pulse_reference
 
 
 def _both(loop, t_final, dt, every):

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from blocks import SIMULATION_PARAMS as P
+from blocks.maglev import SIMULATION_PARAMS as P
 from studies.common import StudyContext
 from studies.linear import (
     damping,
@@ -22,7 +22,7 @@ from studies.linear import (
     reference_loop,
     verdict,
 )
-from systems.observer import SIMULATION_TUNING as T
+from systems.maglev.observer import SIMULATION_TUNING as T
 
 SHORT = {
     "freqs_hz": [1.0, 4.0],

@@ -14,8 +14,8 @@ import pytest
 
 from studies import paper_observer, paper_sensorless, run_study
 from systems import SimulationError
-from systems.loops import paper_loop, pulse_reference
-from systems.observer import SIMULATION_TUNING
+from systems.maglev.loops import paper_loop, pulse_reference
+from systems.maglev.observer import SIMULATION_TUNING
 
 T = SIMULATION_TUNING
 DT = T.eps / 20

@@ -347,7 +347,7 @@ def test_disk_cache_is_reused_across_processes(tmp_path):
 
 
 def test_ball_at_magnet_stop_matches():
-    from blocks import SIMULATION_PARAMS, LevitatedBall
+    from blocks.maglev import SIMULATION_PARAMS, LevitatedBall
 
     d = Diagram()
     d.add("v", Constant(3.0))  # above the holding voltage: the flux grows and pulls the ball up
@@ -394,11 +394,11 @@ def _pruned_diagram() -> Diagram:
 
 
 def test_unread_outputs_are_skipped_after_stage_0(monkeypatch):
-    from systems import Schedule, _codegen
+    from systems import Schedule, codegen
 
     d = _pruned_diagram()
     d.blocks["step"] = Step(10.0, before=1.0, after=0.0)  # no division by zero in this run
-    src = _codegen.generate(Schedule.build(d))
+    src = codegen.generate(Schedule.build(d))
     assert src.pruned == {"two": [1], "lone": [0], "recip": [0]}
     runs = {}
     for prune in (True, False):
@@ -434,14 +434,14 @@ def test_division_by_zero_in_an_unread_output_diverges_alike():
 
 
 def test_step_refuses_arrays_of_the_wrong_size(rich):
-    from systems import _codegen
+    from systems import codegen
     from systems.simulate import Plan
 
     d, cd = rich
     plan = Plan(cd.sched, DT, "rk4", None, 1)
     args = list(cd._single_args(plan, cd.sched.initial_params(), 10))
     args[8] = np.zeros(cd.sched.n_signals + 1)  # sig: the views would no longer cover it
-    assert cd.step(0, 11, *args, 0)[0] == _codegen.SHAPE
+    assert cd.step(0, 11, *args, 0)[0] == codegen.SHAPE
 
 
 def _allocating(t, u, p, y):

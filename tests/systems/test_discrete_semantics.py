@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from blocks import Constant, CurrentSensor, UniformNoise
-from blocks._rng import uniform01
+from blocks.rng import uniform01
 from systems import Diagram, simulate
 
 ENGINES = ["interpreted", "compiled"]

@@ -17,31 +17,20 @@ import numpy as np
 import pytest
 
 import blocks
+import blocks.maglev
 from blocks import (
-    IDAPBC,
     LTI,
     WZOH,
-    AdaptiveFlux,
-    AlgebraicFlux,
-    BacksteppingIntegral,
     Block,
     Constant,
     CurrentSensor,
     Delay,
-    FluxErrorGain,
-    FluxObserver,
-    FluxPosition,
     Function,
     Gain,
     GaussianNoise,
     GradientEstimator,
     HighPass,
-    IntegralStateFeedback,
-    KalmanObserver,
-    KKLMomentumObserver,
-    LevitatedBall,
     LowPass,
-    LuenbergerMomentumObserver,
     Param,
     Playback,
     ProbingSignal,
@@ -52,10 +41,24 @@ from blocks import (
     Sum,
     TimeSwitch,
     UniformNoise,
+)
+from blocks.maglev import (
+    IDAPBC,
+    AdaptiveFlux,
+    AlgebraicFlux,
+    BacksteppingIntegral,
+    FluxErrorGain,
+    FluxObserver,
+    FluxPosition,
+    IntegralStateFeedback,
+    KalmanObserver,
+    KKLMomentumObserver,
+    LevitatedBall,
+    LuenbergerMomentumObserver,
     VirtualOutput,
 )
-from blocks._checks import positive
-from blocks.plant import SIMULATION_PARAMS as P
+from blocks.maglev.plant import SIMULATION_PARAMS as P
+from blocks.validate import positive
 from systems import (
     Diagram,
     DiagramError,
@@ -393,8 +396,9 @@ def test_an_override_is_accepted_exactly_when_the_constructor_accepts_the_value(
 def _library_blocks() -> dict[str, type]:
     return {
         n: c
-        for n in blocks.__all__
-        if isinstance(c := getattr(blocks, n), type) and issubclass(c, Block) and c is not Block
+        for pkg in (blocks, blocks.maglev)
+        for n in pkg.__all__
+        if isinstance(c := getattr(pkg, n), type) and issubclass(c, Block) and c is not Block
     }
 
 

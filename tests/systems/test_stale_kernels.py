@@ -303,8 +303,8 @@ def test_values_read_by_library_kernels_need_no_refusal():
     from blocks import Block
 
     classes = set()
-    for info in pkgutil.iter_modules(blocks.__path__):
-        mod = importlib.import_module(f"blocks.{info.name}")
+    for info in pkgutil.walk_packages(blocks.__path__, prefix="blocks."):
+        mod = importlib.import_module(info.name)
         classes |= {c for _, c in inspect.getmembers(mod, inspect.isclass) if issubclass(c, Block)}
     kernels = [
         c.__dict__[k].__func__

@@ -1,0 +1,366 @@
+"""The adaptive observer of Props. 1-4 as a diagram of blocks, and its tuning.
+
+::
+
+    i --[-k]--> y --+--[H_d]----(+)--> Y --[gradient, gamma]--> theta2 --[/eps, <= l]--> yv_hat
+                    +--[Z_2d]---(-)         phi = S(t - d)
+                    +--[/ yv_hat]--> lam_alg --[a/(s+a)]--> v2 ---+
+                    +--[1/k]--[a/(s+a)]--> phiR                    +--> Y_R --[gradient, gamma_R]--> R_hat
+    u -----------------------------[a/(s+a)]--> v1 ----------------+
+    (u, y, yv_hat, R_hat) --[flux observer, Prop. 3]--> lam_hat
+    (lam_hat, yv_hat) --[KKL, Prop. 4 | Luenberger, Remark]--> p_hat,    q_hat = c + yv_hat
+
+Inputs are what a rig measures: the applied voltage ``u`` (probing included)
+and the current ``i``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+from blocks import WZOH, Delay, Function, Gain, GradientEstimator, LowPass, ProbingSignal, Sum
+from blocks.maglev import (
+    AlgebraicFlux,
+    BallParams,
+    FluxObserver,
+    KKLMomentumObserver,
+    LuenbergerMomentumObserver,
+    VirtualOutput,
+    project_below,
+)
+from blocks.maglev.plant import check_params
+from blocks.validate import check_fields, finite, instance, negative, nonnegative, positive, positive_int
+
+from ..diagram import Diagram
+
+__all__ = [
+    "ProbingTiming",
+    "ObserverTuning",
+    "SIMULATION_TUNING",
+    "EXPERIMENT_TUNING",
+    "AdaptiveObserver",
+    "MIN_STEPS_PER_PERIOD",
+    "initial_estimates",
+    "add_regressand",
+]
+
+#: Fewest integration steps per probing period the observer accepts.
+MIN_STEPS_PER_PERIOD = 20
+_TOL = 1e-6
+
+
+class ProbingTiming:
+    """What every probing-based tuning derives from ``A0``, ``eps``, ``n`` and ``start``: the delay,
+    the regressor's mean square, and the checks of a step size against them."""
+
+    @property
+    def d(self) -> float:
+        """The delay ``d = n eps`` [s]."""
+        return self.n * self.eps
+
+    @property
+    def t_start(self) -> float:
+        """When the virtual-output adaptation starts [s]: ``start``, or ``2d``."""
+        return 2.0 * self.d if self.start is None else self.start
+
+    @property
+    def mean_S2(self) -> float:
+        """``<S^2> = A0^2 / (8 pi^2)``, the mean of the squared regressor over a period."""
+        return self.A0**2 / (8.0 * math.pi**2)
+
+    def suggest_dt(self, dt: float) -> float:
+        """The largest ``eps / N``, ``N >= 20`` a whole number, not above ``dt``."""
+        N = max(MIN_STEPS_PER_PERIOD, math.ceil(self.eps / dt - _TOL))
+        return self.eps / N
+
+    def _dt_hint(self, dt: float) -> str:
+        good = self.suggest_dt(dt)
+        return f"; use dt = {good:.10g} s (eps / {round(self.eps / good)})"
+
+    def with_(self, **changes):
+        """A validated copy with some fields changed."""
+        return replace(self, **changes)
+
+    def check_probing(self, dt: float, who: str | None = None, what: str = "the observer") -> None:
+        """Raise ``ValueError`` unless ``dt`` gives at least 20 steps per probing period ``eps``."""
+        who = type(self).__name__ if who is None else who
+        per = self.eps / dt
+        if per < MIN_STEPS_PER_PERIOD - _TOL:
+            raise ValueError(
+                f"{who}: dt = {dt:g} s gives {per:.4g} steps per probing period eps = {self.eps:g} s; "
+                f"{what} needs at least {MIN_STEPS_PER_PERIOD}{self._dt_hint(dt)}"
+            )
+
+    def check_dt(self, dt: float) -> None:
+        """Raise ``ValueError`` unless ``dt`` resolves the probing and the delays.
+
+        Requires at least 20 steps per probing period ``eps`` and ``d``, ``2d``
+        whole numbers of steps; the message suggests a valid ``dt`` (a whole
+        fraction of ``eps``).
+        """
+        who = type(self).__name__
+        dt = positive(f"{who}.check_dt", "dt", dt)
+        self.check_probing(dt)
+        hint = self._dt_hint(dt)
+        for name, value in (("d", self.d), ("2d", 2.0 * self.d)):
+            r = value / dt
+            if abs(r - round(r)) > _TOL * max(1.0, r):
+                raise ValueError(
+                    f"{who}: {name} = {value:g} s is {r:.6g} steps of dt = {dt:g} s; "
+                    f"it must be a whole number of steps{hint}"
+                )
+
+
+@dataclass(frozen=True)
+class ObserverTuning(ProbingTiming):
+    """Gains, probing and initial estimates of the adaptive observer.
+
+    Parameters
+    ----------
+    A0 : float
+        Probing amplitude [V], > 0.
+    eps : float
+        Probing period [s], > 0.
+    n : int
+        Delay in probing periods, ``d = n eps`` (Lemma 1), a positive integer.
+    a : float
+        Pole of the resistance filters ``a / (s + a)`` (eq. 24), > 0.
+    gamma, gamma_R, gamma_lambda, gamma_p : float
+        Gains of eqs. 18, 23, 31 and 33, > 0.
+    l : float
+        Bound of the projection ``yv_hat <= l < 0`` (eq. 21) [m].
+    q0 : float
+        Initial position estimate [m]: ``theta2_hat(0) = eps (q0 - c)``
+        (projected). The default 0 is the start position of Section VI.
+    R0 : float
+        Initial resistance estimate [Ohm].
+    lam0 : float, optional
+        Initial flux estimate [Wb]; by default the levitation flux
+        ``sqrt(2 k m g)``, known from ``m``, ``g``, ``k``.
+    p0 : float
+        Initial momentum estimate [kg m/s] (0: at rest).
+    start : float, optional
+        Time [s] the virtual-output adaptation starts; by default ``2d``, when
+        the delay lines of ``Y`` are full.
+    momentum : {"kkl", "luenberger"}
+        The momentum observer: Prop. 4 or the Remark after it.
+    c1, c2 : float, optional
+        Luenberger gains; by default the double pole ``-gamma_p / m`` of the
+        KKL error, ``c1 = 2 gamma_p / m``, ``c2 = gamma_p^2 / m`` (needs ``m``,
+        so resolved by :meth:`luenberger_gains`).
+
+    Examples
+    --------
+    >>> SIMULATION_TUNING.d
+    0.03333333333333333
+    >>> SIMULATION_TUNING.suggest_dt(1e-3)
+    0.0001666666666666667
+    """
+
+    A0: float
+    eps: float
+    n: int
+    a: float
+    gamma: float
+    gamma_R: float
+    gamma_lambda: float
+    gamma_p: float
+    l: float = -5e-4
+    q0: float = 0.0
+    R0: float = 1.0
+    lam0: float | None = None
+    p0: float = 0.0
+    start: float | None = None
+    momentum: str = "kkl"
+    c1: float | None = field(default=None)
+    c2: float | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        who = "ObserverTuning"
+        check_fields(
+            self,
+            who,
+            {
+                positive: ("A0", "eps", "a", "gamma", "gamma_R", "gamma_lambda", "gamma_p"),
+                positive_int: ("n",),
+                negative: ("l",),
+                finite: ("q0", "R0", "p0"),
+            },
+            {finite: ("lam0",), nonnegative: ("start",), positive: ("c1", "c2")},
+        )
+        if self.momentum not in ("kkl", "luenberger"):
+            raise ValueError(f"{who}: momentum must be 'kkl' or 'luenberger', got {self.momentum!r}")
+
+    def luenberger_gains(self, m: float) -> tuple[float, float]:
+        """``(c1, c2)``, the given ones or the KKL-matched defaults for mass ``m``."""
+        c1 = self.c1 if self.c1 is not None else 2.0 * self.gamma_p / m
+        c2 = self.c2 if self.c2 is not None else self.gamma_p**2 / m
+        return c1, c2
+
+
+#: Section VI-A (simulations). Initial estimates are this project's choice (docs/paper.md).
+SIMULATION_TUNING = ObserverTuning(
+    A0=1.0, eps=1 / 300, n=10, a=500.0, gamma=3.89e3, gamma_R=500.0, gamma_lambda=8000.0, gamma_p=30.0
+)
+#: Section VI-C (the rig).
+EXPERIMENT_TUNING = ObserverTuning(
+    A0=1.5, eps=0.03, n=10, a=10.0, gamma=360.0, gamma_R=50.0, gamma_lambda=8e3, gamma_p=20.0
+)
+
+
+def _resistance_output(t, u, p, y):
+    # Y_R = -v1 + a lam_alg - a v2 (eq. 24), u = (v1, lam_alg, v2), p = (a,)
+    y[0] = -u[0] + p[0] * (u[1] - u[2])
+
+
+def _position(t, u, p, y):
+    # q_hat = c + yv_hat (eq. 32), p = (c,)
+    y[0] = p[0] + u[0]
+
+
+def check_tuning(who: str, tuning) -> ObserverTuning:
+    """``tuning`` if it is an :class:`ObserverTuning`, else a clear ``TypeError``."""
+    return instance(who, "tuning", tuning, ObserverTuning, "SIMULATION_TUNING")
+
+
+def initial_estimates(params: BallParams, tuning: ObserverTuning) -> dict[str, float]:
+    """The observer's initial state, shared by the composed and the Prop. 5 observer.
+
+    ``theta2 = eps yv0`` with ``yv0 = min(q0 - c, l)``; the filters start at
+    rest at the initial estimates (``v1 = R0 i0``, ``v2 = lam0``,
+    ``phiR = -i0``, ``i0 = -lam0 yv0 / k``), so that the resistance regression
+    ``Y_R = phiR R_hat`` holds at ``t = 0`` instead of kicking ``R_hat`` with
+    the filters' own start-up; ``z = p0 - gamma_p yv0`` so that
+    ``p_hat(0) = p0``.
+
+    Examples
+    --------
+    >>> from blocks.maglev import SIMULATION_PARAMS
+    >>> x = initial_estimates(SIMULATION_PARAMS, SIMULATION_TUNING)
+    >>> round(x["theta2"] / SIMULATION_TUNING.eps, 6)
+    -0.005
+    """
+    P, T = params, tuning
+    yv0 = project_below(T.q0 - P.c, T.l)
+    lam0 = P.flux_eq if T.lam0 is None else T.lam0
+    i0 = -lam0 * yv0 / P.k
+    return {
+        "theta2": T.eps * yv0,
+        "yv": yv0,
+        "v1": T.R0 * i0,
+        "v2": lam0,
+        "phiR": -i0,
+        "R": T.R0,
+        "lam": lam0,
+        "z": T.p0 - T.gamma_p * yv0,
+        "p": T.p0,
+    }
+
+
+def add_regressand(diagram: Diagram, params: BallParams, tuning: ObserverTuning) -> None:
+    """Add ``y = -k i`` and Lemma 1's ``Y = H_d[y] - Z_2d[y]`` to ``diagram``.
+
+    Blocks ``y`` (Gain), ``delay`` (Delay), ``wzoh`` (WZOH) and ``Y`` (Sum);
+    the caller feeds ``y.u`` with the current and reads ``y.y``, ``Y.y``.
+    """
+    diagram.add("y", Gain(-params.k))
+    add_lemma1(diagram, tuning.d, "y.y", ("delay", "wzoh", "Y"))
+
+
+def add_lemma1(diagram: Diagram, d: float, source: str, names: tuple[str, str, str]) -> None:
+    """Add Lemma 1's ``H_d[v] - Z_2d[v]`` of the signal ``source`` to ``diagram``.
+
+    Blocks ``names = (delay, wzoh, difference)``: a ``Delay(d)``, a
+    ``WZOH(2 d)`` and a ``Sum("+-")``, added in that order; the difference's
+    output ``names[2] + ".y"`` is the result.
+    """
+    delay, wzoh, diff = names
+    diagram.add(delay, Delay(d))
+    diagram.add(wzoh, WZOH(2.0 * d))
+    diagram.add(diff, Sum("+-"))
+    diagram.connect(source, f"{delay}.u", f"{wzoh}.u")
+    diagram.connect(f"{delay}.y", f"{diff}.u1")
+    diagram.connect(f"{wzoh}.y", f"{diff}.u2")
+
+
+def add_virtual_output(diagram: Diagram, tuning: ObserverTuning, theta0: float, phi: str) -> None:
+    """Add Prop. 1's gradient estimator ``theta2`` of ``Y.y`` on the regressor ``phi`` and ``yv = theta2 / eps``.
+
+    Blocks ``theta2`` (GradientEstimator, from ``theta0``) and ``yv``
+    (VirtualOutput, output ``yv.yv_hat``); ``Y`` must be in ``diagram``
+    (:func:`add_regressand`).
+    """
+    T = tuning
+    diagram.add("theta2", GradientEstimator(T.gamma, theta0, start=T.t_start))
+    diagram.add("yv", VirtualOutput(T.eps, T.l))
+    diagram.connect("Y.y", "theta2.Y")
+    diagram.connect(phi, "theta2.phi")
+    diagram.connect("theta2.theta", "yv.theta2")
+
+
+class AdaptiveObserver(Diagram):
+    """The adaptive observer of Props. 1-4, composed of blocks.
+
+    Inputs ``u`` (applied voltage, probing included) and ``i`` (measured
+    current); outputs ``yv_hat``, ``q_hat``, ``lam_hat``, ``p_hat``, ``R_hat``.
+    Inside (addresses relative to this diagram): ``y.y`` (``-k i``),
+    ``Y.y`` (Lemma 1's regressand), ``probe.S`` (``S(t - d)``),
+    ``theta2.theta``, ``lam_alg.lam_alg`` (eq. 30), ``v1.y``, ``v2.y``,
+    ``phiR.y``, ``YR.y``; the momentum block is ``momentum``.
+
+    Parameters
+    ----------
+    params : BallParams
+        The observer uses ``m``, ``g``, ``c``, ``k``; never ``R``.
+    tuning : ObserverTuning
+
+    Examples
+    --------
+    >>> from blocks.maglev import SIMULATION_PARAMS
+    >>> obs = AdaptiveObserver(SIMULATION_PARAMS, SIMULATION_TUNING)
+    >>> [p.name for p in obs.outputs]
+    ['yv_hat', 'q_hat', 'lam_hat', 'p_hat', 'R_hat']
+    """
+
+    def __init__(self, params: BallParams, tuning: ObserverTuning = SIMULATION_TUNING) -> None:
+        super().__init__()
+        P = check_params("AdaptiveObserver", params)
+        T = check_tuning("AdaptiveObserver", tuning)
+        self.params, self.tuning = P, T
+        x0 = initial_estimates(P, T)
+        add_regressand(self, P, T)
+        self.add("probe", ProbingSignal(T.A0, T.eps, delay=T.d))
+        add_virtual_output(self, T, x0["theta2"], "probe.S")
+        self.add("lam_alg", AlgebraicFlux(T.l))
+        self.add("v1", LowPass(T.a, x0=x0["v1"]))
+        self.add("v2", LowPass(T.a, x0=x0["v2"]))
+        self.add("y_k", Gain(1.0 / P.k))
+        self.add("phiR", LowPass(T.a, x0=x0["phiR"]))
+        self.add("YR", Function(_resistance_output, inputs={"v1": 1, "lam_alg": 1, "v2": 1}, params={"a": T.a}))
+        self.add("R", GradientEstimator(T.gamma_R, x0["R"]))
+        self.add("flux", FluxObserver(P, T.gamma_lambda, x0["lam"]))
+        if T.momentum == "kkl":
+            self.add("momentum", KKLMomentumObserver(P, T.gamma_p, z0=x0["z"]))
+        else:
+            c1, c2 = T.luenberger_gains(P.m)
+            self.add("momentum", LuenbergerMomentumObserver(P, c1, c2, z0=(x0["yv"], x0["p"])))
+        self.add("q_hat", Function(_position, params={"c": P.c}))
+
+        self.expose_input("u", "v1.u", "flux.u")
+        self.expose_input("i", "y.u")
+        self.connect("y.y", "lam_alg.y", "y_k.u", "flux.y")
+        self.connect("yv.yv_hat", "lam_alg.yv_hat", "flux.yv_hat", "momentum.yv_hat", "q_hat.u")
+        self.connect("lam_alg.lam_alg", "v2.u", "YR.lam_alg")
+        self.connect("v1.y", "YR.v1")
+        self.connect("v2.y", "YR.v2")
+        self.connect("y_k.y", "phiR.u")
+        self.connect("YR.y", "R.Y")
+        self.connect("phiR.y", "R.phi")
+        self.connect("R.theta", "flux.R_hat")
+        self.connect("flux.lam_hat", "momentum.lam_hat")
+        self.expose_output("yv_hat", "yv.yv_hat")
+        self.expose_output("q_hat", "q_hat.y")
+        self.expose_output("lam_hat", "flux.lam_hat")
+        self.expose_output("p_hat", "momentum.p_hat")
+        self.expose_output("R_hat", "R.theta")
