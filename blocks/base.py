@@ -41,15 +41,15 @@ from .validate import Check, finite_array, positive
 __all__ = ["Block", "DelayedInput", "Param", "Port", "Relation"]
 
 
-def _no_output(t, x, u, p, y):
+def no_output(t, x, u, p, y):
     pass
 
 
-def _no_derivative(t, x, u, p, dx):
+def no_derivative(t, x, u, p, dx):
     pass
 
 
-def _no_update(t, x, u, p, xn):
+def no_update(t, x, u, p, xn):
     pass
 
 
@@ -183,9 +183,9 @@ class Block:
     #: bridge then exports the block as a ``StateSpace`` (its exact Jacobian).
     linear: ClassVar[bool] = False
 
-    output: Callable = staticmethod(_no_output)
-    derivative: Callable = staticmethod(_no_derivative)
-    update: Callable = staticmethod(_no_update)
+    output: Callable = staticmethod(no_output)
+    derivative: Callable = staticmethod(no_derivative)
+    update: Callable = staticmethod(no_update)
     guard: Callable | None = None
 
     def __init__(

@@ -30,6 +30,20 @@ def _mix(z: int) -> int:
     return z ^ (z >> 31)
 
 
+def sample_bits(seed: int, k: int) -> int:
+    """The 53 random bits of sample ``k`` of stream ``seed``: ``mix(mix(seed) + (k + 1) golden) >> 11``.
+
+    ``uniform01`` is these bits times ``2**-53``; batch runs derive their
+    noise blocks' seeds with it too (``systems.run_seed``).
+
+    Examples
+    --------
+    >>> sample_bits(7, 3) * 2.0**-53 == uniform01(7.0, 3.0)
+    True
+    """
+    return _mix((_mix(seed & _MASK) + (k + 1) * _GOLDEN_INT) & _MASK) >> 11
+
+
 def uniform01(seed: float, k: float) -> float:
     """The ``k``-th sample in [0, 1) of stream ``seed`` (both whole numbers as floats).
 
@@ -44,8 +58,7 @@ def uniform01(seed: float, k: float) -> float:
     >>> 0.0 <= u < 1.0, u == uniform01(7.0, 3.0), u != uniform01(7.0, 4.0)
     (True, True, True)
     """
-    z = (_mix(int(seed)) + int(k + 1.0) * _GOLDEN_INT) & _MASK
-    return (_mix(z) >> 11) * _TWO53
+    return sample_bits(int(seed), int(k)) * _TWO53
 
 
 @overload(uniform01, jit_options={"inline": "always"})

@@ -332,7 +332,7 @@ from systems.maglev.loops import paper_loop
 loop = paper_loop("state-feedback", noise=0.003)
 t1 = time.perf_counter()
 state = compiler.status(loop)
-cd = compiler.compile(loop)
+cd = compiler.compile_diagram(loop)
 t2 = time.perf_counter()
 print(json.dumps({"import_s": t1 - t0, "compile_s": t2 - t1, "state": state}))
 """
@@ -367,7 +367,7 @@ def measure(out_dir: str | Path, **settings) -> dict:
     eps = float(cfg["eps"])
     dtp = eps / 300
     loop = paper_loop("state-feedback", noise=0.003)
-    cl = compiler.compile(loop)
+    cl = compiler.compile_diagram(loop)
     Tf, ev = float(cfg["paper_t"]), PAPER_RECORD_EVERY
     n_f = round(Tf / dtp)
     run_fused(loop, 100 * dtp, dtp, ev)  # compile the fused loop
@@ -383,7 +383,7 @@ def measure(out_dir: str | Path, **settings) -> dict:
     res["paper_fused_max_abs_diff"] = float(max(np.max(np.abs(qf - rp["q"])), np.max(np.abs(qhf - rp["q_hat"]))))
 
     d = chain()
-    cd = compiler.compile(d)
+    cd = compiler.compile_diagram(d)
     T, dt = float(cfg["chain_t"]), float(cfg["chain_dt"])
     n = round(T / dt)
     fused = _fused()
@@ -399,7 +399,7 @@ def measure(out_dir: str | Path, **settings) -> dict:
     import control
 
     quiet = chain(noise=0.0)
-    cq = compiler.compile(quiet)
+    cq = compiler.compile_diagram(quiet)
     sys_ = _control_chain()
     Tc = 0.2
     t_ctl = _best(lambda: control.input_output_response(sys_, np.arange(0.0, Tc + dt / 2, dt), X0=np.zeros(4)), 1)

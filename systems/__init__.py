@@ -14,8 +14,7 @@ from .bridge import (
     operating_point,
     to_control,
 )
-from .compiler import CompiledDiagram, NotCompilableError
-from .compiler import compile as compile_diagram
+from .compiler import CompiledDiagram, NotCompilableError, compile_diagram
 from .diagram import Diagram
 from .errors import DiagramError, SimulationError
 from .result import Result

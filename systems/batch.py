@@ -14,6 +14,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from blocks.rng import sample_bits
 from blocks.validate import integer
 
 from .diagram import Diagram
@@ -25,16 +26,7 @@ from .simulate import Plan, _params, _run, check_engine, choose_engine, make_res
 
 __all__ = ["run_seed", "seed_params", "simulate_batch"]
 
-_M64 = (1 << 64) - 1
 _SEED64 = integer("an integer in [0, 2**64)", lambda v: 0 <= v < 2**64)
-_GOLDEN = 0x9E3779B97F4A7C15
-
-
-def _mix64(z: int) -> int:
-    """The SplitMix64 finalizer on Python ints (as ``blocks.rng``)."""
-    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _M64
-    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _M64
-    return z ^ (z >> 31)
 
 
 def run_seed(seed: int, block_seed: int) -> int:
@@ -54,8 +46,7 @@ def run_seed(seed: int, block_seed: int) -> int:
     True
     """
     seed, block_seed = (_SEED64("run_seed", name, v) for name, v in (("seed", seed), ("block_seed", block_seed)))
-    z = (_mix64(seed & _M64) + (block_seed + 1) * _GOLDEN) & _M64
-    return _mix64(z) >> 11
+    return sample_bits(seed, block_seed)  # sample block_seed of stream seed: the library's one mix
 
 
 def seed_params(diagram: Diagram | Schedule, seed: int, params: Mapping | None = None) -> dict[str, float]:
@@ -104,10 +95,7 @@ def _runs(sched: Schedule, params, seeds) -> np.ndarray:
             f"params must be a list of mappings or a mapping of per-run sequences, got {type(params).__name__}"
         )
     if seeds is not None:
-        from blocks.validate import integer
-
-        valid = integer("an integer in [0, 2**64)", lambda v: 0 <= v < 2**64)
-        seeds = [valid("simulate_batch", f"seeds[{r}]", s) for r, s in enumerate(seeds)]
+        seeds = [_SEED64("simulate_batch", f"seeds[{r}]", s) for r, s in enumerate(seeds)]
     if rows is None and seeds is None:
         raise ValueError("simulate_batch needs params=[...] or seeds=[...] to define the runs")
     if rows is not None and seeds is not None and len(rows) != len(seeds):

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from blocks.base import _no_derivative, _no_output, _no_update
+from blocks.base import no_derivative, no_output, no_update
 
 from .schedule import Schedule
 
@@ -250,23 +250,23 @@ def generate(sched: Schedule) -> Source:
     U = "    " * 2  # the discrete updates, once per step; the stage bodies are indented where placed
     for i, leaf in enumerate(sched.leaves):
         blk = leaf.block
-        cont = leaf.kind == "continuous"
+        cont = leaf.state_kind == "continuous"
         if cont:
             xv = view(f"xs[{_sl(leaf.x)}]")
-        elif leaf.kind == "discrete":
+        elif leaf.state_kind == "discrete":
             xv = view(f"xd[{_sl(leaf.x)}]")
         else:
             xv = view("xs[0:0]")
         uv, pv, yv = view(f"ub[{_sl(leaf.u)}]"), view(f"P[{_sl(leaf.p)}]"), view(f"sig[{_sl(leaf.y)}]")
         fed = leaf.gather_dst.size and blk.has_feedthrough()
         per = None
-        if leaf.kind == "discrete":
+        if leaf.state_kind == "discrete":
             per = len(src.periods)
             src.periods.append(leaf.name)
         held = per is not None and blk.hold_output
         gather = _copy("ub", "sig", (leaf.gather_dst, leaf.gather_src), "") if fed else []
         first, later = list(gather), [] if held else list(gather)
-        if blk.output is not _no_output:
+        if blk.output is not no_output:
             call = f"{kernel(blk.output, leaf.name)}(ts, {xv}, {uv}, {pv}, {{}})"
             first.append(call.format(yv))
             y0, ny = leaf.y.start, leaf.y.stop - leaf.y.start
@@ -287,11 +287,11 @@ def generate(sched: Schedule) -> Source:
             if body:
                 lines.append(f"# {leaf.name} ({blk.kind})")
                 lines += [f"if h{per}:", *_indent(body, 1)] if held else body
-        if cont and blk.derivative is not _no_derivative:
+        if cont and blk.derivative is not no_derivative:
             der_lines.append(
                 f"{kernel(blk.derivative, leaf.name)}(ts, {xv}, {uv}, {pv}, row(kst, s, {NC}, {_sl(leaf.x).replace(':', ', ')}))"
             )
-        if per is not None and blk.update is not _no_update:
+        if per is not None and blk.update is not no_update:
             # the interpreted engine copies every entry of xn[leaf.x] back, written or not
             upd_lines.append(f"{U}if h{per}:")
             upd_lines.append(
@@ -330,7 +330,7 @@ def generate(sched: Schedule) -> Source:
         {
             j
             for leaf in sched.leaves
-            if leaf.kind == "discrete" and leaf.block.update is not _no_update
+            if leaf.state_kind == "discrete" and leaf.block.update is not no_update
             for j in range(leaf.u.start, leaf.u.stop)
         }
     )

@@ -1,6 +1,6 @@
 """Compiled diagrams: one numba step loop per diagram structure, cached on disk.
 
-``compile(diagram)`` generates (``systems.codegen``) a module holding one
+``compile_diagram(diagram)`` generates (``systems.codegen``) a module holding one
 jitted step loop for the diagram's schedule, writes it to the cache directory
 under a name hashed from the structure and from the source of every kernel it
 calls, imports it from there and lets numba cache the machine code next to it
@@ -42,7 +42,7 @@ from .result import Result
 from .schedule import Schedule
 from .simulate import Plan, _params, divergence_error, guard_error, make_result, record_buffer
 
-__all__ = ["CompiledDiagram", "NotCompilableError", "cache_dir", "compile", "python_only_blocks"]
+__all__ = ["CompiledDiagram", "NotCompilableError", "cache_dir", "compile_diagram", "python_only_blocks"]
 
 CACHE_ENV = "LEVITAS_CACHE_DIR"
 
@@ -562,7 +562,7 @@ def _int_array(values) -> np.ndarray:
 class CompiledDiagram:
     """A diagram's schedule bound to its jitted step loop.
 
-    Obtain one with ``compile(diagram)``; ``simulate(..., engine="compiled")``
+    Obtain one with ``compile_diagram(diagram)``; ``simulate(..., engine="compiled")``
     and ``simulate_batch`` use it. It holds no run state: every run allocates
     its own arrays, so one object serves any number of runs and parameter sets.
 
@@ -790,7 +790,7 @@ class CompiledDiagram:
         >>> d = Diagram()
         >>> _ = d.add("c", Constant(1.0)); _ = d.add("i", Integrator())
         >>> d.connect("c.y", "i.u")
-        >>> float(compile(d).simulate(1.0, 0.25, record=["i.y"])["i.y"][-1])
+        >>> float(compile_diagram(d).simulate(1.0, 0.25, record=["i.y"])["i.y"][-1])
         1.0
         """
         self.sched.check_connected()
@@ -832,7 +832,7 @@ def _prepare(diagram) -> tuple[Schedule, codegen.Source, str, list[dict]]:
     return sched, src, structure_key(src, digests), graphs
 
 
-def compile(diagram: Diagram | Block | Schedule) -> CompiledDiagram:  # noqa: A001 - the issue's name
+def compile_diagram(diagram: Diagram | Block | Schedule) -> CompiledDiagram:
     """Compile ``diagram`` into one numba step loop, or fetch it from the caches.
 
     The generated module is keyed by the diagram's structure and its kernels'
@@ -850,7 +850,7 @@ def compile(diagram: Diagram | Block | Schedule) -> CompiledDiagram:  # noqa: A0
     >>> d = Diagram()
     >>> _ = d.add("s", Sine(1.0, 5.0)); _ = d.add("g", Gain(2.0))
     >>> d.connect("s.y", "g.u")
-    >>> cd = compile(d)
+    >>> cd = compile_diagram(d)
     >>> cd.simulate(0.1, 1e-3, params={"g.k": 3.0})["g.y"].shape
     (101,)
     """

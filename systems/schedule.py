@@ -34,7 +34,8 @@ class Leaf:
     gather_src: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
 
     @property
-    def kind(self) -> str:
+    def state_kind(self) -> str:
+        """``"none"``, ``"continuous"`` or ``"discrete"``: its block's (``Block.kind`` is the class name)."""
         return self.block.state_kind
 
 
@@ -349,7 +350,7 @@ class Schedule:
     def initial_states(self) -> tuple[np.ndarray, np.ndarray]:
         xc, xd = np.zeros(self.n_cont), np.zeros(self.n_disc)
         for leaf in self.leaves:
-            (xc if leaf.kind == "continuous" else xd)[leaf.x] = leaf.block.x0
+            (xc if leaf.state_kind == "continuous" else xd)[leaf.x] = leaf.block.x0
         return xc, xd
 
     def late_gather(self) -> tuple[np.ndarray, np.ndarray]:
@@ -366,7 +367,11 @@ class Schedule:
         dst, src = [], []
         for i, leaf in enumerate(self.leaves):
             blk = leaf.block
-            fresh = leaf.gather_dst.size and blk.has_feedthrough() and not (leaf.kind == "discrete" and blk.hold_output)
+            fresh = (
+                leaf.gather_dst.size
+                and blk.has_feedthrough()
+                and not (leaf.state_kind == "discrete" and blk.hold_output)
+            )
             for d, g in zip(leaf.gather_dst, leaf.gather_src):
                 if not (fresh and position[g] < i):
                     dst.append(int(d))

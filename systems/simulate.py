@@ -27,7 +27,7 @@ from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from blocks.base import _no_derivative, _no_output
+from blocks.base import no_derivative, no_output
 
 from .diagram import Diagram
 from .errors import DiagramError, SimulationError
@@ -79,7 +79,7 @@ class Plan:
                 f"record_every must be an integer >= 1 (record every that many steps), got {record_every!r}"
             )
         self.record_every = int(record_every)
-        periods = {leaf.name: leaf.block.sample_period for leaf in sched.leaves if leaf.kind == "discrete"}
+        periods = {leaf.name: leaf.block.sample_period for leaf in sched.leaves if leaf.state_kind == "discrete"}
         grid = [T for T in periods.values() if T is not None] + [line.delay for line in sched.delays]
         self.n_steps = None
         if t_final is not None:
@@ -196,7 +196,7 @@ def _first_nonfinite(sched: Schedule, sig, xc, xd, ub=None) -> tuple[str, str, s
     """
     if ub is not None:
         for leaf in sched.leaves:
-            x = xc if leaf.kind == "continuous" else xd
+            x = xc if leaf.state_kind == "continuous" else xd
             if not (np.all(np.isfinite(ub[leaf.u])) and np.all(np.isfinite(x[leaf.x]))):
                 continue
             for port, s in leaf.out_index.items():
@@ -206,7 +206,7 @@ def _first_nonfinite(sched: Schedule, sig, xc, xd, ub=None) -> tuple[str, str, s
         for port, s in leaf.out_index.items():
             if not np.all(np.isfinite(sig[s])):
                 return leaf.name, port, f"non-finite output {leaf.name}.{port} of {_describe(leaf)}"
-        x = xc if leaf.kind == "continuous" else xd
+        x = xc if leaf.state_kind == "continuous" else xd
         if not np.all(np.isfinite(x[leaf.x])):
             bad = int(np.flatnonzero(~np.isfinite(x[leaf.x]))[0])
             return leaf.name, None, f"non-finite state {leaf.block.state_names[bad]!r} of {_describe(leaf)}"
@@ -230,14 +230,14 @@ def _how_it_arose(plan: Plan, P: np.ndarray, name: str, t: float, xc, xd, ub) ->
     stopped at the same values.
     """
     leaf = plan.sched.leaf(name)
-    x = (xc if leaf.kind == "continuous" else xd)[leaf.x]
+    x = (xc if leaf.state_kind == "continuous" else xd)[leaf.x]
     if not np.all(np.isfinite(x)):
         i = int(np.flatnonzero(~np.isfinite(x))[0])
         state = leaf.block.state_names[i]
         how = f"overflowed to {x[i]}" if np.isinf(x[i]) else "became nan (an invalid operation)"
         return f": the state {state!r} of {_describe(leaf)} {how}"
     u = ub[leaf.u]
-    if not np.all(np.isfinite(u)) or leaf.block.output is _no_output:
+    if not np.all(np.isfinite(u)) or leaf.block.output is no_output:
         return ""
     events = []
     with np.errstate(
@@ -473,7 +473,7 @@ def choose_engine(sched: Schedule, n_stage_evals: int, engine: str = "auto"):
     if engine == "interpreted":
         return None
     if engine == "compiled":
-        return compiler.compile(sched)
+        return compiler.compile_diagram(sched)
     estimate = n_stage_evals * len(sched.leaves) * INTERPRETED_CALL_COST
     state = compiler.status(sched)
     if state == "python" and estimate <= AUTO_THRESHOLDS["warm"]:
@@ -481,7 +481,7 @@ def choose_engine(sched: Schedule, n_stage_evals: int, engine: str = "auto"):
     if state != "python" and estimate <= AUTO_THRESHOLDS[state]:
         return None
     try:
-        return compiler.compile(sched)  # for "python", only to raise why it cannot
+        return compiler.compile_diagram(sched)  # for "python", only to raise why it cannot
     except compiler.NotCompilableError as err:
         warnings.warn(f"engine='auto': running interpreted, {err}", EngineFallbackWarning, stacklevel=3)
         return None
@@ -581,14 +581,14 @@ def _steps(plan: Plan, P: np.ndarray, n_steps: int, progress: bool, rec: np.ndar
     der_calls = [[] for _ in range(S)]
     for leaf in sched.leaves:
         blk = leaf.block
-        cont = leaf.kind == "continuous"
-        xv = xs[leaf.x] if cont else (xd[leaf.x] if leaf.kind == "discrete" else empty)
+        cont = leaf.state_kind == "continuous"
+        xv = xs[leaf.x] if cont else (xd[leaf.x] if leaf.state_kind == "discrete" else empty)
         uv, pv, yv = ub[leaf.u], P[leaf.p], sig[leaf.y]
         T = plan.period_steps.get(leaf.name, 0)
         fed = leaf.gather_dst.size and blk.has_feedthrough()
         gd, gs = _gather(leaf.gather_dst, leaf.gather_src) if fed else (None, None)
         held = T if blk.hold_output else 0
-        out = None if blk.output is _no_output else blk.output
+        out = None if blk.output is no_output else blk.output
         # a held discrete output runs at stage 0 of its hits only
         if out is not None or gd is not None:
             first_calls.append((out, xv, uv, pv, yv, gd, gs, held))
@@ -601,7 +601,7 @@ def _steps(plan: Plan, P: np.ndarray, n_steps: int, progress: bool, rec: np.ndar
             # nothing reads the block's own inputs before the derivatives, and each signal is written
             # once per stage: the same values as gathering before its (skipped) output
             gathered_late.append((leaf.gather_dst, leaf.gather_src))
-        if cont and blk.derivative is not _no_derivative:
+        if cont and blk.derivative is not no_derivative:
             for s in range(S):
                 der_calls[s].append((blk.derivative, xv, uv, pv, kst[s][leaf.x]))
         elif T:

@@ -21,7 +21,7 @@ from systems.maglev.loops import paper_loop, pulse_reference
 
 def _both(loop, t_final, dt, every):
     t, q, q_hat = run_fused(loop, t_final, dt, record_every=every)
-    res = compiler.compile(loop).simulate(t_final, dt, record=["q", "q_hat"], record_every=every)
+    res = compiler.compile_diagram(loop).simulate(t_final, dt, record=["q", "q_hat"], record_every=every)
     return (t, q, q_hat), res
 
 

@@ -38,7 +38,7 @@ T, DT = 0.2, 1e-3
 @pytest.fixture(scope="module")
 def diagram():
     d = noisy_loop()
-    compiler.compile(d)  # once for the module
+    compiler.compile_diagram(d)  # once for the module
     return d
 
 
@@ -136,7 +136,7 @@ def test_batch_and_compiled_runs_check_their_arguments_as_simulate_does(diagram)
     with pytest.raises(ValueError, match=r"t_final = 0\.2005 s is 200\.5 steps of dt = 0\.001 s.*use 0\.2 or 0\.201 s"):
         simulate_batch(diagram, 0.2005, DT, seeds=[1])
     with pytest.raises(ValueError, match=r"t_final = 0\.2005 s is 200\.5 steps"):
-        compiler.compile(diagram).simulate(0.2005, DT)
+        compiler.compile_diagram(diagram).simulate(0.2005, DT)
     with pytest.raises(ValueError, match=r"unknown engine 'fast'"):
         simulate_batch(diagram, T, DT, seeds=[1], engine="fast")
 

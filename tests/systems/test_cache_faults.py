@@ -54,7 +54,7 @@ def populated(tmp_path_factory):
     saved = dict(compiler._modules)
     try:
         compiler._modules.clear()
-        cd = compiler.compile(_diagram())
+        cd = compiler.compile_diagram(_diagram())
         assert cd.path.parent == path
     finally:
         compiler._modules.clear()
@@ -106,13 +106,13 @@ def test_an_unusable_cache_directory_compiles_in_memory_with_one_warning(tmp_pat
     where = _unusable(tmp_path, kind)
     monkeypatch.setenv(compiler.CACHE_ENV, str(where))
     with pytest.warns(compiler.CacheWarning, match=rf"{where}.*LEVITAS_CACHE_DIR.*compiling in memory") as rec:
-        cd = compiler.compile(_diagram())
+        cd = compiler.compile_diagram(_diagram())
     assert len([w for w in rec if issubclass(w.category, compiler.CacheWarning)]) == 1
     assert cd.path is None
     _check_runs_right(cd)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # warned once: a second structure compiles silently
-        compiler.compile(_chain())
+        compiler.compile_diagram(_chain())
         res = simulate(_diagram(), 1.0, 0.01, engine="auto")  # auto neither aborts
     assert res.info["engine"] in ("compiled", "interpreted")
 
@@ -126,7 +126,7 @@ def test_garbage_in_the_generated_module_is_discarded_and_rebuilt(cache_copy):
     module = _entry(cache_copy, "levitas_*.py")
     module.write_bytes(bytes(range(256)) * 4)  # not even UTF-8: UnicodeDecodeError on every run before
     with pytest.warns(compiler.CacheWarning, match=rf"{module}.*could not be read.*rebuilt"):
-        cd = compiler.compile(_diagram())
+        cd = compiler.compile_diagram(_diagram())
     assert cd.path == module and module.read_text() == cd.src.text
     _check_runs_right(cd)
 
@@ -139,12 +139,12 @@ def test_a_corrupt_numba_cache_file_is_discarded_and_rebuilt(cache_copy, monkeyp
     entry.write_bytes(os.urandom(len(data)) if damage == "garbage" else data[: len(data) // 2])
     # before: NotCompilableError("numba cannot compile the step loop"), on every run
     with pytest.warns(compiler.CacheWarning, match=rf"{entry.name}.*could not be read.*rebuilt"):
-        cd = compiler.compile(_diagram())
+        cd = compiler.compile_diagram(_diagram())
     _check_runs_right(cd)
     monkeypatch.setattr(compiler, "_modules", {})  # a new process: the rebuilt entry loads, with no warning
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        cd = compiler.compile(_diagram())
+        cd = compiler.compile_diagram(_diagram())
     assert sum(cd.step.stats.cache_hits.values()) == 1
     _check_runs_right(cd)
 
@@ -158,6 +158,6 @@ def test_a_corrupt_entry_that_cannot_be_removed_compiles_in_memory(cache_copy, m
 
     monkeypatch.setattr(compiler.os, "remove", refuse)  # as on a read-only cache
     with pytest.warns(compiler.CacheWarning, match=rf"{index.name} could not be read .*nor removed.*in memory"):
-        cd = compiler.compile(_diagram())
+        cd = compiler.compile_diagram(_diagram())
     assert cd.path is None and compiler.status(_diagram()) == "hot"
     _check_runs_right(cd)

@@ -137,7 +137,7 @@ DT = 1e-3
 @pytest.fixture(scope="module")
 def rich():
     d = rich_diagram()
-    return d, compiler.compile(d)
+    return d, compiler.compile_diagram(d)
 
 
 def assert_same(ri, rc, matmul=("lti.y", "sens.y", "mix.y", "wall.y")):
@@ -186,7 +186,7 @@ def test_parameters_dt_and_method_do_not_recompile(rich):
     # a new diagram of the same structure with other values shares the loaded module
     d2 = rich_diagram()
     d2.blocks["kg"] = Gain(-3.0)
-    cd2 = compiler.compile(d2)
+    cd2 = compiler.compile_diagram(d2)
     assert cd2.key == cd.key and cd2.module is cd.module
     np.testing.assert_array_equal(
         cd2.simulate(0.05, DT, record=["ig.y"])["ig.y"],
@@ -281,7 +281,7 @@ def test_kernel_numba_rejects(monkeypatch):
     d.add("odd", Function(_unsupported))
     d.connect("c.y", "odd.u")
     with pytest.raises(compiler.NotCompilableError, match=r"'odd' \(Function\)") as info:
-        compiler.compile(d)
+        compiler.compile_diagram(d)
     assert info.value.blocks == ["odd"]
     monkeypatch.setitem(simulate_mod.AUTO_THRESHOLDS, "cold", 0.0)
     monkeypatch.setitem(simulate_mod.AUTO_THRESHOLDS, "warm", 0.0)
@@ -315,7 +315,7 @@ d.add("lp", LowPass(3.0))
 d.connect("c.y", "g.u")
 d.connect("g.y", "lp.u")
 before = compiler.status(d)
-cd = compiler.compile(d)
+cd = compiler.compile_diagram(d)
 y = cd.simulate(1.0, 0.01)["lp.y"][-1]
 stats = cd.step.stats
 print(json.dumps({{"before": before, "hits": sum(stats.cache_hits.values()),
@@ -404,7 +404,7 @@ def test_unread_outputs_are_skipped_after_stage_0(monkeypatch):
     for prune in (True, False):
         if not prune:  # every signal counts as read: the loop of generator version 4
             monkeypatch.setattr(Schedule, "read_signals", lambda sched: set(range(sched.n_signals)))
-        cd = compiler.compile(d)
+        cd = compiler.compile_diagram(d)
         assert bool(cd.src.pruned) == prune
         runs[prune] = [simulate(d, 0.2, DT, engine=e) for e in ("interpreted", "compiled")] + [cd]
     (pi, pc, cd_p), (ui, uc, cd_u) = runs[True], runs[False]
@@ -456,6 +456,6 @@ def test_allocating_kernel_is_refused_by_name():
     d.add("tmp", Function(_allocating))
     d.connect("c.y", "tmp.u")
     with pytest.raises(compiler.NotCompilableError, match=r"'tmp' \(Function\): the kernel allocates") as info:
-        compiler.compile(d)
+        compiler.compile_diagram(d)
     assert info.value.blocks == ["tmp"]
     np.testing.assert_array_equal(simulate(d, 0.003, DT, engine="interpreted")["tmp.y"], 2.0)

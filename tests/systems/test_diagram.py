@@ -413,5 +413,5 @@ def test_schedule_layout_is_consistent():
     assert (s.n_signals, s.n_cont, s.n_disc) == (2 + 2 + 1 + 1 + 1, 3, 0)
     ys = sorted((lf.y.start, lf.y.stop) for lf in s.leaves)
     assert ys[0][0] == 0 and all(a[1] == b[0] for a, b in zip(ys, ys[1:])) and ys[-1][1] == s.n_signals
-    xs = sorted((lf.x.start, lf.x.stop) for lf in s.leaves if lf.kind == "continuous")
+    xs = sorted((lf.x.start, lf.x.stop) for lf in s.leaves if lf.state_kind == "continuous")
     assert xs == [(0, 2), (2, 3)]

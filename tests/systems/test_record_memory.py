@@ -41,7 +41,7 @@ def _record_bytes(n_samples: int, runs: int = 1) -> int:
 
 @pytest.fixture(scope="module")
 def compiled():
-    return compiler.compile(_wide())
+    return compiler.compile_diagram(_wide())
 
 
 def _one_buffer(a: np.ndarray, b: np.ndarray) -> bool:

@@ -137,7 +137,7 @@ def test_a_changed_global_below_a_numba_dispatcher_is_refused(restore, monkeypat
     assert _both(d)[0] == pytest.approx(1.5, abs=1e-12)
     LUT[0] = 2.5  # _lut keeps 1.5, for the interpreted engine's Python calls as well: no copy can agree
     with pytest.raises(compiler.NotCompilableError, match=r"'f' \(Function\) calls .*_lut, compiled earlier"):
-        compiler.compile(d)
+        compiler.compile_diagram(d)
     monkeypatch.setitem(simulate_mod.AUTO_THRESHOLDS, "cold", 0.0)
     monkeypatch.setitem(simulate_mod.AUTO_THRESHOLDS, "warm", 0.0)
     with pytest.warns(EngineFallbackWarning, match=r"_lut"):
@@ -171,7 +171,7 @@ def _reads_an_object(t, u, p, y):
 def test_a_global_that_cannot_be_fingerprinted_is_refused_by_name(monkeypatch):
     d = _integrated(_reads_an_object)
     with pytest.raises(compiler.NotCompilableError, match=r"block\(s\) 'f' \(Function\) reads global 'CFG'") as info:
-        compiler.compile(d)
+        compiler.compile_diagram(d)
     assert info.value.blocks == ["f"]
     assert compiler.status(d) == "python"
     monkeypatch.setitem(simulate_mod.AUTO_THRESHOLDS, "warm", 0.0)  # any run counts as long
@@ -237,7 +237,7 @@ def test_a_changed_helper_reached_through_a_module_is_refused_and_auto_falls_bac
     assert _both(d)[0] == pytest.approx(4.0, abs=1e-12)
     helpers.TABLE[0] = 6.0  # numba keeps helpers.scale compiled with 4.0, and the module cannot be swapped
     with pytest.raises(compiler.NotCompilableError, match=r"block\(s\) 'f' \(Function\) calls .*helpers\.scale"):
-        compiler.compile(d)
+        compiler.compile_diagram(d)
     monkeypatch.setitem(simulate_mod.AUTO_THRESHOLDS, "cold", 0.0)
     monkeypatch.setitem(simulate_mod.AUTO_THRESHOLDS, "warm", 0.0)
     with pytest.warns(EngineFallbackWarning, match=r"'f' \(Function\)"):
