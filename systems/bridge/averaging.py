@@ -36,7 +36,8 @@ import numpy as np
 from blocks import Block
 
 from ..errors import DiagramError
-from .leaf import Kernel, LeafModel, _probe_delay_feedthrough, delay_channels, port_feedthrough, port_offsets
+from .kernel import Kernel
+from .leaf import LeafModel, delay_channels, port_feedthrough, port_offsets
 
 __all__ = [
     "QUADRATURE_POINTS",
@@ -242,7 +243,7 @@ def harmonic_leaf(
     delay_pos = np.concatenate([k * W + n_p + np.arange(nd) for k in range(K)])
     ft1 = port_feedthrough(block)
     if nd:
-        reads = _probe_delay_feedthrough(kernel, n_p + np.arange(nd))
+        reads = kernel.reads(n_p + np.arange(nd))
         through = np.zeros(n_p, dtype=bool)
         through[[ch.src for ch in chans if ch.D[0, 0] != 0.0]] = True
         ft1[np.ix_(reads, through)] = True

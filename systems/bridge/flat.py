@@ -19,7 +19,9 @@ import scipy.linalg
 from ..diagram import Diagram
 from ..errors import DiagramError
 from ..schedule import flatten, topological_order
-from .leaf import LeafModel, LinearizationError, _group_max
+from .errors import LinearizationError
+from .jacobian import group_max
+from .leaf import LeafModel
 
 
 class FlatModel:
@@ -231,7 +233,7 @@ class FlatModel:
         group, as the rounding of each is.
         """
         scale = np.maximum(np.abs(J) @ np.abs(X), self.term_sizes(t, X, U))
-        scale = _group_max(scale, self._state_groups) + 1e-12 * (scale.max() if scale.size else 0.0) + 1e-300
+        scale = group_max(scale, self._state_groups) + 1e-12 * (scale.max() if scale.size else 0.0) + 1e-300
         return np.abs(r) / scale
 
     def term_sizes(self, t: float, X: np.ndarray, U: np.ndarray) -> np.ndarray:

@@ -9,8 +9,8 @@ carries the plain model (this module) and the first-harmonic averaged model
 (``systems.bridge.averaging``): only the kernel, the delay line and the coordinates
 differ.
 
-Discrete blocks get a continuous equivalent (``continuous_kernel``); see
-``docs/linearization.md`` for the table.
+The kernels themselves, continuous equivalents of discrete blocks included, are
+``systems.bridge.kernel``; their central differences ``systems.bridge.jacobian``.
 """
 
 from __future__ import annotations
@@ -21,15 +21,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from blocks import (
-    Block,
-)
+from blocks import Block
 
-from ..errors import DiagramError
+from .jacobian import central_jacobian
+from .kernel import Kernel
 
-
-class LinearizationError(ValueError):
-    """A diagram cannot be linearized where asked: a kink, no equilibrium, a bad operating point."""
+__all__ = [
+    "DelayChannel",
+    "LeafModel",
+    "check_pade_order",
+    "delay_channels",
+    "pade_ss",
+    "plain_leaf",
+    "port_feedthrough",
+    "port_offsets",
+    "scalar_names",
+]
 
 
 def scalar_names(port: str, size: int) -> list[str]:
@@ -72,99 +79,6 @@ def pade_ss(delay: float, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
     """
     A, B, C, D = _unit_pade(check_pade_order(order))
     return A / delay, B / delay, C.copy(), D.copy()
-
-
-# -- kernels ------------------------------------------------------------------------------------
-
-
-@dataclass
-class Kernel:
-    """A block's numeric kernels as the bridge calls them: ``(y, dx) = evaluate(t, x, u)``."""
-
-    block: Block
-    output: Callable
-    derivative: Callable
-    p: np.ndarray
-    x0: np.ndarray
-    state_names: tuple[str, ...]
-    n_out: int
-    width: int  # kernel u: ports then delayed copies
-    linear: bool
-    time_periodic: bool
-    period: float | None
-
-    @property
-    def n_states(self) -> int:
-        return self.x0.size
-
-    def evaluate(self, t: float, x: np.ndarray, u: np.ndarray, parts: str = "both") -> tuple[np.ndarray, np.ndarray]:
-        """``(y, dx)``; ``parts="output"`` or ``"derivative"`` computes only that one (the other stays 0)."""
-        y = np.zeros(self.n_out)
-        dx = np.zeros(self.x0.size)
-        if parts != "derivative":
-            self.output(t, x, u, self.p, y)
-        if dx.size and parts != "output":
-            self.derivative(t, x, u, self.p, dx)
-        return y, dx
-
-
-def continuous_kernel(path: str, block: Block, P: np.ndarray) -> Kernel:
-    """The kernel the bridge uses for ``block`` (parameters ``P``), a continuous equivalent if it is discrete.
-
-    * continuous or stateless blocks: their own kernels;
-    * stateless discrete blocks (``Step``, ``Pulse``, ``ZeroOrderHold``): their
-      output kernel evaluated at every instant (the hold is dropped);
-    * noise sources: their mean (``UniformNoise``: ``(low + high) / 2``,
-      ``GaussianNoise``: ``mean``); ``CurrentSensor``: ``i_meas = i`` (no
-      noise, no quantization);
-    * ``DiscreteLTI``: the continuous system whose zero-order-hold
-      discretization it is (matrix logarithm);
-    * any other discrete block with a state: refused.
-    """
-    kind = block.kind
-    P = np.array(P, dtype=float)
-    base = dict(
-        block=block,
-        output=block.output,
-        derivative=block.derivative,
-        p=P,
-        x0=block.x0.copy(),
-        state_names=block.state_names,
-        n_out=block.output_width,
-        width=block.input_width,
-        linear=block.linear,
-        time_periodic=bool(block.time_periodic),
-        period=block.period,
-    )
-    if block.state_kind != "discrete":
-        return Kernel(**base)
-    base.update(x0=np.zeros(0), state_names=())
-    if block.n_states == 0:
-        return Kernel(**base)
-    try:
-        eq = block.continuous_equivalent(P)
-    except ValueError as err:
-        raise DiagramError(
-            f"block {path!r} ({kind}) has no continuous equivalent: {err}; "
-            "replace it by an LTI block to linearize the diagram"
-        ) from None
-    if eq is None:
-        raise DiagramError(
-            f"block {path!r} ({kind}) is discrete with a state and has no continuous equivalent in the "
-            "python-control bridge (python-control cannot mix time bases); a discrete block declares one "
-            "with Block.continuous_equivalent (ZeroOrderHold, Step, Pulse, UniformNoise, GaussianNoise, "
-            "CurrentSensor and DiscreteLTI do)"
-        )
-    sub, q = eq
-    base.update(
-        output=sub.output,
-        derivative=sub.derivative,
-        p=np.array(q, dtype=float),
-        x0=sub.x0.copy(),
-        state_names=sub.state_names,
-        linear=sub.linear,
-    )
-    return Kernel(**base)
 
 
 # -- leaf models --------------------------------------------------------------------------------
@@ -285,141 +199,6 @@ class LeafModel:
         )
 
 
-def _group_max(values: np.ndarray, groups: np.ndarray | None) -> np.ndarray:
-    """Each entry (row, for 2-D ``values``) replaced by the largest of its group, elementwise."""
-    if groups is None or not values.size:
-        return values
-    top = np.zeros((groups.max() + 1, *values.shape[1:]))
-    np.maximum.at(top, groups, values)
-    return top[groups]
-
-
-#: cube root of the machine epsilon: balances the h^2 truncation of central differences and eps / h rounding
-_REL_STEP = 6e-6
-#: the step of a variable that is exactly zero, and the widest a near-zero one is given
-ZERO_STEP = 1e-9
-#: a central difference of outputs rounded to ``r`` carries an error of at most about this times ``r / h``
-_ROUNDING_GAIN = 16.0
-#: the relative accuracy a near-zero variable's step must give every entry that really depends on it
-_JAC_RTOL = 1e-7
-#: a kink must change an output by this fraction of its change over the variables' scales to count
-_KINK_TOL = 1e-6
-#: one-sided slopes are measured again with a step this many times larger to tell kinks and jumps
-_PROBE = 16.0
-
-
-def _slopes(f, v: np.ndarray, f0: np.ndarray, j: int, h: float) -> tuple[np.ndarray, ...]:
-    """Left, right and central difference quotients of ``f`` in ``v[j]`` with step ``h``."""
-    vp, vm = v.copy(), v.copy()
-    vp[j] += h
-    vm[j] -= h
-    hp, hm = vp[j] - v[j], v[j] - vm[j]  # the steps actually taken in floating point
-    fp, fm = f(vp), f(vm)
-    return (f0 - fm) / hm, (fp - f0) / hp, (fp - fm) / (hp + hm)
-
-
-def _resolving_step(f, v: np.ndarray, f0: np.ndarray, j: int, h: float, rounding: np.ndarray) -> float:
-    """A step for ``v[j]`` at least ``h`` that resolves every output really depending on ``v[j]``.
-
-    A variable that is zero up to rounding (a position of 1e-18 m at its
-    reference) gets a relative step no output can resolve, and its column is
-    rounding noise, different on every CPU. The slopes over the zero step
-    show which outputs really depend on it (those well above their rounding
-    there); the step is then the smallest that gives each of them a relative
-    accuracy of ``_JAC_RTOL``, and never more than the zero step.
-    """
-    wide = np.abs(_slopes(f, v, f0, j, ZERO_STEP)[2])
-    error = _ROUNDING_GAIN * rounding / ZERO_STEP
-    real = wide > 100.0 * error
-    if not real.any():
-        return h
-    need = float(np.max(_ROUNDING_GAIN * rounding[real] / (_JAC_RTOL * wide[real])))
-    return min(ZERO_STEP, max(h, need))
-
-
-def central_jacobian(
-    f, v: np.ndarray, message, row_groups=None, col_groups=None, rtol: float = 1e-3, terms: np.ndarray | None = None
-) -> np.ndarray:
-    """Central-difference Jacobian of ``f`` at ``v``, refusing points where ``f`` has a kink or a jump.
-
-    The step is ``6e-6`` times the magnitude of ``v_j`` (of the largest entry
-    of its ``col_groups`` group: the harmonics of one signal), ``1e-9`` at
-    zero: relative, because the signals of this project span 1e-6
-    (``theta2``) to 1e2. A variable below ``1e-9 / 6e-6`` may be zero up to
-    rounding: its step is widened until every output that depends on it is
-    resolved (``_resolving_step``). Rounding of ``f_i`` is ``~ eps |terms|``,
-    where the terms of ``f_i`` that cancel at an equilibrium are estimated by
-    ``|f_i| + sum_j |J_ij v_j|``, or ``terms`` where given (the magnitudes a
-    quadrature sums), shared within a ``row_groups`` group (the harmonics of
-    one signal come from the same samples).
-
-    Where the one-sided slopes differ by more than ``rtol`` of the slope, and
-    by enough to change ``f_i`` over the variable's scale (``step / 6e-6``)
-    by ``1e-6`` of what all the variables' scales change it by, they are measured again with a 16 times larger step: a kink
-    keeps the difference (``abs``, ``min``, a switch), curvature multiplies it
-    by 16 and a jump (``floor``, ``int``, a relay) divides it by 16. Kinks and
-    jumps raise ``LinearizationError`` with the text of
-    ``message(row, col, value, left, right, jump, step)``.
-    """
-    v = np.asarray(v, dtype=float)
-    f0 = f(v)
-    n = v.size
-    J = np.zeros((f0.size, n))
-    sides = np.zeros((2, f0.size, n))
-    eps = np.finfo(float).eps
-    size = _group_max(np.abs(v), col_groups)
-    steps = np.where(size > 0.0, _REL_STEP * size, ZERO_STEP)
-    for j in range(n):
-        sides[0, :, j], sides[1, :, j], J[:, j] = _slopes(f, v, f0, j, steps[j])
-    floor = 0.0 if terms is None else terms
-    rounding = eps * _group_max(np.maximum(np.abs(f0) + np.abs(J) @ np.abs(v), floor), row_groups)
-    for j in np.flatnonzero(steps < ZERO_STEP):
-        h = _resolving_step(f, v, f0, j, steps[j], rounding)
-        if h != steps[j]:
-            steps[j] = h
-            sides[0, :, j], sides[1, :, j], J[:, j] = _slopes(f, v, f0, j, h)
-    jumps = np.abs(sides[1] - sides[0])
-    # each variable's scale is its step / _REL_STEP (its size, or that of zero): a change of slope whose
-    # effect over that scale is below _KINK_TOL of what the variables' scales move f_i by is rounding,
-    # not a kink (the quadrature of a harmonic model rounds its cancelling sums that much)
-    scale = steps / _REL_STEP
-    moved = _group_max(np.maximum(np.abs(f0) + np.abs(J) @ scale, floor), row_groups)
-    slack = rtol * np.maximum(np.abs(sides[0]), np.abs(sides[1])) + _KINK_TOL * moved[:, None] / scale[None, :]
-    if row_groups is not None:
-        # the harmonics of one signal are quadrature sums of the same samples: each slope carries the
-        # rounding of its group's largest one (a first harmonic of a constant input is 0 only up to that)
-        slack = slack + 1e3 * eps * _group_max(np.abs(J), row_groups)
-    for j in np.flatnonzero(np.any(~(jumps <= slack), axis=0)):
-        bad = np.flatnonzero(~(jumps[:, j] <= slack[:, j]))
-        left2, right2, _ = _slopes(f, v, f0, j, _PROBE * steps[j])
-        ratio = np.abs(right2 - left2)[bad] / jumps[bad, j]
-        for rows, jump in (
-            (bad[(ratio > 1 / 40) & (ratio < 1 / 6)], True),
-            (bad[(ratio > 0.4) & (ratio < 2.5)], False),
-        ):
-            if rows.size:
-                i = int(rows[0])
-                raise LinearizationError(message(i, j, v[j], sides[0, i, j], sides[1, i, j], jump, steps[j]))
-    return J
-
-
-def _probe_delay_feedthrough(kernel: Kernel, delay_idx: np.ndarray) -> np.ndarray:
-    """Which outputs read the delayed copies (a Pade D then makes them feed through): ``(n_out,)`` bool."""
-    if not delay_idx.size:
-        return np.zeros(kernel.n_out, dtype=bool)
-    rng = np.random.default_rng(12345)
-    x = kernel.x0.copy()
-    u = 0.5 + rng.standard_normal(kernel.width)
-    try:
-        y0, _ = kernel.evaluate(0.0, x, u, "output")
-        u2 = u.copy()
-        u2[delay_idx] += 1.0 + rng.random(delay_idx.size)
-        y1, _ = kernel.evaluate(0.0, x, u2, "output")
-        return ~(y0 == y1)
-    except Exception:  # a kernel that cannot run at a random point: assume it reads them
-        return np.ones(kernel.n_out, dtype=bool)
-
-
 @dataclass
 class DelayChannel:
     """One delayed scalar copy: port entry ``src`` (index in the port vector) through Pade ``(A, B, C, D)``."""
@@ -515,7 +294,7 @@ def plain_leaf(path: str, block: Block, kernel: Kernel, pade_order: int) -> Leaf
     delay_pos = n_ports + np.arange(nd)
     ft = port_feedthrough(block)
     if nd:
-        reads = _probe_delay_feedthrough(kernel, delay_pos)
+        reads = kernel.reads(delay_pos)
         through = np.abs(Dz).sum(axis=0) > 0  # ports whose Pade has a direct term
         ft[np.ix_(reads, through)] = True
     out_names, out_coord = [], {}

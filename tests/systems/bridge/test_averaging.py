@@ -12,7 +12,7 @@ from blocks.maglev import SIMULATION_PARAMS
 from systems import Diagram, DiagramError, simulate
 from systems.bridge import linearize, operating_point, to_control
 from systems.bridge.averaging import QUADRATURE_POINTS, harmonic_leaf, quadrature_points
-from systems.bridge.leaf import continuous_kernel
+from systems.bridge.kernel import continuous_kernel
 from systems.maglev import paper_loop
 
 EPS, A0, N, GAMMA = 1 / 300, 1.0, 10, 3.89e3  # Table I

@@ -1,0 +1,117 @@
+"""What the bridge builds of a diagram, once for export and linearization: leaf models and the flat model.
+
+Each leaf gets its :class:`~systems.bridge.kernel.Kernel` (with the run's
+parameters, a continuous equivalent when discrete, its averaged surrogate when
+averaging) and then its leaf model, plain or harmonic; the flat model wires
+them by the diagram's feeds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from blocks import Block
+
+from ..diagram import Diagram
+from ..errors import DiagramError
+from ..schedule import Schedule
+from .averaging import check_harmonics, common_period, harmonic_leaf, quadrature_points, surrogate
+from .flat import FlatModel
+from .kernel import Kernel, continuous_kernel
+from .leaf import LeafModel, check_pade_order, plain_leaf
+
+__all__ = ["Models", "as_diagram", "build_models"]
+
+
+def as_diagram(diagram: Diagram | Block) -> Diagram:
+    """``diagram`` itself, or a block alone in a diagram that exposes all its ports."""
+    if isinstance(diagram, Diagram):
+        return diagram
+    if isinstance(diagram, Block):
+        d = Diagram()
+        d.add("block", diagram)
+        for p in diagram.inputs:
+            d.expose_input(p.name, f"block.{p.name}")
+        for p in diagram.outputs:
+            d.expose_output(p.name, f"block.{p.name}")
+        return d
+    raise TypeError(f"expected a Diagram or a Block, got {type(diagram).__name__}")
+
+
+@dataclass
+class Models:
+    """A diagram's models: its schedule, the leaf models by path, and their flat interconnection.
+
+    ``omega`` is the probing angular frequency of an averaged model (None for a
+    plain one); ``periodic`` names the blocks that carry a periodic function of
+    time explicitly.
+    """
+
+    diagram: Diagram
+    sched: Schedule
+    flat: FlatModel
+    leaves: dict[str, LeafModel]
+    averaged: bool
+    omega: float | None
+    periodic: list[str] = field(default_factory=list)
+
+
+def _kernels(sched: Schedule, P: np.ndarray, averaged: bool) -> dict[str, Kernel]:
+    """Each leaf's kernel with the run's parameters ``P``; averaged, its surrogate's if it declares one."""
+    kernels = {}
+    for leaf in sched.leaves:
+        blk = leaf.block
+        if averaged:
+            sub = surrogate(leaf.name, blk)
+            if sub is not blk and not np.array_equal(P[leaf.p], blk.p):
+                raise DiagramError(
+                    f"parameter overrides of block {leaf.name!r} ({blk.kind}) do not reach its averaged surrogate; "
+                    "build the block with the new values instead"
+                )
+            k = continuous_kernel(leaf.name, sub, sub.p if sub is not blk else P[leaf.p])
+            if sub is not blk:
+                k.x0 = continuous_kernel(leaf.name, blk, P[leaf.p]).x0  # the diagram's state keeps its meaning
+        else:
+            k = continuous_kernel(leaf.name, blk, P[leaf.p])
+        kernels[leaf.name] = k
+    return kernels
+
+
+def build_models(
+    diagram: Diagram | Block,
+    pade_order: int,
+    averaged: bool,
+    params: Mapping[str, object] | None,
+    harmonics: int = 1,
+) -> Models:
+    """The plain or (``averaged``) harmonic models of ``diagram``, its delays as Pade lines of ``pade_order``.
+
+    Examples
+    --------
+    >>> from blocks import LowPass
+    >>> m = build_models(LowPass(2.0), pade_order=5, averaged=False, params=None)
+    >>> m.flat.state_names, m.omega
+    (['block.x'], None)
+    """
+    from ..simulate import _params
+
+    d = as_diagram(diagram)
+    order = check_pade_order(pade_order)
+    H = check_harmonics(harmonics)
+    sched = Schedule.build(d)
+    kernels = _kernels(sched, _params(sched, params), averaged)
+    periodic = [name for name, k in kernels.items() if k.time_periodic]
+    T = common_period(kernels) if averaged else None
+    omega = None if T is None else 2.0 * np.pi / T
+    models = {}
+    for leaf in sched.leaves:
+        k = kernels[leaf.name]  # k.block: the surrogate's structure (its delays) when there is one
+        if omega is None:
+            models[leaf.name] = plain_leaf(leaf.name, k.block, k, order)
+        else:
+            models[leaf.name] = harmonic_leaf(leaf.name, k.block, k, order, omega, quadrature_points(H), H)
+    flat = FlatModel(d, models, harmonics=1 if omega is None else 2 * H + 1, flat=sched.flat)
+    return Models(d, sched, flat, models, omega is not None, omega, periodic)
