@@ -1,20 +1,19 @@
 """The flat model of the bridge: leaf models wired by the diagram's feeds.
 
 It evaluates the whole diagram at one instant (outputs in feedthrough order,
-then derivatives), assembles the exact linearization from the leaf Jacobians
-(``u = G y + H w``, ``y = C x + D u``), and finds equilibria. It is the
-bridge's own arithmetic; ``systems.bridge`` turns the same leaf models into
-python-control systems and ``control.interconnect``.
+then derivatives) and assembles the exact linearization from the leaf
+Jacobians (``u = G y + H w``, ``y = C x + D u``); its equilibria are
+``systems.bridge.equilibrium``'s. It is the bridge's own arithmetic;
+``systems.bridge.export`` turns the same leaf models into python-control
+systems and ``control.interconnect``.
 """
 
 from __future__ import annotations
 
 import functools
 import re
-import warnings
 
 import numpy as np
-import scipy.linalg
 
 from ..diagram import Diagram
 from ..errors import DiagramError
@@ -194,34 +193,7 @@ class FlatModel:
         Dcl = E @ Minv_DH
         return Acl, Bcl, Ccl, Dcl
 
-    # -- equilibria ----------------------------------------------------------------------------
-    def conserved(self, jacs) -> list[tuple[int, np.ndarray, np.ndarray]]:
-        """Per leaf, the linear combinations of its own states that nothing can change.
-
-        Left null vectors ``c`` of ``[A_leaf, B_leaf]``: ``c' x_leaf`` has zero
-        derivative whatever the inputs (the moving integral of a WZOH against
-        its Pade line, an estimator held before its start time). An
-        equilibrium reached from the initial state keeps their initial values.
-        Returns ``(leaf index, N, Q)``: orthonormal bases of the conserved
-        combinations and of their complement.
-        """
-        out = []
-        for i, (A, B, _, _) in enumerate(jacs):
-            if not A.size:
-                continue
-            M = np.hstack([A, B])
-            scale = np.abs(M).max()
-            if scale == 0.0:
-                out.append((i, np.eye(A.shape[0]), np.zeros((A.shape[0], 0))))
-                continue
-            U_, s, _ = np.linalg.svd(M / scale)
-            s_full = np.zeros(A.shape[0])
-            s_full[: s.size] = s
-            null = s_full < 1e-9
-            if null.any():
-                out.append((i, U_[:, null], U_[:, ~null]))
-        return out
-
+    # -- residuals ------------------------------------------------------------------------------
     def relative_residual(self, t: float, J: np.ndarray, X: np.ndarray, U: np.ndarray, r: np.ndarray) -> np.ndarray:
         """``|r|`` row by row against the size of the terms that cancel in it.
 
@@ -244,151 +216,13 @@ class FlatModel:
             if sizes is None or not m.nk:
                 continue
             x, u = self._xs(X, i), U[self.u_off[i] : self.u_off[i] + m.n_in]
-            out[self.x_off[i] : self.x_off[i] + m.nk] = sizes(t, x[: m.nk], m._uk(x, u))[: m.nk]
+            out[self.x_off[i] : self.x_off[i] + m.nk] = sizes(t, x[: m.nk], m.kernel_input(x, u))[: m.nk]
         return out
 
     @functools.cached_property
     def _state_groups(self) -> np.ndarray:
         stems = [re.sub(r"_(re|im)\d+(?=\[|$)", "", name) for name in self.state_names]
         return np.unique(stems, return_inverse=True)[1]
-
-    def equilibrium(
-        self, t: float, X_init: np.ndarray, w: np.ndarray, guess: np.ndarray | None = None, max_iter: int = 60
-    ) -> np.ndarray:
-        """The equilibrium reached from ``X_init``: ``dX = 0`` with the conserved combinations kept.
-
-        Damped Newton on the exact assembled Jacobian, rows and columns
-        equilibrated (the states span 1e-6 to 1e2), started from ``guess``
-        (``X_init`` by default); the conserved combinations take their values
-        at ``X_init``.
-        """
-        X = np.array(X_init, dtype=float)
-        sig, U, dX = self.evaluate(t, X, w)
-        cons = self.conserved(self.leaf_jacobians(t, X, U))
-        if guess is not None:
-            X = np.array(guess, dtype=float)
-            sig, U, dX = self.evaluate(t, X, w)
-        # dX = 0 has one redundant row per conserved combination c (c' dX_leaf = 0 identically): the row
-        # where c weighs most becomes the conservation law c' (X - X_init) = 0, the others stay as they are
-        pivots = []  # (row, leaf indices, c)
-        for i, N, _ in cons:
-            idx = np.arange(self.x_off[i], self.x_off[i] + self.models[i].n_states)
-            taken: set[int] = set()
-            for c in N.T:
-                order = [int(k) for k in np.argsort(-np.abs(c)) if int(k) not in taken]
-                taken.add(order[0])
-                pivots.append((idx[order[0]], idx, c))
-        conserved_rows = {row for row, _, _ in pivots}
-
-        def residual(X, dX):
-            r = dX.copy()
-            for row, idx, c in pivots:
-                r[row] = c @ (X[idx] - X_init[idx])
-            return r
-
-        def jac(X, U):
-            J = self.assemble(self.leaf_jacobians(t, X, U), out_rows=[])[0]
-            for row, idx, c in pivots:
-                J[row] = 0.0
-                J[row, idx] = c
-            return J
-
-        relative = self.relative_residual
-        singular = [0, 0]  # Newton matrices scipy found ill-conditioned, and all of them
-
-        def newton(X, U, r, sub, iterations):
-            """Damped Newton on the states ``sub`` (their rows and columns), the others held."""
-            current, J = False, None
-            for _ in range(iterations):
-                J, current = jac(X, U), True
-                rel = relative(t, J, X, U, r)[sub]
-                if not rel.size or rel.max() < 1e-13:
-                    break
-                Jsub = J[np.ix_(sub, sub)]
-                cs = np.abs(Jsub).max(axis=0)
-                cs[cs == 0] = 1.0
-                rs = np.abs(Jsub / cs).max(axis=1)
-                rs[rs == 0] = 1.0
-                Js = Jsub / cs / rs[:, None]
-                lu = _lu_or_none(Js, singular)
-                step = scipy.linalg.lu_solve(lu, r[sub] / rs) if lu is not None else None  # scaled: moves step / cs
-                if step is not None and np.all(np.isfinite(step)):
-                    solve = functools.partial(scipy.linalg.lu_solve, lu)
-                else:  # other free directions (an integrator nothing pins): least squares
-                    solve = functools.partial(np.dot, np.linalg.pinv(Js, rcond=1e-13))
-                    step = solve(r[sub] / rs)
-                size = np.linalg.norm(step)
-                # a trust region: no state that starts away from zero moves by more than half its initial
-                # size in one step (far from the solution 1 / yv_hat and the projection make long steps wild)
-                ref = np.abs(X_init[sub])
-                move = np.abs(step / cs)
-                limited = (ref > 0) & (move > 0.5 * ref)
-                lam = min(1.0, float(np.min(0.5 * ref[limited] / move[limited]))) if limited.any() else 1.0
-                lam = max(lam, 1e-3)
-                accepted = False
-                # damped Newton with the natural monotonicity test (Deuflhard): affine invariant,
-                # so the rows' units do not matter
-                while lam >= 1e-6:
-                    Xn = X.copy()
-                    Xn[sub] -= lam * step / cs
-                    _, U_n, dX_n = self.evaluate(t, Xn, w)
-                    rn = residual(Xn, dX_n)
-                    if np.all(np.isfinite(rn)) and np.linalg.norm(solve(rn[sub] / rs)) <= (1.0 - lam / 4.0) * size:
-                        accepted = True
-                        break
-                    # near the solution the natural test weighs rounding that J^-1 amplifies (an increment of
-                    # 1e-13 that solves to 1e-16 can fail it): there the relative residual itself decides
-                    if (
-                        rel.max() < 1e-6
-                        and np.all(np.isfinite(rn))
-                        and relative(t, J, Xn, U_n, rn)[sub].max() < 0.25 * rel.max()
-                    ):
-                        accepted = True
-                        break
-                    lam /= 2.0
-                if not accepted:
-                    break
-                X, U, r, current = Xn, U_n, rn, False
-            return X, U, r, (J if current else None)
-
-        r = residual(X, dX)
-        X, U, r, J = newton(X, U, r, np.arange(self.n_x), max_iter)
-        worst_rows = relative(t, J if J is not None else jac(X, U), X, U, r)
-        worst = worst_rows.max() if worst_rows.size else 0.0
-        if not worst <= 1e-8:
-            k = int(np.argmax(worst_rows))
-            what = self.state_names[k] + (" (a conserved combination)" if k in conserved_rows else "")
-            hint = ""
-            if singular[0]:
-                hint = (
-                    f"; the Newton matrix was singular or ill-conditioned at {singular[0]} of {singular[1]} steps "
-                    "(an equilibrium that is not isolated, or none: an integrator of a nonzero input?)"
-                )
-            err = LinearizationError(
-                f"no equilibrium found near the initial state: relative residual {worst:.3g} in {what}{hint}; "
-                "pass the operating point x= explicitly"
-            )
-            err.x = X  # the best point found, for a caller who judges the residual acceptable
-            raise err
-        return X
-
-
-def _lu_or_none(M: np.ndarray, singular: list[int]):
-    """``scipy.linalg.lu_factor(M)``, or None where it fails; ill-conditioned or failed ones are counted.
-
-    scipy's ``LinAlgWarning`` would reach the user once per Newton step; the
-    count goes into the error instead, where it explains a failure.
-    """
-    singular[1] += 1
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", scipy.linalg.LinAlgWarning)
-        try:
-            lu = scipy.linalg.lu_factor(M)
-        except (np.linalg.LinAlgError, ValueError):
-            lu = None
-    if lu is None or any(issubclass(w.category, scipy.linalg.LinAlgWarning) for w in caught):
-        singular[0] += 1
-    return lu
 
 
 def _bdiag(mats, n_rows, n_cols):

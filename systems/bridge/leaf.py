@@ -132,7 +132,8 @@ class LeafModel:
     def n_out(self) -> int:
         return len(self.out_names)
 
-    def _uk(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def kernel_input(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The kernel's input at model state ``x``, inputs ``u``: the ports, then the delay lines' outputs."""
         uk = np.zeros(self.uk_width)
         uk[self.port_pos] = u
         if self.delay_pos.size:
@@ -140,10 +141,12 @@ class LeafModel:
         return uk
 
     def output(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        return self.kernel(t, x[: self.nk], self._uk(x, u), "output")[0]
+        """The leaf's outputs at ``(t, x, u)``."""
+        return self.kernel(t, x[: self.nk], self.kernel_input(x, u), "output")[0]
 
     def derivative(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        dxk = self.kernel(t, x[: self.nk], self._uk(x, u), "derivative")[1]
+        """The derivative of the leaf's state ``(xk, z)`` at ``(t, x, u)``."""
+        dxk = self.kernel(t, x[: self.nk], self.kernel_input(x, u), "derivative")[1]
         if not self.Az.size:
             return dxk
         return np.concatenate([dxk, self.Az @ x[self.nk :] + self.Bz @ u])
@@ -156,7 +159,7 @@ class LeafModel:
         """
         nk, nz = self.nk, self.Az.shape[0]
         xk = x[:nk]
-        uk = self._uk(x, u)
+        uk = self.kernel_input(x, u)
         v = np.concatenate([xk, uk])
 
         def f(w):

@@ -18,6 +18,7 @@ from blocks.validate import finite
 
 from ..diagram import Diagram
 from ..errors import suggest
+from .equilibrium import find_equilibrium
 from .errors import OperatingPointWarning, TimePeriodicWarning
 from .export import state_space
 from .flat import FlatModel
@@ -116,7 +117,7 @@ def _point(m: Models, t: float, x, u, guess=None) -> tuple[np.ndarray, np.ndarra
     if isinstance(guess, OperatingPoint):
         guess = guess.x
     start = None if guess is None else _vector("guess", guess, fm.state_names, X_init)
-    return fm.equilibrium(t, X_init, w, guess=start), w
+    return find_equilibrium(fm, t, X_init, w, guess=start), w
 
 
 def _point_record(m: Models, t: float, X: np.ndarray, w: np.ndarray) -> OperatingPoint:
@@ -228,7 +229,7 @@ def linearize(
     x : None, "initial", "equilibrium", array or mapping
         The operating state. ``"initial"``: the state a simulation starts from
         (:func:`initial_state`); ``"equilibrium"``: the equilibrium reached from
-        it (:meth:`FlatModel.equilibrium`; conserved combinations such as a
+        it (:func:`systems.bridge.equilibrium.find_equilibrium`; conserved combinations such as a
         WZOH's moving integral keep their initial values); an array of the
         model's state size, or a mapping state name -> value over the initial
         state. ``None`` means ``"initial"`` for a plain and ``"equilibrium"``
