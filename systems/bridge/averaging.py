@@ -37,7 +37,7 @@ from blocks import Block
 
 from ..errors import DiagramError
 from .kernel import Kernel
-from .leaf import LeafModel, delay_channels, port_feedthrough, port_offsets
+from .leaf import DelayChannel, LeafModel, delay_channels, port_feedthrough, port_offsets
 
 __all__ = [
     "QUADRATURE_POINTS",
@@ -196,6 +196,77 @@ class _HarmonicKernel:
         return np.concatenate(F + Y)
 
 
+def _delay_line(chans: list[DelayChannel], n_p: int, omega: float, H: int) -> tuple[np.ndarray, ...]:
+    """``(Az, Bz, Cz, Dz, z_init)`` of the delay lines in harmonic coordinates, over ``n_p`` ports.
+
+    The mean goes through ``Pade(d)``, the envelope of harmonic ``h`` through
+    ``e^{-j h w d} Pade(d)``: the same Pade states per coordinate, their
+    outputs' Re and Im mixed by the carrier's phase.
+    """
+    K = 2 * H + 1
+    nd = len(chans)
+    nz = sum(c.A.shape[0] for c in chans)
+    Az = np.zeros((K * nz, K * nz))
+    Bz = np.zeros((K * nz, K * n_p))
+    Cz = np.zeros((K * nd, K * nz))
+    Dz = np.zeros((K * nd, K * n_p))
+    z_init = np.zeros(K * nz)
+    o = 0
+    for c, ch in enumerate(chans):
+        q = ch.A.shape[0]
+        zs = [slice(k * nz + o, k * nz + o + q) for k in range(K)]
+        for k in range(K):
+            Az[zs[k], zs[k]] = ch.A
+            Bz[zs[k], k * n_p + ch.src] = ch.B[:, 0]
+        z_init[zs[0]] = -np.linalg.solve(ch.A, ch.B[:, 0]) * ch.initial
+        Cz[c, zs[0]] = ch.C[0]
+        Dz[c, ch.src] = ch.D[0, 0]
+        for h in range(1, H + 1):
+            re, im = 2 * h - 1, 2 * h
+            rot_c, rot_s = math.cos(h * omega * ch.delay), math.sin(h * omega * ch.delay)
+            Cz[re * nd + c, zs[re]], Cz[re * nd + c, zs[im]] = rot_c * ch.C[0], rot_s * ch.C[0]
+            Dz[re * nd + c, re * n_p + ch.src] = rot_c * ch.D[0, 0]
+            Dz[re * nd + c, im * n_p + ch.src] = rot_s * ch.D[0, 0]
+            Cz[im * nd + c, zs[im]], Cz[im * nd + c, zs[re]] = rot_c * ch.C[0], -rot_s * ch.C[0]
+            Dz[im * nd + c, im * n_p + ch.src] = rot_c * ch.D[0, 0]
+            Dz[im * nd + c, re * n_p + ch.src] = -rot_s * ch.D[0, 0]
+        o += q
+    return Az, Bz, Cz, Dz, z_init
+
+
+def _feedthrough(block: Block, kernel: Kernel, chans: list[DelayChannel], n_p: int, K: int) -> np.ndarray:
+    """The effective feedthrough over all coordinates: the declared one, and ports read through a Pade D term."""
+    ft1 = port_feedthrough(block)
+    if chans:
+        reads = kernel.reads(n_p + np.arange(len(chans)))
+        through = np.zeros(n_p, dtype=bool)
+        through[[ch.src for ch in chans if ch.D[0, 0] != 0.0]] = True
+        ft1[np.ix_(reads, through)] = True
+    return np.tile(ft1, (K, K))  # harmonics mix through any nonlinearity
+
+
+def _coordinate_names(ports, K: int) -> tuple[list[str], dict[tuple[str, int, int], int]]:
+    """The scalar signal names of ``ports`` in every coordinate, and the index of ``(port, scalar, coordinate)``."""
+    names, coord = [], {}
+    for k in range(K):
+        for pt in ports:
+            for i in range(pt.size):
+                coord[(pt.name, i, k)] = len(names)
+                names.append(harmonic_name(pt.name if pt.size == 1 else f"{pt.name}[{i}]", k))
+    return names, coord
+
+
+def _kernel_input_labels(in_names: list[str], chans: list[DelayChannel], n_p: int, K: int) -> list[str]:
+    """What each kernel-input entry is, for messages, in the kernel-u layout (mean ports, mean delayed, re ...)."""
+    nd = len(chans)
+    delay_labels = [f"{ch.label} ({_coordinate_label(k)})" for k in range(K) for ch in chans]
+    labels = []
+    for k in range(K):
+        labels += [f"input {harmonic_name(n, k)}" for n in in_names[:n_p]]
+        labels += delay_labels[k * nd : (k + 1) * nd]
+    return labels
+
+
 def harmonic_leaf(
     path: str, block: Block, kernel: Kernel, pade_order: int, omega: float, M: int, harmonics: int = 1
 ) -> LeafModel:
@@ -211,72 +282,21 @@ def harmonic_leaf(
     K = 2 * H + 1
     _, n_p = port_offsets(block)
     chans = delay_channels(block, pade_order)
-    nd, W = len(chans), kernel.width
-    nz = sum(c.A.shape[0] for c in chans)
-    Az = np.zeros((K * nz, K * nz))
-    Bz = np.zeros((K * nz, K * n_p))
-    Cz = np.zeros((K * nd, K * nz))
-    Dz = np.zeros((K * nd, K * n_p))
-    z_init = np.zeros(K * nz)
-    o = 0
-    for c, ch in enumerate(chans):
-        q = ch.A.shape[0]
-        zs = [slice(k * nz + o, k * nz + o + q) for k in range(K)]
-        for k in range(K):
-            Az[zs[k], zs[k]] = ch.A
-            Bz[zs[k], k * n_p + ch.src] = ch.B[:, 0]
-        z_init[zs[0]] = -np.linalg.solve(ch.A, ch.B[:, 0]) * ch.initial
-        # mean: Pade(d); envelope of harmonic h: e^{-j h w d} Pade(d), re/im mixed by the carrier's phase
-        Cz[c, zs[0]] = ch.C[0]
-        Dz[c, ch.src] = ch.D[0, 0]
-        for h in range(1, H + 1):
-            re, im = 2 * h - 1, 2 * h
-            rot_c, rot_s = math.cos(h * omega * ch.delay), math.sin(h * omega * ch.delay)
-            Cz[re * nd + c, zs[re]], Cz[re * nd + c, zs[im]] = rot_c * ch.C[0], rot_s * ch.C[0]
-            Dz[re * nd + c, re * n_p + ch.src] = rot_c * ch.D[0, 0]
-            Dz[re * nd + c, im * n_p + ch.src] = rot_s * ch.D[0, 0]
-            Cz[im * nd + c, zs[im]], Cz[im * nd + c, zs[re]] = rot_c * ch.C[0], -rot_s * ch.C[0]
-            Dz[im * nd + c, im * n_p + ch.src] = rot_c * ch.D[0, 0]
-            Dz[im * nd + c, re * n_p + ch.src] = -rot_s * ch.D[0, 0]
-        o += q
-    port_pos = np.concatenate([k * W + np.arange(n_p) for k in range(K)])
-    delay_pos = np.concatenate([k * W + n_p + np.arange(nd) for k in range(K)])
-    ft1 = port_feedthrough(block)
-    if nd:
-        reads = kernel.reads(n_p + np.arange(nd))
-        through = np.zeros(n_p, dtype=bool)
-        through[[ch.src for ch in chans if ch.D[0, 0] != 0.0]] = True
-        ft1[np.ix_(reads, through)] = True
-    ft = np.tile(ft1, (K, K))  # harmonics mix through any nonlinearity
-    in_names, out_names, in_coord, out_coord = [], [], {}, {}
-    for k in range(K):
-        for ip in block.inputs:
-            for i in range(ip.size):
-                in_coord[(ip.name, i, k)] = len(in_names)
-                in_names.append(harmonic_name(ip.name if ip.size == 1 else f"{ip.name}[{i}]", k))
-    for k in range(K):
-        for op in block.outputs:
-            for i in range(op.size):
-                out_coord[(op.name, i, k)] = len(out_names)
-                out_names.append(harmonic_name(op.name if op.size == 1 else f"{op.name}[{i}]", k))
+    nd, W, n, n_out = len(chans), kernel.width, kernel.n_states, kernel.n_out
+    Az, Bz, Cz, Dz, z_init = _delay_line(chans, n_p, omega, H)
+    in_names, in_coord = _coordinate_names(block.inputs, K)
+    out_names, out_coord = _coordinate_names(block.outputs, K)
     ks = list(kernel.state_names)
-    zn = [n for ch in chans for n in ch.state_names(pade_order)]
+    zn = [s for ch in chans for s in ch.state_names(pade_order)]
     states = [harmonic_name(s, k) for k in range(K) for s in ks] + [harmonic_name(s, k) for k in range(K) for s in zn]
-    x_init = np.concatenate([kernel.x0, np.zeros((K - 1) * kernel.n_states), z_init])
-    delay_labels = [f"{ch.label} ({_coordinate_label(k)})" for k in range(K) for ch in chans]
-    W_labels = []
-    for k in range(K):
-        W_labels += [f"input {harmonic_name(n, k)}" for n in in_names[:n_p]]
-        W_labels += delay_labels[k * nd : (k + 1) * nd]
-    # W_labels follows the kernel-u layout (mean ports, mean delayed, re ports, re delayed, ...)
     return LeafModel(
         path=path,
         kind=block.kind,
         kernel=_HarmonicKernel(kernel, omega, M, H),
-        nk=K * kernel.n_states,
+        nk=K * n,
         uk_width=K * W,
-        port_pos=port_pos,
-        delay_pos=delay_pos,
+        port_pos=np.concatenate([k * W + np.arange(n_p) for k in range(K)]),
+        delay_pos=np.concatenate([k * W + n_p + np.arange(nd) for k in range(K)]),
         Az=Az,
         Bz=Bz,
         Cz=Cz,
@@ -284,15 +304,13 @@ def harmonic_leaf(
         in_names=in_names,
         out_names=out_names,
         state_names=states,
-        x_init=x_init,
+        x_init=np.concatenate([kernel.x0, np.zeros((K - 1) * n), z_init]),
         linear=kernel.linear and not kernel.time_periodic,
-        feedthrough=ft,
+        feedthrough=_feedthrough(block, kernel, chans, n_p, K),
         in_coord=in_coord,
         out_coord=out_coord,
-        input_labels=W_labels,
+        input_labels=_kernel_input_labels(in_names, chans, n_p, K),
         state_labels=[f"state {harmonic_name(s, k)}" for k in range(K) for s in ks],
-        col_groups=np.concatenate([np.tile(np.arange(kernel.n_states), K), kernel.n_states + np.tile(np.arange(W), K)]),
-        row_groups=np.concatenate(
-            [np.tile(np.arange(kernel.n_states), K), kernel.n_states + np.tile(np.arange(kernel.n_out), K)]
-        ),
+        col_groups=np.concatenate([np.tile(np.arange(n), K), n + np.tile(np.arange(W), K)]),
+        row_groups=np.concatenate([np.tile(np.arange(n), K), n + np.tile(np.arange(n_out), K)]),
     )
