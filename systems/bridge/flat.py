@@ -48,10 +48,21 @@ class FlatModel:
             self.u_off.append(nu)
             nx, ny, nu = nx + m.n_states, ny + m.n_out, nu + m.n_in
         self.n_x, self.n_y, self.n_u = nx, ny, nu
-        index = {name: i for i, (name, _) in enumerate(flat.leaves)}
-        self.index = index
-        blocks = dict(flat.leaves)
-        self.src = -np.ones(nu, dtype=np.intp)  # input -> signal feeding it
+        self.index = {name: i for i, (name, _) in enumerate(flat.leaves)}
+        self.src = self._feeds()
+        self.in_names, self.H = self._exposed_inputs()
+        self.out_names, self.out_rows = [], []
+        for name, (leaf, port) in flat.top_outputs.items():
+            names, rows = self.signal_rows(f"{leaf}.{port}", name)
+            self.out_names += names
+            self.out_rows += rows
+        self.order = self._order()
+        self.state_names = [f"{m.path}.{s}" for m in self.models for s in m.state_names]
+
+    def _feeds(self) -> np.ndarray:
+        """The signal feeding each leaf input (-1: an exposed input), every coordinate; unconnected ones refused."""
+        flat, index = self.flat, self.index
+        src = -np.ones(self.n_u, dtype=np.intp)
         exposed_targets = {t for targets in flat.top_inputs.values() for t in targets}
         unconnected = []
         for name, blk in flat.leaves:
@@ -65,35 +76,34 @@ class FlatModel:
                     continue
                 j = index[feed[0]]
                 for s in range(pt.size):
-                    for k in range(harmonics):
+                    for k in range(self.harmonics):
                         dst = self.u_off[i] + m.in_coord[(pt.name, s, k)]
-                        self.src[dst] = self.y_off[j] + self.models[j].out_coord[(feed[1], s, k)]
+                        src[dst] = self.y_off[j] + self.models[j].out_coord[(feed[1], s, k)]
         if unconnected:
             names = flat.input_names(unconnected)
             raise DiagramError(
                 f"{len(names)} unconnected input(s): {', '.join(names)}; connect each to an output "
                 "(a Constant for a fixed value) or expose it as an input of the diagram"
             )
-        self.in_names, in_cols = [], []
-        for name, targets in flat.top_inputs.items():
+        return src
+
+    def _exposed_inputs(self) -> tuple[list[str], np.ndarray]:
+        """The exposed inputs' scalar names and ``H``, which routes them to the leaf inputs (mean coordinate)."""
+        blocks = dict(self.flat.leaves)
+        in_names, in_cols = [], []
+        for name, targets in self.flat.top_inputs.items():
             size = blocks[targets[0][0]].input_port(targets[0][1]).size if targets else 1
             for s in range(size):
-                self.in_names.append(name if size == 1 else f"{name}[{s}]")
+                in_names.append(name if size == 1 else f"{name}[{s}]")
                 rows = []
                 for leaf, port in targets:
-                    i = index[leaf]
+                    i = self.index[leaf]
                     rows.append(self.u_off[i] + self.models[i].in_coord[(port, s, 0)])
                 in_cols.append(rows)
-        self.H = np.zeros((nu, len(self.in_names)))
+        H = np.zeros((self.n_u, len(in_names)))
         for c, rows in enumerate(in_cols):
-            self.H[rows, c] = 1.0
-        self.out_names, self.out_rows = [], []
-        for name, (leaf, port) in flat.top_outputs.items():
-            names, rows = self.signal_rows(f"{leaf}.{port}", name)
-            self.out_names += names
-            self.out_rows += rows
-        self.order = self._order(blocks)
-        self.state_names = [f"{m.path}.{s}" for m in self.models for s in m.state_names]
+            H[rows, c] = 1.0
+        return in_names, H
 
     @property
     def x_init(self) -> np.ndarray:
@@ -111,7 +121,7 @@ class FlatModel:
         rows = [self.y_off[i] + self.models[i].out_coord[(port, s, 0)] for s in range(size)]
         return names, rows
 
-    def _order(self, blocks) -> list[int]:
+    def _order(self) -> list[int]:
         """Leaves in an order where every effective feedthrough input is computed first."""
         n = len(self.models)
         owner = np.repeat(np.arange(n), [m.n_out for m in self.models]) if self.n_y else np.zeros(0, int)
