@@ -340,6 +340,27 @@ def test_linearization_doc_example_runs():
     np.testing.assert_allclose(ns["lin"](s, squeeze=False), ns["sys_ct"](s, squeeze=False), rtol=1e-10)
 
 
+def test_linearization_doc_names_the_modules_that_hold_the_code():
+    # docs/linearization.md, "Where the code is": each module it lists exists and holds the names it
+    # gives, and every module of the package is listed, so a move shows up here
+    import importlib
+    import re
+    from pathlib import Path
+
+    import systems.bridge
+
+    doc = (Path(__file__).resolve().parents[3] / "docs" / "linearization.md").read_text()
+    section = doc.split("## Where the code is", 1)[1].split("\n## ", 1)[0]
+    rows = re.findall(r"^\| `(\w+)\.py` \| (.*?): ", section, flags=re.M)
+    package = Path(systems.bridge.__file__).parent
+    assert {m for m, _ in rows} == {p.stem for p in package.glob("*.py")} - {"__init__"}
+    for module, names in rows:
+        mod = importlib.import_module(f"systems.bridge.{module}")
+        for name in re.findall(r"`(\w+)`", names):
+            assert hasattr(mod, name), f"docs/linearization.md: systems.bridge.{module} has no {name}"
+    assert set(systems.bridge.__all__) <= {n for _, names in rows for n in re.findall(r"`(\w+)`", names)}
+
+
 # -- no silent wrong answers --------------------------------------------------------------------------
 
 

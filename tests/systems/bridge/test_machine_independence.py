@@ -4,7 +4,7 @@ OpenBLAS picks its kernels by CPU; ``OPENBLAS_CORETYPE`` makes it use another CP
 this one, so rounding moves as it would on another machine. It is read when the library loads,
 so each kernel runs in a fresh process. The same code once gave the averaged sensorless loop a
 moving pole at +10.5 under Haswell's kernels and below -0.05 under others: the Jacobian's step
-of a variable that was zero up to rounding resolved nothing (``systems.bridge.leaf``).
+of a variable that was zero up to rounding resolved nothing (``systems.bridge.jacobian``).
 """
 
 from __future__ import annotations
