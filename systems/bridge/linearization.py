@@ -73,6 +73,7 @@ class OperatingPoint:
 
 
 def _vector(what: str, value, names: list[str], default: np.ndarray) -> np.ndarray:
+    """``value`` (None, an array of ``len(names)`` or a mapping name -> value over ``default``) as a finite array."""
     if value is None:
         return default.copy()
     if isinstance(value, Mapping):
@@ -99,6 +100,7 @@ def _finite(what: str, value) -> float:
 
 
 def _point(m: Models, t: float, x, u, guess=None) -> tuple[np.ndarray, np.ndarray]:
+    """The operating state and exposed inputs ``(X, w)`` that ``x``, ``u`` and ``guess`` ask for."""
     fm = m.flat
     X_init = fm.x_init
     w = _vector("u", u, fm.in_names, np.zeros(len(fm.in_names)))
@@ -121,6 +123,7 @@ def _point(m: Models, t: float, x, u, guess=None) -> tuple[np.ndarray, np.ndarra
 
 
 def _point_record(m: Models, t: float, X: np.ndarray, w: np.ndarray) -> OperatingPoint:
+    """The :class:`OperatingPoint` at ``(t, X, w)``: every leaf output's value and, averaged, its first harmonic."""
     fm = m.flat
     sig, _, _ = fm.evaluate(t, X, w)
     signals, ripple = {}, {}
@@ -139,6 +142,7 @@ def _point_record(m: Models, t: float, X: np.ndarray, w: np.ndarray) -> Operatin
 
 
 def _warn_periodic(m: Models, t: float) -> None:
+    """Warn when a plain linearization freezes blocks that carry a periodic function of time."""
     if m.periodic and not m.averaged:
         names = ", ".join(repr(p) for p in m.periodic)
         warnings.warn(
@@ -163,6 +167,22 @@ def _warn_moving(fm: FlatModel, t: float, A: np.ndarray, X: np.ndarray, U: np.nd
             OperatingPointWarning,
             stacklevel=3,
         )
+
+
+def _outputs(m: Models, outputs: Sequence[str] | str | None) -> tuple[list[str], list[int]]:
+    """Names and signal rows of the linearization's outputs: the exposed ports, or the addresses ``outputs``."""
+    fm = m.flat
+    if outputs is None:
+        return fm.out_names, fm.out_rows
+    if isinstance(outputs, str):
+        outputs = [outputs]
+    out_names, rows = [], []
+    for addr in outputs:
+        canon, _ = m.sched.signal(addr)
+        names, r = fm.signal_rows(canon, addr.replace(".", "_"))  # python-control: no dots in signal names
+        out_names += names
+        rows += r
+    return out_names, rows
 
 
 def operating_point(
@@ -291,17 +311,7 @@ def linearize(
     X, w = _point(m, t, x, u, guess)
     _, U, dX = fm.evaluate(t, X, w)
     jacs = fm.leaf_jacobians(t, X, U)
-    if outputs is None:
-        out_names, rows = fm.out_names, fm.out_rows
-    else:
-        if isinstance(outputs, str):
-            outputs = [outputs]
-        out_names, rows = [], []
-        for addr in outputs:
-            canon, _ = m.sched.signal(addr)
-            names, r = fm.signal_rows(canon, addr.replace(".", "_"))  # python-control: no dots in signal names
-            out_names += names
-            rows += r
+    out_names, rows = _outputs(m, outputs)
     A, B, C, D = fm.assemble(jacs, out_rows=rows)
     if x is None and not m.averaged:
         _warn_moving(fm, t, A, X, U, dX)
