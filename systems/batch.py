@@ -17,12 +17,13 @@ import numpy as np
 from blocks.rng import sample_bits
 from blocks.validate import integer
 
+from . import interpreted
 from .diagram import Diagram
 from .errors import SimulationError
-from .methods import seconds, step_size
 from .result import Result
+from .runtime import Plan, make_result, parameters, plan_run, record_buffer, run_outcome
 from .schedule import Schedule
-from .simulate import Plan, _params, _run, check_engine, choose_engine, make_result, record_buffer
+from .simulate import check_engine, choose_engine
 
 __all__ = ["run_seed", "seed_params", "simulate_batch"]
 
@@ -61,7 +62,7 @@ def seed_params(diagram: Diagram | Schedule, seed: int, params: Mapping | None =
     True
     """
     sched = diagram if isinstance(diagram, Schedule) else Schedule.build(diagram)
-    P = _params(sched, params)
+    P = parameters(sched, params)
     out = {}
     for addr, s in _seed_slots(sched):
         out[addr] = float(run_seed(seed, int(P[s])))
@@ -107,7 +108,7 @@ def _runs(sched: Schedule, params, seeds) -> np.ndarray:
     slots = _seed_slots(sched)
     for r in range(R):
         try:
-            Ps[r] = _params(sched, rows[r] if rows is not None else None)
+            Ps[r] = parameters(sched, rows[r] if rows is not None else None)
         except (TypeError, ValueError) as err:  # DiagramError too: the same error, naming the run
             raise type(err)(f"run {r}: {err}") from None
         if seeds is not None:
@@ -191,26 +192,17 @@ def simulate_batch(
     check_engine(engine)
     if on_error not in ("raise", "keep"):
         raise ValueError(f"on_error must be 'raise' or 'keep', got {on_error!r}")
-    seconds("t_final", t_final)  # the arguments' types, before any work on the diagram
-    step_size(dt)
-    sched = Schedule.build(diagram)
-    sched.check_connected()
-    plan = Plan(sched, dt, method, record, record_every, t_final=t_final)
+    plan = plan_run(diagram, t_final, dt, method, record, record_every)
     n_steps = plan.n_steps
-    Ps = _runs(sched, params, seeds)
+    Ps = _runs(plan.sched, params, seeds)
     rec = record_buffer(plan, n_steps, Ps.shape[0])  # every run's record, checked before any run
-    compiled = choose_engine(sched, n_steps * plan.method.stages * Ps.shape[0], engine)
+    compiled = choose_engine(plan.sched, n_steps * plan.method.stages * Ps.shape[0], engine)
     if compiled is not None:
         outcomes = compiled.run_batch(plan, Ps, n_steps, progress, threads, rec)
     else:
-        outcomes = []
-        for r in range(Ps.shape[0]):
-            try:
-                res = _run(plan, Ps[r], n_steps, False, rec[r])
-            except SimulationError as err:
-                res = err
-            (res.result if isinstance(res, SimulationError) else res).info["run"] = r
-            outcomes.append(res)
+        outcomes = [
+            run_outcome(lambda r=r: interpreted.run(plan, Ps[r], n_steps, False, rec[r]), r) for r in range(len(Ps))
+        ]
     results, errors, first = [], {}, None
     for r, out in enumerate(outcomes):
         if isinstance(out, SimulationError):

@@ -1,26 +1,57 @@
 """Source generation for compiled diagrams: one numba step loop per diagram structure.
 
-The generated module mirrors ``systems.simulate._run`` statement by statement,
-with every slice of the flat arrays written as a literal, so the only things a
-run passes in are data: parameters, states, step counts, periods, delay lengths
-and the recording plan. Kernels are module globals ``K0, K1, ...`` that the
-compiler fills with numba dispatchers before the first call; numba resolves
-them at compile time and LLVM inlines their code into the loop. What makes the
-loop fast (no reference counts, ``noalias`` arrays, constant-offset views, no
-unread outputs after stage 0, no integer division per step) is described in
-``docs/compiler.md``.
+The generated module mirrors the interpreted engine (``systems.interpreted``)
+statement by statement, with every slice of the flat arrays written as a
+literal, so the only things a run passes in are data (``RunData``: parameters,
+step counts, periods, delay lengths, the recording plan) and the arrays the
+loop writes (``RunArrays``: states, signals, buffers, the record). Kernels are
+module globals ``K0, K1, ...`` that the compiler fills with numba dispatchers
+before the first call; numba resolves them at compile time and LLVM inlines
+their code into the loop. What makes the loop fast (no reference counts,
+``noalias`` arrays, constant-offset views, no unread outputs after stage 0, no
+integer division per step) is described in ``docs/compiler.md``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from numba.core import cgutils
+from numba.core import types as nbtypes
+from numba.core.compiler import Compiler
+from numba.core.imputils import impl_ret_borrowed
+from numba.extending import intrinsic
 
 from blocks.base import no_derivative, no_output, no_update
 
-from .schedule import Schedule
+from .runtime import DIVERGED, GUARD, OK
+from .schedule import Leaf, Schedule
+
+__all__ = [
+    "DIVERGED",
+    "GENERATOR_VERSION",
+    "GUARD",
+    "OK",
+    "SHAPE",
+    "STEP_OPTIONS",
+    "NoAliasCompiler",
+    "RunArrays",
+    "RunData",
+    "Source",
+    "generate",
+    "row",
+    "scratch",
+    "uncached",
+    "view",
+]
 
 #: Bump when the generated code changes meaning; part of every cache key.
-GENERATOR_VERSION = 6
+GENERATOR_VERSION = 7
+
+#: Status of a step loop given arrays of the wrong size (beside ``runtime``'s ``OK``, ``GUARD``, ``DIVERGED``).
+SHAPE = 3
 
 #: Options of the generated step loop (see docs/compiler.md, "What makes the loop fast"):
 #: ``_nrt=False``, the loop allocates nothing (every array is an argument) and needs no reference counts on the views it hands the kernels;
@@ -28,6 +59,42 @@ GENERATOR_VERSION = 6
 #: interpreted engine, and the finite check stops the run, instead of raising
 #: ZeroDivisionError; ``NoAliasCompiler``, the arrays are separate allocations.
 STEP_OPTIONS = "cache=True, nogil=True, _nrt=False, error_model='numpy', pipeline_class=NoAliasCompiler"
+
+
+class RunData(NamedTuple):
+    """What a run passes the step loop that the loop only reads (its second-to-last argument, ``data``).
+
+    numba passes a named tuple as its fields, one argument each, so the loop
+    compiles as it would with the fields as separate arguments.
+    """
+
+    n_steps: int  #: the run's steps; step ``n_steps`` only evaluates and records ``t_final``
+    dt: float
+    a: np.ndarray  #: the Butcher tableau, ``(stages, stages)``
+    b: np.ndarray  #: ``(stages,)``
+    c: np.ndarray  #: ``(stages,)``
+    P: np.ndarray  #: the parameter vector (``Schedule`` layout)
+    period: np.ndarray  #: int64, steps between sample hits of discrete leaf ``i`` (``Source.periods[i]``)
+    delay_steps: np.ndarray  #: int64, steps of delay line ``j`` (``Schedule.delays[j]``)
+    delay_offset: np.ndarray  #: int64, where line ``j``'s ring buffer starts in ``RunArrays.delay_buf``
+    delay_initial: np.ndarray  #: line ``j``'s value before its delay has passed
+    rec_index: np.ndarray  #: int64, the signal recorded in each column of ``RunArrays.rec``
+    rec_every: int  #: record every that many steps
+
+
+class RunArrays(NamedTuple):
+    """The arrays the step loop writes (its last argument, ``arrays``): one set per run, carried between calls."""
+
+    xc: np.ndarray  #: continuous states
+    xd: np.ndarray  #: discrete states
+    sig: np.ndarray  #: signals: every leaf's outputs
+    ub: np.ndarray  #: every leaf's kernel inputs (ports, then delayed copies)
+    xs: np.ndarray  #: the stage state ``x_k + dt sum_j a_sj k_j``
+    xn: np.ndarray  #: the discrete states after an update
+    ub0: np.ndarray  #: the inputs at ``t_k``, for the discrete updates
+    kst: np.ndarray  #: the stage derivatives, ``(stages, continuous states)``
+    delay_buf: np.ndarray  #: every delay line's ring buffer ``(N, stages, size)``, flat
+    rec: np.ndarray  #: the record, ``(samples, recorded values)``
 
 
 def uncached(text: str) -> str:
@@ -42,119 +109,106 @@ def uncached(text: str) -> str:
     return text.replace(line, f"@njit({STEP_OPTIONS.replace('cache=True', 'cache=False')})")
 
 
-def _noalias_compiler():
-    from numba.core.compiler import Compiler
+class NoAliasCompiler(Compiler):
+    """numba's pipeline with ``flags.noalias``: every pointer argument of the step is ``noalias``.
 
-    class NoAliasCompiler(Compiler):
-        """numba's pipeline with ``flags.noalias``: every pointer argument of the step is ``noalias``.
+    True of the step loop: each of its arrays is a separate allocation
+    (``CompiledDiagram.step_arguments``) and the kernels only see views of
+    them. LLVM then keeps parameters and signals in registers across the
+    inlined kernels instead of reloading them after every store.
+    """
 
-        True of the step loop: each of its arrays is a separate allocation
-        (``CompiledDiagram._single_args``) and the kernels only see views of
-        them. LLVM then keeps parameters and signals in registers across the
-        inlined kernels instead of reloading them after every store.
-        """
-
-        def __init__(self, typingctx, targetctx, library, args, return_type, flags, locals):
-            flags = flags.copy()
-            flags.noalias = True
-            super().__init__(typingctx, targetctx, library, args, return_type, flags, locals)
-
-    return NoAliasCompiler
+    def __init__(self, typingctx, targetctx, library, args, return_type, flags, locals):
+        flags = flags.copy()
+        flags.noalias = True
+        super().__init__(typingctx, targetctx, library, args, return_type, flags, locals)
 
 
-NoAliasCompiler = _noalias_compiler()
+# -- intrinsics: views with constant offsets, stack scratch arrays ---------------------------
+
+_F64 = nbtypes.Array(nbtypes.float64, 1, "C")
+_F64_2D = nbtypes.Array(nbtypes.float64, 2, "C")
 
 
-def _intrinsics():
-    from numba.core import cgutils, types
-    from numba.core.imputils import impl_ret_borrowed
-    from numba.extending import intrinsic
-
-    f64 = types.Array(types.float64, 1, "C")
-
-    def make(context, builder, data, n):
-        intp = context.get_value_type(types.intp)
-        out = context.make_array(f64)(context, builder)
-        context.populate_array(
-            out,
-            data=data,
-            shape=cgutils.pack_array(builder, [intp(n)]),
-            strides=cgutils.pack_array(builder, [intp(8)]),
-            itemsize=intp(8),
-            meminfo=None,
-            parent=None,
-        )
-        return out
-
-    @intrinsic(prefer_literal=True)
-    def view(typingctx, arr, start, stop):
-        """``arr[start:stop]`` for literal bounds, with a constant offset and length.
-
-        numba's slicing clamps the bounds to the array's runtime length, so
-        every view would carry its own offset and length in registers (or
-        spilled to the stack). With constants LLVM addresses a port as
-        ``base + offset`` and unrolls the kernels' loops over it. The step
-        checks the array sizes first (status ``SHAPE``), so the bounds hold.
-        """
-        ok = arr == f64 and all(isinstance(v, types.IntegerLiteral) for v in (start, stop))
-        if not ok or not 0 <= start.literal_value <= stop.literal_value:
-            return None
-        lo, hi = start.literal_value, stop.literal_value
-
-        def codegen(context, builder, sig, args):
-            a = context.make_array(arr)(context, builder, args[0])
-            data = builder.gep(a.data, [context.get_constant(types.intp, lo)])
-            return impl_ret_borrowed(context, builder, f64, make(context, builder, data, hi - lo)._getvalue())
-
-        return f64(arr, start, stop), codegen
-
-    @intrinsic(prefer_literal=True)
-    def scratch(typingctx, size):
-        """A float64 array of literal ``size`` on the step's stack, for outputs nobody reads.
-
-        A kernel writing into it leaves the entries nothing reads afterwards
-        as dead stores, so LLVM drops their computation (the cosine of a
-        probing block whose only consumer takes the sine).
-        """
-        if not isinstance(size, types.IntegerLiteral) or size.literal_value < 1:
-            return None
-        n = size.literal_value
-
-        def codegen(context, builder, sig, args):
-            data = cgutils.alloca_once(builder, context.get_data_type(types.float64), size=n)
-            return make(context, builder, data, n)._getvalue()
-
-        return f64(size), codegen
-
-    f64_2d = types.Array(types.float64, 2, "C")
-
-    @intrinsic(prefer_literal=True)
-    def row(typingctx, arr, i, width, start, stop):
-        """``arr[i, start:stop]`` of a C-contiguous ``arr`` of literal ``width`` columns (checked by the step)."""
-        lits = (width, start, stop)
-        ok = arr == f64_2d and isinstance(i, types.Integer) and all(isinstance(v, types.IntegerLiteral) for v in lits)
-        if not ok or not 0 <= start.literal_value <= stop.literal_value <= width.literal_value:
-            return None
-        w, lo, hi = width.literal_value, start.literal_value, stop.literal_value
-
-        def codegen(context, builder, sig, args):
-            a = context.make_array(arr)(context, builder, args[0])
-            intp = context.get_value_type(types.intp)
-            i = context.cast(builder, args[1], sig.args[1], types.intp)
-            offset = builder.add(builder.mul(i, intp(w)), intp(lo))
-            data = builder.gep(a.data, [offset])
-            return impl_ret_borrowed(context, builder, f64, make(context, builder, data, hi - lo)._getvalue())
-
-        return f64(arr, i, width, start, stop), codegen
-
-    return view, scratch, row
+def _vector(context, builder, data, n: int):
+    """A C-contiguous float64 vector of ``n`` entries at pointer ``data``, owning nothing."""
+    intp = context.get_value_type(nbtypes.intp)
+    out = context.make_array(_F64)(context, builder)
+    context.populate_array(
+        out,
+        data=data,
+        shape=cgutils.pack_array(builder, [intp(n)]),
+        strides=cgutils.pack_array(builder, [intp(8)]),
+        itemsize=intp(8),
+        meminfo=None,
+        parent=None,
+    )
+    return out
 
 
-view, scratch, row = _intrinsics()
+@intrinsic(prefer_literal=True)
+def view(typingctx, arr, start, stop):
+    """``arr[start:stop]`` for literal bounds, with a constant offset and length.
+
+    numba's slicing clamps the bounds to the array's runtime length, so
+    every view would carry its own offset and length in registers (or
+    spilled to the stack). With constants LLVM addresses a port as
+    ``base + offset`` and unrolls the kernels' loops over it. The step
+    checks the array sizes first (status ``SHAPE``), so the bounds hold.
+    """
+    ok = arr == _F64 and all(isinstance(v, nbtypes.IntegerLiteral) for v in (start, stop))
+    if not ok or not 0 <= start.literal_value <= stop.literal_value:
+        return None
+    lo, hi = start.literal_value, stop.literal_value
+
+    def codegen(context, builder, sig, args):
+        a = context.make_array(arr)(context, builder, args[0])
+        data = builder.gep(a.data, [context.get_constant(nbtypes.intp, lo)])
+        return impl_ret_borrowed(context, builder, _F64, _vector(context, builder, data, hi - lo)._getvalue())
+
+    return _F64(arr, start, stop), codegen
 
 
-# Status codes returned by the step loop (Python builds the error from them).
-OK, GUARD, DIVERGED, SHAPE = 0, 1, 2, 3
+@intrinsic(prefer_literal=True)
+def scratch(typingctx, size):
+    """A float64 array of literal ``size`` on the step's stack, for outputs nobody reads.
+
+    A kernel writing into it leaves the entries nothing reads afterwards
+    as dead stores, so LLVM drops their computation (the cosine of a
+    probing block whose only consumer takes the sine).
+    """
+    if not isinstance(size, nbtypes.IntegerLiteral) or size.literal_value < 1:
+        return None
+    n = size.literal_value
+
+    def codegen(context, builder, sig, args):
+        data = cgutils.alloca_once(builder, context.get_data_type(nbtypes.float64), size=n)
+        return _vector(context, builder, data, n)._getvalue()
+
+    return _F64(size), codegen
+
+
+@intrinsic(prefer_literal=True)
+def row(typingctx, arr, i, width, start, stop):
+    """``arr[i, start:stop]`` of a C-contiguous ``arr`` of literal ``width`` columns (checked by the step)."""
+    lits = (width, start, stop)
+    ok = arr == _F64_2D and isinstance(i, nbtypes.Integer) and all(isinstance(v, nbtypes.IntegerLiteral) for v in lits)
+    if not ok or not 0 <= start.literal_value <= stop.literal_value <= width.literal_value:
+        return None
+    w, lo, hi = width.literal_value, start.literal_value, stop.literal_value
+
+    def codegen(context, builder, sig, args):
+        a = context.make_array(arr)(context, builder, args[0])
+        intp = context.get_value_type(nbtypes.intp)
+        i = context.cast(builder, args[1], sig.args[1], nbtypes.intp)
+        offset = builder.add(builder.mul(i, intp(w)), intp(lo))
+        data = builder.gep(a.data, [offset])
+        return impl_ret_borrowed(context, builder, _F64, _vector(context, builder, data, hi - lo)._getvalue())
+
+    return _F64(arr, i, width, start, stop), codegen
+
+
+# -- the generated text ------------------------------------------------------------------------
 
 
 @dataclass
@@ -165,7 +219,7 @@ class Source:
     kernels: list = field(default_factory=list)  # functions, index j is global K{j}
     users: dict[int, list[str]] = field(default_factory=dict)  # kernel index -> leaf names using it
     guards: set[int] = field(default_factory=set)  # kernel indices that are guards (4 arguments)
-    periods: list[str] = field(default_factory=list)  # leaf names, index i is per[i]
+    periods: list[str] = field(default_factory=list)  # leaf names, index i is RunData.period[i]
     pruned: dict[str, list[int]] = field(default_factory=dict)  # leaf -> output entries skipped at stages > 0
 
 
@@ -181,10 +235,10 @@ def _runs(dst, src) -> list[tuple[int, int, int]]:
     return [tuple(r) for r in runs]
 
 
-def _copy(dst: str, src: str, pairs, pad: str) -> list[str]:
+def _copy(dst: str, src: str, pairs, pad: str = "") -> list[str]:
     """Scalar assignments for short runs, a loop for long ones (both are plain copies)."""
     lines = []
-    for d, s, n in _runs(*pairs) if pairs else []:
+    for d, s, n in _runs(*pairs):
         if n <= 4:
             lines += [f"{pad}{dst}[{d + i}] = {src}[{s + i}]" for i in range(n)]
         else:
@@ -214,169 +268,138 @@ def _sl(s: slice) -> str:
     return f"{s.start}:{s.stop}"
 
 
-def generate(sched: Schedule) -> Source:
-    """The step-loop module for ``sched`` (structure only: no parameter value appears in it)."""
-    src = Source("")
-    kernel_index: dict[object, int] = {}
+class _Leaves:
+    """The per-leaf pieces of a step loop, collected in execution order.
 
-    def kernel(fn, leaf_name: str) -> str:
-        if fn not in kernel_index:
-            kernel_index[fn] = len(src.kernels)
-            src.kernels.append(fn)
-        j = kernel_index[fn]
-        src.users.setdefault(j, []).append(leaf_name)
+    Stage 0 and the later stages are generated apart: each body holds only
+    its own calls, so no branch on the stage is left in the loop and LLVM
+    schedules each straight through.
+    """
+
+    def __init__(self, sched: Schedule) -> None:
+        self.sched, self.read = sched, sched.read_signals()
+        self.src = Source("")
+        self.kernel_index: dict[object, int] = {}
+        # every kernel argument is a view made once before the loop, with a literal offset and
+        # length (``view``): LLVM addresses a port as base + constant
+        self.views: dict[str, str] = {}  # "ub[3:5]" -> its name, "v7"
+        self.scratches: dict[str, int] = {}  # stack arrays for outputs read in part, by name
+        self.first: list[str] = []  # stage 0: outputs and the gathers before them
+        self.later: list[str] = []  # stages 1 .. S-1: the outputs some block reads
+        self.derivatives: list[str] = []
+        self.updates: list[str] = []  # the discrete updates, at the end of the step
+        self.commits: list[str] = []  # unheld discrete states shown from the next hit on
+        self.guards: list[str] = []
+
+    def kernel(self, fn, leaf_name: str) -> str:
+        """The global ``K{j}`` that holds ``fn``'s dispatcher."""
+        if fn not in self.kernel_index:
+            self.kernel_index[fn] = len(self.src.kernels)
+            self.src.kernels.append(fn)
+        j = self.kernel_index[fn]
+        self.src.users.setdefault(j, []).append(leaf_name)
         return f"K{j}"
 
-    NC, ND, NU, NS = sched.n_cont, sched.n_disc, sched.n_inputs, sched.n_signals
-    # Every kernel argument is a view made once before the loop, with a literal
-    # offset and length (``view``): LLVM addresses a port as base + constant.
-    views: dict[str, str] = {}
-    scratches: dict[str, int] = {}  # stack arrays for outputs read in part, by name
-    read = sched.read_signals()
+    def view(self, expr: str) -> str:
+        if expr not in self.views:
+            self.views[expr] = f"v{len(self.views)}"
+        return self.views[expr]
 
-    def view(expr: str) -> str:
-        if expr not in views:
-            views[expr] = f"v{len(views)}"
-        return views[expr]
-
-    # stage 0 and the later stages are generated apart: each body holds only its own calls,
-    # so no branch on the stage is left in the loop and LLVM schedules each straight through
-    first_lines: list[str] = []
-    later_lines: list[str] = []
-    der_lines: list[str] = []
-    upd_lines: list[str] = []
-    commit_lines: list[str] = []
-    guard_lines: list[str] = []
-    U = "    " * 2  # the discrete updates, once per step; the stage bodies are indented where placed
-    for i, leaf in enumerate(sched.leaves):
-        blk = leaf.block
-        cont = leaf.state_kind == "continuous"
-        if cont:
-            xv = view(f"xs[{_sl(leaf.x)}]")
+    def add(self, i: int, leaf: Leaf) -> None:
+        """Leaf ``i`` of the execution order: its outputs, derivative, update and guard."""
+        if leaf.state_kind == "continuous":
+            xv = self.view(f"xs[{_sl(leaf.x)}]")
         elif leaf.state_kind == "discrete":
-            xv = view(f"xd[{_sl(leaf.x)}]")
+            xv = self.view(f"xd[{_sl(leaf.x)}]")
         else:
-            xv = view("xs[0:0]")
-        uv, pv, yv = view(f"ub[{_sl(leaf.u)}]"), view(f"P[{_sl(leaf.p)}]"), view(f"sig[{_sl(leaf.y)}]")
-        fed = leaf.gather_dst.size and blk.has_feedthrough()
+            xv = self.view("xs[0:0]")
+        uv, pv, yv = self.view(f"ub[{_sl(leaf.u)}]"), self.view(f"P[{_sl(leaf.p)}]"), self.view(f"sig[{_sl(leaf.y)}]")
         per = None
         if leaf.state_kind == "discrete":
-            per = len(src.periods)
-            src.periods.append(leaf.name)
+            per = len(self.src.periods)
+            self.src.periods.append(leaf.name)
+        self._outputs(leaf, (xv, uv, pv, yv), per)
+        blk = leaf.block
+        if leaf.state_kind == "continuous" and blk.derivative is not no_derivative:
+            at = _sl(leaf.x).replace(":", ", ")
+            kst = f"row(kst, s, {self.sched.n_cont}, {at})"  # straight into row s, as the interpreted kst[s][leaf.x]
+            self.derivatives.append(f"{self.kernel(blk.derivative, leaf.name)}(ts, {xv}, {uv}, {pv}, {kst})")
+        if per is not None and blk.update is not no_update:
+            self._update(leaf, xv, pv, per)
+        if blk.guard is not None:
+            g = self.kernel(blk.guard, leaf.name)
+            self.src.guards.add(int(g[1:]))
+            self.guards.append(f"code = {g}(t, {xv}, {uv}, {pv})")
+            self.guards.append("if code != 0:")
+            self.guards.append(f"    return {GUARD}, k, n_rec, {i}, float(code)")
+
+    def _outputs(self, leaf: Leaf, views: tuple[str, str, str, str], per: int | None) -> None:
+        blk = leaf.block
+        xv, uv, pv, yv = views
+        fed = leaf.gather_dst.size and blk.has_feedthrough()
         held = per is not None and blk.hold_output
-        gather = _copy("ub", "sig", (leaf.gather_dst, leaf.gather_src), "") if fed else []
+        gather = _copy("ub", "sig", (leaf.gather_dst, leaf.gather_src)) if fed else []
         first, later = list(gather), [] if held else list(gather)
         if blk.output is not no_output:
-            call = f"{kernel(blk.output, leaf.name)}(ts, {xv}, {uv}, {pv}, {{}})"
+            call = f"{self.kernel(blk.output, leaf.name)}(ts, {xv}, {uv}, {pv}, {{}})"
             first.append(call.format(yv))
-            y0, ny = leaf.y.start, leaf.y.stop - leaf.y.start
-            used = [j for j in range(ny) if y0 + j in read]
-            if not held and len(used) == ny:
-                later.append(call.format(yv))
-            elif not held:
-                # after stage 0 only what blocks read is needed: nothing, or the read entries
-                # through a stack scratch whose other entries LLVM then never computes
-                if used:
-                    sv = f"w{len(scratches)}"
-                    scratches[sv] = ny
-                    later += [f"{sv}[{j}] = sig[{y0 + j}]" for j in range(ny)]  # as if it were sig
-                    later += [call.format(sv)]
-                    later += [f"sig[{y0 + j}] = {sv}[{j}]" for j in used]
-                src.pruned[leaf.name] = [j for j in range(ny) if j not in used]
-        for lines, body in ((first_lines, first), (later_lines, later)):
+            if not held:
+                later += self._later_output(leaf, call, yv)
+        for lines, body in ((self.first, first), (self.later, later)):
             if body:
                 lines.append(f"# {leaf.name} ({blk.kind})")
-                lines += [f"if h{per}:", *_indent(body, 1)] if held else body
-        if cont and blk.derivative is not no_derivative:
-            der_lines.append(
-                f"{kernel(blk.derivative, leaf.name)}(ts, {xv}, {uv}, {pv}, row(kst, s, {NC}, {_sl(leaf.x).replace(':', ', ')}))"
-            )
-        if per is not None and blk.update is not no_update:
-            # the interpreted engine copies every entry of xn[leaf.x] back, written or not
-            upd_lines.append(f"{U}if h{per}:")
-            upd_lines.append(
-                f"{U}    {kernel(blk.update, leaf.name)}(t, {xv}, {view(f'ub0[{_sl(leaf.u)}]')}, {pv}, {view(f'xn[{_sl(leaf.x)}]')})"
-            )
-            xr = range(leaf.x.start, leaf.x.stop)
-            if blk.hold_output:
-                upd_lines += _copy("xd", "xn", (xr, xr), U + "    ")
-            elif xr:
-                # unheld outputs read the state at every stage: x[k+1] shows from the next hit on
-                commit_lines.append(f"        if h{per} and k > 0:")
-                commit_lines += _copy("xd", "xn", (xr, xr), "            ")
-        if blk.guard is not None:
-            g = kernel(blk.guard, leaf.name)
-            src.guards.add(int(g[1:]))
-            guard_lines.append(f"code = {g}(t, {xv}, {uv}, {pv})")
-            guard_lines.append("if code != 0:")
-            guard_lines.append(f"    return {GUARD}, k, n_rec, {i}, float(code)")
+                lines += [f"if hit{per}:", *_indent(body, 1)] if held else body
 
-    gdst, gsrc = (a.tolist() for a in sched.late_gather())
-    load_lines, store_lines = [], []
+    def _later_output(self, leaf: Leaf, call: str, yv: str) -> list[str]:
+        """The output call at the later stages: in full, or only the entries some block reads, or none.
+
+        The read entries of an output read in part go through a stack scratch
+        whose other entries LLVM then never computes.
+        """
+        y0, ny = leaf.y.start, leaf.y.stop - leaf.y.start
+        used = [j for j in range(ny) if y0 + j in self.read]
+        if len(used) == ny:
+            return [call.format(yv)]
+        self.src.pruned[leaf.name] = [j for j in range(ny) if j not in used]
+        if not used:
+            return []
+        sv = f"w{len(self.scratches)}"
+        self.scratches[sv] = ny
+        lines = [f"{sv}[{j}] = sig[{y0 + j}]" for j in range(ny)]  # as if it were sig
+        return lines + [call.format(sv)] + [f"sig[{y0 + j}] = {sv}[{j}]" for j in used]
+
+    def _update(self, leaf: Leaf, xv: str, pv: str, per: int) -> None:
+        blk = leaf.block
+        upd = self.kernel(blk.update, leaf.name)
+        u0, xn = self.view(f"ub0[{_sl(leaf.u)}]"), self.view(f"xn[{_sl(leaf.x)}]")
+        # the interpreted engine copies every entry of xn[leaf.x] back, written or not
+        self.updates += [f"if hit{per}:", f"    {upd}(t, {xv}, {u0}, {pv}, {xn})"]
+        xr = range(leaf.x.start, leaf.x.stop)
+        if blk.hold_output:
+            self.updates += _copy("xd", "xn", (xr, xr), "    ")
+        elif xr:
+            # unheld outputs read the state at every stage: x[k+1] shows from the next hit on
+            self.commits += [f"if hit{per} and k > 0:", *_copy("xd", "xn", (xr, xr), "    ")]
+
+
+def _delay_lines(sched: Schedule) -> tuple[list[str], list[str]]:
+    """Loading the delayed inputs of stage ``s`` (``k - N`` steps back) and storing this stage's."""
+    load, store = [], []
     for j, line in enumerate(sched.delays):
         n = line.src.size
         d0, s0 = int(line.dst[0]), int(line.src[0])
-        load_lines += [
-            f"if k >= dN[{j}]:",
-            f"    o = doff[{j}] + (r{j} * S + s) * {n}",
-        ]
-        load_lines += [f"    for i in range({n}):", f"        ub[{d0} + i] = dbuf[o + i]"]
-        load_lines += ["else:", f"    for i in range({n}):", f"        ub[{d0} + i] = dinit[{j}]"]
-        store_lines += [f"o = doff[{j}] + (r{j} * S + s) * {n}"]
-        store_lines += [f"for i in range({n}):", f"    dbuf[o + i] = ub[{s0} + i]"]
+        at = f"o = delay_offset[{j}] + (ring{j} * S + s) * {n}"
+        load += [f"if k >= delay_steps[{j}]:", f"    {at}", f"    for i in range({n}):"]
+        load += [f"        ub[{d0} + i] = delay_buf[o + i]"]
+        load += ["else:", f"    for i in range({n}):", f"        ub[{d0} + i] = delay_initial[{j}]"]
+        store += [at, f"for i in range({n}):", f"    delay_buf[o + i] = ub[{s0} + i]"]
+    return load, store
 
-    # u(t_k) for the discrete updates: only the inputs of blocks that have one
-    kept = sorted(
-        {
-            j
-            for leaf in sched.leaves
-            if leaf.state_kind == "discrete" and leaf.block.update is not no_update
-            for j in range(leaf.u.start, leaf.u.stop)
-        }
-    )
-    L = [
-        f'"""Generated by systems.compiler (generator version {GENERATOR_VERSION}); do not edit."""',
-        "",
-        "import math",
-        "",
-        "import numpy as np",
-        "from numba import njit",
-        "",
-        "from systems.codegen import NoAliasCompiler, row, scratch, view",
-        "",
-    ]
-    L += [f"K{j} = None" for j in range(len(src.kernels))]
-    L += [
-        "",
-        "",
-        f"@njit({STEP_OPTIONS})",
-        "def step(k0, k1, n_steps, dt, a, b, c, P, xc, xd, sig, ub, xs, xn, ub0, kst,",
-        "         per, dN, doff, dinit, dbuf, ridx, re, rec, n_rec):",
-        "    S = b.size",
-    ]
-    # The sizes are structure: checking them lets LLVM fold every view's length to a
-    # constant, so the kernels' loops over their ports unroll completely.
-    sizes = {"P": sched.n_params, "xc": NC, "xd": ND, "sig": NS, "ub": NU, "xs": NC, "xn": ND, "ub0": NU}
-    L += ["    if " + " or ".join(f"{n}.size != {v}" for n, v in sizes.items()) + f" or kst.shape != (S, {NC}):"]
-    L += [f"        return {SHAPE}, k0, n_rec, -1, 0.0"]
-    for e, v in views.items():
-        name, _, bounds = e[:-1].partition("[")
-        lo, _, hi = bounds.partition(":")
-        L.append(f"    {v} = view({name}, {lo}, {hi})")
-    L += [f"    {v} = scratch({n})" for v, n in scratches.items()]
-    # integer divisions are slow: k modulo each period, delay length and record_every are
-    # counters, wrapped at the end of every step (one division each per call, none per step)
-    counters = [(f"c{i}", f"per[{i}]") for i in range(len(src.periods))]
-    counters += [(f"r{j}", f"dN[{j}]") for j in range(len(sched.delays))] + [("cr", "re")]
-    L += [f"    {name} = k0 % {mod}" for name, mod in counters]
-    L += [
-        "    for k in range(k0, k1):",
-        "        t = k * dt",
-        "        last = k == n_steps",
-    ]
-    L += [f"        h{i} = c{i} == 0" for i in range(len(src.periods))]
-    L += commit_lines
-    check = [
+
+def _check_and_record(sched: Schedule) -> list[str]:
+    """The finite check of signals and states, then the record: at stage 0, at ``t_k``."""
+    NS, NC, ND = sched.n_signals, sched.n_cont, sched.n_disc
+    return [
         # a sum is finite unless some term is not (or it overflows, which the exact check below
         # clears): the order does not matter, and four partial sums are no dependency chain
         "a0 = a1 = a2 = a3 = 0.0",
@@ -393,17 +416,30 @@ def generate(sched: Schedule) -> Source:
         "        bad = bad or not math.isfinite(xd[i])",
         "    if bad:",
         f"        return {DIVERGED}, k, n_rec, -1, 0.0",
-        "if cr == 0:",
-        "    for i in range(ridx.size):",
-        "        rec[n_rec, i] = sig[ridx[i]]",
+        "if rec_phase == 0:",
+        "    for i in range(rec_index.size):",
+        "        rec[n_rec, i] = sig[rec_index[i]]",
         "    n_rec += 1",
     ]
-    late_gather = _copy("ub", "sig", (gdst, gsrc), "")
-    # stage 0: the stage state is x_k; then the checks, the record and u(t_k), all at t_k
-    stage0 = ["s = 0", "ts = t + c[0] * dt", f"for i in range({NC}):", "    xs[i] = xc[i]"]
-    stage0 += load_lines + first_lines + late_gather + guard_lines + check + ["if last:", "    break"]
-    stage0 += _copy("ub0", "ub", (kept, kept), "") + store_lines + der_lines
-    # stages 1 .. S-1; derivatives straight into row s of kst, as the interpreted engine's kst[s][leaf.x]
+
+
+def _stages(sched: Schedule, leaves: _Leaves) -> tuple[list[str], list[str]]:
+    """Stage 0 (the stage state is ``x_k``; the checks, the record and ``u(t_k)``) and the later stages."""
+    NC = sched.n_cont
+    load, store = _delay_lines(sched)
+    late_gather = _copy("ub", "sig", sched.late_gather())
+    # u(t_k) for the discrete updates: only the inputs of blocks that have one
+    kept = sorted(
+        {
+            j
+            for leaf in sched.leaves
+            if leaf.state_kind == "discrete" and leaf.block.update is not no_update
+            for j in range(leaf.u.start, leaf.u.stop)
+        }
+    )
+    first = ["s = 0", "ts = t + c[0] * dt", f"for i in range({NC}):", "    xs[i] = xc[i]"]
+    first += load + leaves.first + late_gather + leaves.guards + _check_and_record(sched)
+    first += ["if last:", "    break", *_copy("ub0", "ub", (kept, kept)), *store, *leaves.derivatives]
     later = [
         "ts = t + c[s] * dt",
         f"for i in range({NC}):",
@@ -414,20 +450,76 @@ def generate(sched: Schedule) -> Source:
         f"        for i in range({NC}):",
         "            xs[i] += f * kst[j, i]",
     ]
-    later += load_lines + later_lines + late_gather + store_lines + der_lines
-    L += _indent(stage0, 2) + ["        for s in range(1, S):"] + _indent(later, 3)
+    later += load + leaves.later + late_gather + store + leaves.derivatives
+    return first, later
+
+
+def _prologue(sched: Schedule, leaves: _Leaves, counters: list[tuple[str, str]]) -> list[str]:
+    """The step's signature, the size checks, the views and the counters, before the loop over steps."""
+    L = [
+        f"@njit({STEP_OPTIONS})",
+        "def step(k0, k1, n_rec, data, arrays):",
+        '    """Steps k0 .. k1 - 1 of a run: (status, step, n_rec, leaf, guard code); see systems.codegen."""',
+        f"    {', '.join(RunData._fields)} = data",
+        f"    {', '.join(RunArrays._fields)} = arrays",
+        "    S = b.size",
+    ]
+    # The sizes are structure: checking them lets LLVM fold every view's length to a
+    # constant, so the kernels' loops over their ports unroll completely.
+    NC, ND, NU = sched.n_cont, sched.n_disc, sched.n_inputs
+    sizes = {"P": sched.n_params, "xc": NC, "xd": ND, "sig": sched.n_signals, "ub": NU, "xs": NC, "xn": ND, "ub0": NU}
+    L += ["    if " + " or ".join(f"{n}.size != {v}" for n, v in sizes.items()) + f" or kst.shape != (S, {NC}):"]
+    L += [f"        return {SHAPE}, k0, n_rec, -1, 0.0"]
+    for e, v in leaves.views.items():
+        name, _, bounds = e[:-1].partition("[")
+        lo, _, hi = bounds.partition(":")
+        L.append(f"    {v} = view({name}, {lo}, {hi})")
+    L += [f"    {v} = scratch({n})" for v, n in leaves.scratches.items()]
+    # integer divisions are slow: k modulo each period, delay length and rec_every are
+    # counters, wrapped at the end of every step (one division each per call, none per step)
+    L += [f"    {name} = k0 % {mod}" for name, mod in counters]
+    return L
+
+
+def generate(sched: Schedule) -> Source:
+    """The step-loop module for ``sched`` (structure only: no parameter value appears in it)."""
+    leaves = _Leaves(sched)
+    for i, leaf in enumerate(sched.leaves):
+        leaves.add(i, leaf)
+    src = leaves.src
+    counters = [(f"phase{i}", f"period[{i}]") for i in range(len(src.periods))]
+    counters += [(f"ring{j}", f"delay_steps[{j}]") for j in range(len(sched.delays))] + [("rec_phase", "rec_every")]
+    L = [
+        f'"""Generated by systems.compiler (generator version {GENERATOR_VERSION}); do not edit."""',
+        "",
+        "import math",
+        "",
+        "import numpy as np",
+        "from numba import njit",
+        "",
+        "from systems.codegen import NoAliasCompiler, row, scratch, view",
+        "",
+        *(f"K{j} = None" for j in range(len(src.kernels))),
+        "",
+        "",
+        *_prologue(sched, leaves, counters),
+        "    for k in range(k0, k1):",
+        "        t = k * dt",
+        "        last = k == n_steps",
+        *(f"        hit{i} = phase{i} == 0" for i in range(len(src.periods))),
+        *_indent(leaves.commits, 2),
+    ]
+    first, later = _stages(sched, leaves)
+    L += _indent(first, 2) + ["        for s in range(1, S):"] + _indent(later, 3)
     L += [
         "        for s in range(S):",
         "            f = dt * b[s]",
-        f"            for i in range({NC}):",
+        f"            for i in range({sched.n_cont}):",
         "                xc[i] += f * kst[s, i]",
+        *_indent(leaves.updates, 2),
     ]
-    L += upd_lines
     for name, mod in counters:
         L += [f"        {name} += 1", f"        if {name} == {mod}:", f"            {name} = 0"]
-    L += [
-        f"    return {OK}, k1, n_rec, -1, 0.0",
-        "",
-    ]
+    L += [f"    return {OK}, k1, n_rec, -1, 0.0", ""]
     src.text = "\n".join(L)
     return src

@@ -8,9 +8,9 @@ calls, imports it from there and lets numba cache the machine code next to it
 step counts, sample periods, delay lengths and the recording plan are
 arguments: changing a gain, ``dt`` or the method does not recompile.
 
-The loop replays ``systems.simulate._run`` exactly and returns a status code;
-Python then builds the same ``SimulationError`` the interpreted engine raises.
-See ``docs/compiler.md``.
+The loop replays the interpreted engine (``systems.interpreted``) exactly and
+returns a status code; ``systems.runtime.drive`` then builds the same
+``SimulationError`` the interpreted engine raises. See ``docs/compiler.md``.
 """
 
 from __future__ import annotations
@@ -39,10 +39,19 @@ from . import codegen
 from .diagram import Diagram
 from .errors import DiagramError, SimulationError
 from .result import Result
+from .runtime import Plan, Progress, drive, record_buffer, run_outcome, set_up
 from .schedule import Schedule
-from .simulate import Plan, _params, divergence_error, guard_error, make_result, record_buffer
 
-__all__ = ["CompiledDiagram", "NotCompilableError", "cache_dir", "compile_diagram", "python_only_blocks"]
+__all__ = [
+    "CacheWarning",
+    "CompiledDiagram",
+    "NotCompilableError",
+    "cache_dir",
+    "compile_diagram",
+    "python_only_blocks",
+    "status",
+    "step_signature",
+]
 
 CACHE_ENV = "LEVITAS_CACHE_DIR"
 
@@ -492,7 +501,7 @@ def _unreadable_cache(disp) -> tuple[str, Exception] | None:
         except Exception as err:
             return files._data_path(name), err
     try:
-        cache.load_overload(_STEP_SIG(), disp.targetctx)
+        cache.load_overload(step_signature(), disp.targetctx)
     except Exception as err:  # the data unpickles but its object code does not load
         return (files._data_path(next(iter(index.values()))) if index else files._index_path), err
     return None
@@ -540,12 +549,21 @@ def _allocates(fn, sig) -> bool:
     return True
 
 
-def _STEP_SIG() -> tuple:
-    """Argument types of the generated ``step`` (every array C-contiguous)."""
+def step_signature() -> tuple:
+    """numba types of the generated ``step(k0, k1, n_rec, data, arrays)``; every array C-contiguous.
+
+    Examples
+    --------
+    >>> len(step_signature())
+    5
+    """
     from numba import float64, int64
+    from numba.core.types import BaseTuple
 
     v, m, iv = float64[::1], float64[:, ::1], int64[::1]
-    return (int64, int64, int64, float64, m, v, v, v, v, v, v, v, v, v, v, m, iv, iv, iv, v, v, iv, int64, m, int64)
+    data = BaseTuple.from_types((int64, float64, m, v, v, v, iv, iv, iv, v, iv, int64), codegen.RunData)
+    arrays = BaseTuple.from_types((v, v, v, v, v, v, v, m, v, m), codegen.RunArrays)
+    return (int64, int64, int64, data, arrays)
 
 
 def _cpu_count() -> int:
@@ -596,51 +614,47 @@ class CompiledDiagram:
         return self.module.step
 
     # -- argument assembly -------------------------------------------------
-    def _layout(self, plan: Plan) -> dict:
-        S = plan.method.stages
-        sizes = [line.src.size for line in self.sched.delays]
-        lengths = [N * S * n for N, n in zip(plan.delay_steps, sizes)]
-        doff = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)])
-        m = plan.method
-        return {
-            "a": np.ascontiguousarray(m.a, dtype=float),
-            "b": np.ascontiguousarray(m.b, dtype=float),
-            "c": np.ascontiguousarray(m.c, dtype=float),
-            "per": _int_array(plan.period_steps[name] for name in self.src.periods),
-            "dN": _int_array(plan.delay_steps),
-            "doff": _int_array(doff[:-1]),
-            "dinit": np.array([line.initial for line in self.sched.delays], dtype=float),
-            "dsize": int(doff[-1]),
-            "ridx": _int_array(plan.record_index),
-        }
+    def step_arguments(
+        self, plan: Plan, P: np.ndarray, n_steps: int, rec: np.ndarray | None = None
+    ) -> tuple[codegen.RunData, codegen.RunArrays]:
+        """The step loop's ``data`` and ``arrays`` for a run of ``plan``: every array its own allocation.
 
-    def _single_args(self, plan: Plan, P: np.ndarray, n_steps: int, rec: np.ndarray | None = None) -> tuple:
-        sched, L = self.sched, self._layout(plan)
-        xc, xd = sched.initial_states()
-        return (
-            n_steps,
-            plan.dt,
-            L["a"],
-            L["b"],
-            L["c"],
-            np.ascontiguousarray(P, dtype=float),
-            xc,
-            xd,
-            np.zeros(sched.n_signals),
-            np.zeros(sched.n_inputs),
-            xc.copy(),
-            xd.copy(),
-            np.zeros(sched.n_inputs),
-            np.zeros((plan.method.stages, sched.n_cont)),
-            L["per"],
-            L["dN"],
-            L["doff"],
-            L["dinit"],
-            np.zeros(L["dsize"]),
-            L["ridx"],
-            plan.record_every,
-            record_buffer(plan, n_steps) if rec is None else rec,
+        The loop's arrays are ``noalias`` (``codegen.NoAliasCompiler``), so no
+        two of them may share memory; ``rec`` (``runtime.record_buffer``) is
+        allocated here if None.
+        """
+        sched, m = self.sched, plan.method
+        sizes = [line.src.size for line in sched.delays]
+        lengths = [N * m.stages * n for N, n in zip(plan.delay_steps, sizes)]
+        offsets = np.concatenate([[0], np.cumsum(lengths, dtype=np.int64)])
+        data = codegen.RunData(
+            n_steps=n_steps,
+            dt=plan.dt,
+            a=np.ascontiguousarray(m.a, dtype=float),
+            b=np.ascontiguousarray(m.b, dtype=float),
+            c=np.ascontiguousarray(m.c, dtype=float),
+            P=np.ascontiguousarray(P, dtype=float),
+            period=_int_array(plan.period_steps[name] for name in self.src.periods),
+            delay_steps=_int_array(plan.delay_steps),
+            delay_offset=_int_array(offsets[:-1]),
+            delay_initial=np.array([line.initial for line in sched.delays], dtype=float),
+            rec_index=_int_array(plan.record_index),
+            rec_every=plan.record_every,
         )
+        xc, xd = sched.initial_states()
+        arrays = codegen.RunArrays(
+            xc=xc,
+            xd=xd,
+            sig=np.zeros(sched.n_signals),
+            ub=np.zeros(sched.n_inputs),
+            xs=xc.copy(),
+            xn=xd.copy(),
+            ub0=np.zeros(sched.n_inputs),
+            kst=np.zeros((m.stages, sched.n_cont)),
+            delay_buf=np.zeros(int(offsets[-1])),
+            rec=record_buffer(plan, n_steps) if rec is None else rec,
+        )
+        return data, arrays
 
     def ensure_compiled(self) -> CompiledDiagram:
         """Compile (or load from the disk cache) the step loop now rather than at the first run.
@@ -651,7 +665,7 @@ class CompiledDiagram:
         if self.step.signatures:
             return self
         try:
-            self.step.compile(_STEP_SIG())
+            self.step.compile(step_signature())
             return self
         except Exception as exc:  # a TypingError, LoweringError, ... from some kernel; or an unreadable cache
             bad = _unreadable_cache(self.step)
@@ -668,7 +682,7 @@ class CompiledDiagram:
             _bind_kernels(self.module, self.src, self.graphs, self.sched)
             _modules[self.key] = self.module
         try:
-            self.step.compile(_STEP_SIG())
+            self.step.compile(step_signature())
         except Exception as exc:
             raise _kernel_error(self.module, self.src, self.sched, exc) from exc
         return self
@@ -679,41 +693,20 @@ class CompiledDiagram:
     ) -> Result:
         """Run ``n_steps`` of ``plan`` with parameter vector ``P``; the engine behind ``simulate``.
 
-        ``rec`` is the record to write (``simulate.record_buffer``), allocated here if None.
+        ``rec`` is the record to write (``runtime.record_buffer``), allocated here if None.
         """
         if plan.sched is not self.sched and codegen.generate(plan.sched).text != self.src.text:
             raise ValueError("the plan was built for a diagram of another structure; compile that diagram")
         self.ensure_compiled()
-        args = self._single_args(plan, P, n_steps, rec)
-        (n, dt, a, b, c, P, xc, xd, sig, ub, xs, xn, ub0, kst, per, dN, doff, dinit, dbuf, ridx, re, rec) = args
-        info = {"dt": plan.dt, "method": plan.method.name, "engine": "compiled", "steps": n_steps}
-        bar = None
-        bounds = [0, n_steps + 1]
-        if progress:
-            from tqdm import tqdm
+        data, arrays = self.step_arguments(plan, P, n_steps, rec)
 
-            bar = tqdm(total=n_steps, unit="step", mininterval=0.5)
-            chunk = max(1, n_steps // 200)
-            bounds = list(range(0, n_steps + 1, chunk)) + [n_steps + 1]
-        n_rec = 0
-        try:
-            for k0, k1 in zip(bounds[:-1], bounds[1:]):
-                status, k, n_rec, which, code = self.step(
-                    k0, k1, n, dt, a, b, c, P, xc, xd, sig, ub, xs, xn, ub0, kst, per, dN, doff, dinit, dbuf, ridx, re,
-                    rec, n_rec,
-                )  # fmt: skip
-                if status == codegen.SHAPE:  # _single_args sizes them from the same schedule
-                    raise RuntimeError(f"compiled step loop {self.key[:12]}: an array of the wrong size")
-                if status == codegen.GUARD:
-                    raise guard_error(plan, which, code, k, make_result(plan, rec, n_rec, info))
-                if status != codegen.OK:
-                    raise divergence_error(plan, P, k, sig, xc, xd, ub, make_result(plan, rec, n_rec, info))
-                if bar is not None:
-                    bar.update(min(k1, n_steps) - bar.n)
-        finally:
-            if bar is not None:
-                bar.close()
-        return make_result(plan, rec, n_rec, info)
+        def steps(k0: int, k1: int, n_rec: int) -> tuple:
+            out = self.step(k0, k1, n_rec, data, arrays)
+            if out[0] == codegen.SHAPE:  # step_arguments sizes them from the same schedule
+                raise RuntimeError(f"compiled step loop {self.key[:12]}: an array of the wrong size")
+            return out
+
+        return drive(plan, data.P, n_steps, steps, arrays, arrays.rec, "compiled", progress)
 
     def run_batch(
         self,
@@ -728,7 +721,7 @@ class CompiledDiagram:
 
         The step loop releases the GIL (``nogil=True``), so a thread pool runs
         as many runs at once as there are threads, each with its own arrays.
-        Run ``r`` records into ``rec[r]`` (``simulate.record_buffer(plan, n_steps, runs)``).
+        Run ``r`` records into ``rec[r]`` (``runtime.record_buffer(plan, n_steps, runs)``).
         """
         self.ensure_compiled()
         Ps = np.atleast_2d(np.asarray(Ps, dtype=float))
@@ -738,38 +731,22 @@ class CompiledDiagram:
             rec = record_buffer(plan, n_steps, R)
 
         def one(r: int) -> Result | SimulationError:
-            try:
-                res = self.run(plan, Ps[r], n_steps, rec=rec[r])
-            except SimulationError as err:
-                err.result.info["run"] = r
-                return err
-            res.info["run"] = r
-            return res
+            return run_outcome(lambda: self.run(plan, Ps[r], n_steps, rec=rec[r]), r)
 
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=R, unit="run")
-        try:
+        with Progress(R, progress, unit="run") as bar:
             if threads == 1:
                 out = []
                 for r in range(R):
                     out.append(one(r))
-                    if bar is not None:
-                        bar.update(1)
+                    bar.advance()
                 return out
             from concurrent.futures import ThreadPoolExecutor
 
             with ThreadPoolExecutor(max_workers=threads) as pool:
                 futures = [pool.submit(one, r) for r in range(R)]
-                if bar is not None:
-                    for f in futures:
-                        f.add_done_callback(lambda _f: bar.update(1))
+                for f in futures:
+                    f.add_done_callback(lambda _f: bar.advance())
                 return [f.result() for f in futures]
-        finally:
-            if bar is not None:
-                bar.close()
 
     def simulate(
         self,
@@ -793,10 +770,8 @@ class CompiledDiagram:
         >>> float(compile_diagram(d).simulate(1.0, 0.25, record=["i.y"])["i.y"][-1])
         1.0
         """
-        self.sched.check_connected()
-        plan = Plan(self.sched, dt, method, record, record_every, t_final=t_final)
-        P = _params(self.sched, params)
-        return self.run(plan, P, plan.n_steps, progress, record_buffer(plan, plan.n_steps))
+        plan, P, rec = set_up(self.sched, t_final, dt, method, record, record_every, params)
+        return self.run(plan, P, plan.n_steps, progress, rec)
 
     def __repr__(self) -> str:
         return f"<CompiledDiagram {self.key[:12]}: {len(self.sched.leaves)} leaves, {len(self.src.kernels)} kernels>"

@@ -96,7 +96,7 @@ def build_models(
     >>> m.flat.state_names, m.omega
     (['block.x'], None)
     """
-    from ..simulate import _params
+    from ..runtime import parameters as _params
 
     d = as_diagram(diagram)
     order = check_pade_order(pade_order)

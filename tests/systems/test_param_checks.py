@@ -1,6 +1,6 @@
 """Parameter overrides are held to the checks of the block's construction (issue 12).
 
-Every override path builds the parameter vector through ``systems.simulate._params``
+Every override path builds the parameter vector through ``systems.runtime.parameters``
 (``simulate``, ``simulate_batch``, ``CompiledDiagram.simulate``, the bridge,
 ``seed_params``) or ``Block.with_params``; both run the check each block declares
 with its parameter (``blocks.Param``).
@@ -43,6 +43,7 @@ from blocks import (
     UniformNoise,
 )
 from blocks.maglev import (
+    IDA_PBC_GAINS,
     IDAPBC,
     AdaptiveFlux,
     AlgebraicFlux,
@@ -314,9 +315,9 @@ SCALARS = {
         "c2": lambda v: LuenbergerMomentumObserver(P, 700.0, v),
     },
     "IDAPBC": {
-        **_ball(lambda b: IDAPBC(b, 200.7, 33.4), "mgk"),
-        "Kp": lambda v: IDAPBC(P, v, 33.4),
-        "alpha": lambda v: IDAPBC(P, 200.7, v),
+        **_ball(lambda b: IDAPBC(b, **IDA_PBC_GAINS), "mgk"),
+        "Kp": lambda v: IDAPBC(P, v, IDA_PBC_GAINS["alpha"]),
+        "alpha": lambda v: IDAPBC(P, IDA_PBC_GAINS["Kp"], v),
     },
     "BacksteppingIntegral": {
         **_ball(lambda b: BacksteppingIntegral(b, 1.0, 340.0, 3.0), "mgRck"),

@@ -18,7 +18,7 @@ from systems import Diagram, compiler
 from systems.batch import simulate_batch
 from systems.simulate import simulate
 
-simulate_mod = importlib.import_module("systems.simulate")
+runtime = importlib.import_module("systems.runtime")
 
 pytestmark = pytest.mark.usefixtures("cache_dir")  # tests/systems/conftest.py: a fresh disk cache
 
@@ -106,28 +106,28 @@ def test_a_record_that_does_not_fit_fails_before_the_run(monkeypatch, engine):
     d, calls = _counting()
     n = 20_000
     need = 8 * (n + 1) * (WIDE + 3)  # c, s, i, f and the time grid
-    monkeypatch.setattr(simulate_mod, "available_memory", lambda: need - 1, raising=False)
+    monkeypatch.setattr(runtime, "available_memory", lambda: need - 1)
     with pytest.raises(MemoryError) as info:
         simulate(d, n * 1e-3, 1e-3, engine=engine)
     msg = str(info.value)
     assert f"{n + 1} samples x {WIDE + 3} recorded values x 8 bytes" in msg and "MiB" in msg
     assert "record=[...]" in msg and "record_every >= 2 would fit" in msg
     assert calls == []  # found out before the first step, not after the last
-    monkeypatch.setattr(simulate_mod, "available_memory", lambda: need, raising=False)  # room for one copy: it runs
+    monkeypatch.setattr(runtime, "available_memory", lambda: need)  # room for one copy: it runs
     res = simulate(d, n * 1e-3, 1e-3, engine="interpreted", record=["f.y", "c.y"], record_every=2)
     assert len(res) == n // 2 + 1 and len(calls) == n + 1  # f.y is read by no block: stage 0 only
 
 
 def test_a_batch_record_that_does_not_fit_fails_before_any_run(monkeypatch):
     d, calls = _counting()
-    monkeypatch.setattr(simulate_mod, "available_memory", lambda: 10 * 2**20, raising=False)
+    monkeypatch.setattr(runtime, "available_memory", lambda: 10 * 2**20)
     with pytest.raises(MemoryError, match=r"the record of these 3 runs needs .* x 3 runs x 8 bytes.*record_every"):
         simulate_batch(d, 1.0, 1e-3, seeds=[1, 2, 3], engine="interpreted")
     assert calls == []
 
 
 def test_a_huge_request_names_its_size_and_the_fix():
-    avail = simulate_mod.available_memory()
+    avail = runtime.available_memory()
     if avail is not None and avail > 200 * 2**30:
         pytest.skip("this machine has room for 149 GiB")
     d = Diagram()
