@@ -4,7 +4,7 @@ The paper's blocks (the levitated ball, its observers and controllers) are in
 :mod:`blocks.maglev`.
 """
 
-from .base import Block, DelayedInput, Param, Port, Relation
+from .base import Block, DelayedInput, Param, Port, Relation, param_index
 from .continuous import LTI, HighPass, Integrator, LowPass
 from .delays import WZOH, Delay
 from .discrete import DiscreteLTI, ZeroOrderHold
@@ -22,6 +22,7 @@ __all__ = [
     "Param",
     "Port",
     "Relation",
+    "param_index",
     "Constant",
     "Step",
     "Pulse",

@@ -6,7 +6,7 @@ A block is an immutable description. Its constructor declares
 * its state: none, continuous (``x' = f``) or discrete (``x[k+1] = g`` at sample hits),
 * its numeric parameters (a flat float vector ``p`` with named slices), each
   with the check of its valid values (``Param``), applied at construction and
-  at every override,
+  at every override, and the offsets kernels read them at (``param_index``),
 * direct feedthrough per (output, input) pair,
 * optional delayed copies of its inputs (how ``Delay`` and ``WZOH`` see the past),
 * an optional guard that stops a run when the block leaves its domain.
@@ -25,11 +25,20 @@ state and use only numpy features numba compiles, so the interpreted engine,
 the python-control bridge and the numba compiler call the very same functions.
 A block whose kernels need a Python object (a filterpy filter) sets
 ``python_only = True``.
+
+Kernels read a parameter by name, ``p[_LOWPASS.a]``, through a namedtuple of
+offsets made by :func:`param_index` once per block class and declared as its
+``param_index``; the constructor checks it against the parameters it declares.
+numba compiles a global namedtuple's attributes as constants, so ``p[_LOWPASS.a]``
+is the same machine code as ``p[0]``. :meth:`Block.evaluate` runs the kernels
+once on new arrays (tests, docstrings, a quick look at a block).
 """
 
 from __future__ import annotations
 
 import copy
+import keyword
+from collections import namedtuple
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import ClassVar
@@ -38,7 +47,7 @@ import numpy as np
 
 from .validate import Check, finite_array, positive
 
-__all__ = ["Block", "DelayedInput", "Param", "Port", "Relation"]
+__all__ = ["Block", "DelayedInput", "Param", "Port", "Relation", "param_index"]
 
 
 def no_output(t, x, u, p, y):
@@ -123,6 +132,89 @@ class Relation:
     valid: str
 
 
+def param_index(block: str, *fields: str | tuple[str, int | None]) -> tuple:
+    """The offsets of a block's parameters in ``p``: a namedtuple kernels index ``p`` with.
+
+    Made once per block class at module level and declared as the class's
+    ``param_index``; the constructor checks it against the parameters it
+    declares, so a kernel reading ``p[_INDEX.name]`` reads parameter ``name``.
+    numba compiles the attributes of a global namedtuple as constants: the
+    compiled kernel is the one a literal offset gives.
+
+    Parameters
+    ----------
+    block : str
+        The block's name, for the namedtuple's name (``<block>Params``) and errors.
+    *fields : str or (str, int or None)
+        The parameters in the order the constructor declares them: a name
+        takes one entry of ``p``, ``(name, size)`` takes ``size`` entries (a
+        fixed-size array), ``(name, None)`` any number. A parameter after one
+        of any size has no fixed offset: such a field ends the index, and the
+        block reaches the parameters after it through a documented layout
+        helper (:func:`blocks.linalg.unpack_ss`).
+
+    Returns
+    -------
+    namedtuple of int
+        ``index.name`` is the offset of parameter ``name`` (an array's first entry).
+
+    Examples
+    --------
+    >>> _FILTER = param_index("Filter", "k", ("Q", 4), "R")
+    >>> _FILTER
+    FilterParams(k=0, Q=1, R=5)
+    >>> import numpy as np; p = np.arange(6.0)
+    >>> float(p[_FILTER.R]), p[_FILTER.Q : _FILTER.Q + 4].tolist()
+    (5.0, [1.0, 2.0, 3.0, 4.0])
+    """
+    who = f"param_index({block!r})"
+    names, sizes, offsets = [], [], []
+    offset: int | None = 0
+    for field in fields:
+        name, size = (field, 1) if isinstance(field, str) else field
+        if not isinstance(name, str) or not name.isidentifier() or name.startswith("_") or keyword.iskeyword(name):
+            raise ValueError(f"{who}: {name!r} is not a parameter name (an identifier not starting with '_')")
+        if name in names:
+            raise ValueError(f"{who}: parameter {name!r} is named twice")
+        if offset is None:
+            raise ValueError(
+                f"{who}: parameter {name!r} follows {names[-1]!r}, whose size varies, so it has no fixed offset; "
+                f"end the index at {names[-1]!r}"
+            )
+        if size is not None and (isinstance(size, bool) or not isinstance(size, int) or size < 1):
+            raise ValueError(f"{who}: the size of {name!r} must be an integer >= 1 or None (any), got {size!r}")
+        names.append(name)
+        sizes.append(size)
+        offsets.append(offset)
+        offset = None if size is None else offset + size
+    cls = namedtuple(f"{block}Params", names)
+    cls._sizes = tuple(sizes)
+    return cls(*offsets)
+
+
+def _check_index(kind: str, index, slices: Mapping[str, slice]) -> None:
+    """Raise ``TypeError`` unless ``index`` (:func:`param_index`) names the declared parameters at their offsets."""
+    sizes = getattr(type(index), "_sizes", None)
+    if sizes is None:
+        raise TypeError(f"{kind}: param_index must be made by blocks.param_index, got {index!r}")
+    declared = list(slices)
+    named = list(index._fields)
+    whole = len(named) == len(declared) or (sizes and sizes[-1] is None)
+    if named != declared[: len(named)] or not whole:
+        raise TypeError(
+            f"{kind}: param_index names the parameters {named}, the constructor declares {declared}; "
+            "they must agree in order (an index may end early only at a parameter of any size)"
+        )
+    for name, offset, size in zip(named, index, sizes):
+        s = slices[name]
+        if s.start != offset or (size is not None and s.stop - s.start != size):
+            raise TypeError(
+                f"{kind}: param_index puts parameter {name} at offset {offset}"
+                + ("" if size is None else f" with {size} entries")
+                + f", the constructor at {s.start} with {s.stop - s.start}"
+            )
+
+
 def _ports(kind: str, spec, block: str) -> tuple[Port, ...]:
     if isinstance(spec, Mapping):
         items = list(spec.items())
@@ -172,6 +264,11 @@ class Block:
         sample hits and held in between. False: the output kernel runs at every
         integration stage with the current discrete state (a sensor adding held
         noise to a continuous signal).
+    param_index : namedtuple, optional
+        The offsets the kernels read the parameters at (:func:`param_index`);
+        the class's ``param_index`` by default (a :class:`blocks.Function`
+        passes its function's). Checked against ``params``: the same names in
+        the same order at the same offsets.
     """
 
     python_only: ClassVar[bool] = False
@@ -182,6 +279,8 @@ class Block:
     #: True when the kernels are linear in ``(x, u)``: the python-control
     #: bridge then exports the block as a ``StateSpace`` (its exact Jacobian).
     linear: ClassVar[bool] = False
+    #: The offsets of the parameters in ``p`` that the kernels read (:func:`param_index`), or None.
+    param_index: ClassVar[tuple | None] = None
 
     output: Callable = staticmethod(no_output)
     derivative: Callable = staticmethod(no_derivative)
@@ -203,6 +302,7 @@ class Block:
         guard_messages: Mapping[int, str] | None = None,
         hold_output: bool = True,
         relations: Sequence[Relation] = (),
+        param_index: tuple | None = None,
     ) -> None:
         kind = type(self).__name__
         self.inputs = _ports("input", inputs, kind)
@@ -249,6 +349,10 @@ class Block:
             offset += arr.size
             chunks.append(arr.ravel())
         self.param_names = tuple(self.param_shapes)
+        if param_index is not None:
+            self.param_index = param_index
+        if self.param_index is not None:
+            _check_index(kind, self.param_index, self.param_slices)
         self.p = np.concatenate(chunks) if chunks else np.zeros(0)
         self.p.setflags(write=False)
         for rel in relations:
@@ -313,6 +417,65 @@ class Block:
         """The value of parameter ``name`` in its declared shape."""
         v = self.p[self.param_slices[name]].reshape(self.param_shapes[name])
         return float(v) if v.shape == () else v.copy()
+
+    def evaluate(self, t: float, x=None, u=None, p=None) -> tuple[np.ndarray, np.ndarray]:
+        """Run the kernels once, on new arrays: the outputs and the state's derivative or next state.
+
+        From the same ``x`` and ``u``: the outputs ``y`` (every output port,
+        in order) and ``x'`` (a continuous state), ``x[k+1]`` (a discrete
+        state, as at a sample hit) or an empty array (no state). Entries a
+        kernel leaves unwritten are NaN.
+
+        Parameters
+        ----------
+        t : float
+            The time [s].
+        x : array_like, optional
+            The state; ``x0`` by default.
+        u : array_like, optional
+            The kernel's ``u``: the input ports in order, then the delayed
+            copies (:attr:`input_width` entries); zeros by default.
+        p : array_like, optional
+            The parameter vector; the block's own ``p`` by default.
+
+        Returns
+        -------
+        y : ndarray
+        dx : ndarray
+            ``x'``, ``x[k+1]`` or empty.
+
+        Examples
+        --------
+        >>> from blocks import LowPass
+        >>> y, dx = LowPass(2.0, x0=1.0).evaluate(0.0, u=[3.0])  # y = x, x' = a (u - x)
+        >>> y.tolist(), dx.tolist()
+        ([1.0], [4.0])
+        """
+        x = self._operand("x", x, self.x0, f"the block has {self.n_states} state(s)")
+        u = self._operand(
+            "u", u, np.zeros(self.input_width), f"its kernel u has {self.input_width} (the inputs, then delayed copies)"
+        )
+        p = self._operand("p", p, self.p, f"the block has {self.p.size} parameter entries")
+        y = np.full(self.output_width, np.nan)
+        dx = np.full(self.n_states, np.nan)
+        self.output(t, x, u, p, y)
+        if self.state_kind == "continuous":
+            self.derivative(t, x, u, p, dx)
+        elif dx.size:
+            self.update(t, x, u, p, dx)
+        return y, dx
+
+    def _operand(self, name: str, value, default: np.ndarray, size_is: str) -> np.ndarray:
+        """``value`` (``default`` if None) as a new flat float array of ``default``'s size for :meth:`evaluate`."""
+        if value is None:
+            return np.array(default, dtype=float)
+        try:
+            arr = np.array(value, dtype=float).ravel()
+        except (TypeError, ValueError):
+            raise TypeError(f"{self.kind}.evaluate: {name} must be real numbers, got {value!r}") from None
+        if arr.size != default.size:
+            raise ValueError(f"{self.kind}.evaluate: {name} has {arr.size} entries; {size_is}")
+        return arr
 
     @property
     def period(self) -> float | None:

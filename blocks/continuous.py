@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Block, Param
-from .linalg import copy_into, pack_ss, ss_output, ss_state
+from .base import Block, Param, param_index
+from .linalg import SS_INDEX, copy_into, pack_ss, ss_output, ss_state
 from .validate import finite_array, positive
 
 __all__ = ["Integrator", "LTI", "LowPass", "HighPass", "as_state_space", "to_state_space"]
@@ -93,6 +93,7 @@ class LTI(Block):
     """
 
     linear = True
+    param_index = SS_INDEX
 
     def __init__(self, sys, x0=None) -> None:
         A, B, C, D, dt = as_state_space(sys, "LTI")
@@ -124,10 +125,14 @@ def _scalar_x0(who: str, x0) -> np.ndarray:
     return arr
 
 
+_LOWPASS = param_index("LowPass", "a")
+
+
 class LowPass(Block):
     """The first-order filter ``a / (s + a)``: ``x' = a (u - x)``, ``y = x``."""
 
     linear = True
+    param_index = _LOWPASS
 
     def __init__(self, a: float, x0: float = 0.0) -> None:
         super().__init__(
@@ -145,13 +150,17 @@ class LowPass(Block):
 
     @staticmethod
     def derivative(t, x, u, p, dx):
-        dx[0] = p[0] * (u[0] - x[0])
+        dx[0] = p[_LOWPASS.a] * (u[0] - x[0])
+
+
+_HIGHPASS = param_index("HighPass", "a")
 
 
 class HighPass(Block):
     """The filter ``a s / (s + a)``: ``x' = a (u - x)``, ``y = a (u - x)``."""
 
     linear = True
+    param_index = _HIGHPASS
 
     def __init__(self, a: float, x0: float = 0.0) -> None:
         super().__init__(
@@ -165,8 +174,8 @@ class HighPass(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        y[0] = p[0] * (u[0] - x[0])
+        y[0] = p[_HIGHPASS.a] * (u[0] - x[0])
 
     @staticmethod
     def derivative(t, x, u, p, dx):
-        dx[0] = p[0] * (u[0] - x[0])
+        dx[0] = p[_HIGHPASS.a] * (u[0] - x[0])

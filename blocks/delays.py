@@ -10,11 +10,13 @@ between step values would cost RK4 two orders).
 
 from __future__ import annotations
 
-from .base import Block, DelayedInput, Param
+from .base import Block, DelayedInput, Param, param_index
 from .linalg import copy_into
 from .validate import finite, positive, positive_int
 
 _LENGTH = "a delay length (the delay buffers are sized from the block's construction)"
+_DELAY = param_index("Delay", "d")
+_WZOH = param_index("WZOH", "w")
 
 __all__ = ["Delay", "WZOH"]
 
@@ -26,6 +28,7 @@ class Delay(Block):
     """
 
     linear = True
+    param_index = _DELAY
 
     def __init__(self, d: float, initial: float = 0.0, size: int = 1) -> None:
         d = positive("Delay", "d", d)  # the delay line needs it before the parameters are declared
@@ -53,6 +56,7 @@ class WZOH(Block):
     """
 
     linear = True
+    param_index = _WZOH
 
     def __init__(self, w: float, size: int = 1) -> None:
         w = positive("WZOH", "w", w)  # the delay line needs it before the parameters are declared
@@ -70,7 +74,7 @@ class WZOH(Block):
     @staticmethod
     def output(t, x, u, p, y):
         for j in range(y.size):
-            y[j] = x[j] / p[0]
+            y[j] = x[j] / p[_WZOH.w]
 
     @staticmethod
     def derivative(t, x, u, p, dx):

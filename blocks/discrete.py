@@ -10,7 +10,7 @@ import numpy as np
 
 from .base import Block
 from .continuous import LTI, as_state_space, to_state_space
-from .linalg import copy_into, pack_ss, ss_output, ss_state, unpack_ss
+from .linalg import SS_INDEX, copy_into, pack_ss, ss_output, ss_state, unpack_ss
 from .validate import positive, positive_int
 
 __all__ = ["DiscreteLTI", "ZeroOrderHold"]
@@ -27,6 +27,8 @@ class DiscreteLTI(Block):
     sample_period : float
     x0 : array_like, optional
     """
+
+    param_index = SS_INDEX
 
     def __init__(self, sys, sample_period: float, x0=None) -> None:
         T = positive("DiscreteLTI", "sample_period", sample_period)

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from .base import Block, Param
+from .base import Block, Param, param_index
 from .timing import reached
 from .validate import finite, nonnegative, positive
 
 __all__ = ["GradientEstimator"]
+
+_GRADIENT = param_index("GradientEstimator", "gamma", "start")
 
 
 class GradientEstimator(Block):
@@ -39,6 +41,8 @@ class GradientEstimator(Block):
     (['Y', 'phi'], ['theta'])
     """
 
+    param_index = _GRADIENT
+
     def __init__(self, gamma: float, theta0: float = 0.0, start: float = 0.0) -> None:
         super().__init__(
             inputs={"Y": 1, "phi": 1},
@@ -57,4 +61,4 @@ class GradientEstimator(Block):
     @staticmethod
     def derivative(t, x, u, p, dx):
         # off strictly before `start`; a stage time equal to it up to rounding counts as on
-        dx[0] = p[0] * u[1] * (u[0] - u[1] * x[0]) if reached(t, p[1]) else 0.0
+        dx[0] = p[_GRADIENT.gamma] * u[1] * (u[0] - u[1] * x[0]) if reached(t, p[_GRADIENT.start]) else 0.0

@@ -7,17 +7,21 @@ from collections.abc import Callable
 
 from numba.extending import register_jitable
 
-from .base import Block, Param
+from .base import Block, Param, param_index
 from .timing import reached
 from .validate import each_of, finite, nonnegative, positive, positive_int
 
 __all__ = ["Gain", "Sum", "Product", "Function", "ScheduledGain", "TimeSwitch"]
 
 
+_GAIN = param_index("Gain", "k")
+
+
 class Gain(Block):
     """``y = k u`` elementwise on a port of ``size`` entries."""
 
     linear = True
+    param_index = _GAIN
 
     def __init__(self, k: float, size: int = 1) -> None:
         size = positive_int("Gain", "size", size)
@@ -26,16 +30,18 @@ class Gain(Block):
     @staticmethod
     def output(t, x, u, p, y):
         for j in range(y.size):
-            y[j] = p[0] * u[j]
+            y[j] = p[_GAIN.k] * u[j]
 
 
 _SIGNS = each_of((-1.0, 1.0), "each -1 or +1")
+_SUM = param_index("Sum", ("signs", None))
 
 
 class Sum(Block):
     """``y = sum_j sign_j u_j``; ``signs`` is a string of ``+`` and ``-``, inputs ``u1, u2, ...``."""
 
     linear = True
+    param_index = _SUM
 
     def __init__(self, signs: str = "++", size: int = 1) -> None:
         if not isinstance(signs, str) or not signs or any(c not in "+-" for c in signs):
@@ -53,10 +59,11 @@ class Sum(Block):
     @staticmethod
     def output(t, x, u, p, y):
         n = y.size
+        n_in = p.size - _SUM.signs  # the signs are all of p: one per input
         for j in range(n):
             acc = 0.0
-            for i in range(p.size):
-                acc += p[i] * u[i * n + j]
+            for i in range(n_in):
+                acc += p[_SUM.signs + i] * u[i * n + j]
             y[j] = acc
 
 
@@ -88,18 +95,29 @@ class Function(Block):
         An integer ``n`` means ``n`` scalar inputs ``u`` (n = 1) or ``u1..un``.
     outputs : int or mapping name -> size
         An integer ``n`` means ``n`` scalar outputs ``y`` (n = 1) or ``y1..yn``.
-    params : mapping, optional
+    params : mapping name -> Param or value, optional
+        As for :class:`blocks.Block`: each overridable per run, checked as declared.
     feedthrough : bool
         False only for a map that ignores its inputs.
+    param_index : namedtuple, optional
+        The offsets ``fn`` reads ``params`` at (:func:`blocks.param_index`),
+        checked against ``params``.
 
     Examples
     --------
-    >>> def square(t, u, p, y):
-    ...     y[0] = u[0] * u[0]
-    >>> f = Function(square)
+    >>> from blocks import Param, param_index
+    >>> from blocks.validate import positive
+    >>> _SCALE = param_index("scale", "k")
+    >>> def scale(t, u, p, y):
+    ...     y[0] = p[_SCALE.k] * u[0]
+    >>> f = Function(scale, params={"k": Param(2.0, positive, unit="V/A")}, param_index=_SCALE)
+    >>> f.evaluate(0.0, u=[1.5])[0].tolist()
+    [3.0]
     """
 
-    def __init__(self, fn: Callable, inputs=1, outputs=1, params=None, feedthrough: bool = True) -> None:
+    def __init__(
+        self, fn: Callable, inputs=1, outputs=1, params=None, feedthrough: bool = True, param_index=None
+    ) -> None:
         if not callable(fn):
             raise TypeError(f"Function: fn must be callable fn(t, u, p, y), got {fn!r}")
         if isinstance(inputs, int):
@@ -112,7 +130,9 @@ class Function(Block):
                     f"Function: outputs must be a number of scalar outputs >= 1 or a mapping, got {outputs}"
                 )
             outputs = ["y"] if outputs == 1 else [f"y{j + 1}" for j in range(outputs)]
-        super().__init__(inputs=inputs, outputs=outputs, params=params, feedthrough=feedthrough)
+        super().__init__(
+            inputs=inputs, outputs=outputs, params=params, feedthrough=feedthrough, param_index=param_index
+        )
         self.fn = fn
         jit_fn = register_jitable(fn)
 
@@ -121,6 +141,9 @@ class Function(Block):
 
         output.__qualname__ = f"Function[{getattr(fn, '__qualname__', 'fn')}].output"
         self.output = output
+
+
+_SCHEDULED = param_index("ScheduledGain", "initial", "final", "tau")
 
 
 class ScheduledGain(Block):
@@ -143,10 +166,12 @@ class ScheduledGain(Block):
     Examples
     --------
     >>> g = ScheduledGain(20.0, 1.0, tau=0.5)
-    >>> import numpy as np; y = np.zeros(1)
-    >>> g.output(0.0, None, np.array([2.0]), g.p, y); float(y[0])
-    40.0
+    >>> y, _ = g.evaluate(0.0, u=[2.0])
+    >>> y.tolist()
+    [40.0]
     """
+
+    param_index = _SCHEDULED
 
     def __init__(self, initial: float, final: float, tau: float, size: int = 1) -> None:
         who = "ScheduledGain"
@@ -163,9 +188,13 @@ class ScheduledGain(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        g = p[1] + (p[0] - p[1]) * math.exp(-t / p[2])
+        final = p[_SCHEDULED.final]
+        g = final + (p[_SCHEDULED.initial] - final) * math.exp(-t / p[_SCHEDULED.tau])
         for i in range(u.size):
             y[i] = g * u[i]
+
+
+_SWITCH = param_index("TimeSwitch", "time")
 
 
 class TimeSwitch(Block):
@@ -187,6 +216,8 @@ class TimeSwitch(Block):
     ['u1', 'u2']
     """
 
+    param_index = _SWITCH
+
     def __init__(self, time: float, size: int = 1) -> None:
         n = positive_int("TimeSwitch", "size", size)
         super().__init__(
@@ -196,6 +227,6 @@ class TimeSwitch(Block):
     @staticmethod
     def output(t, x, u, p, y):
         n = y.size
-        off = n if reached(t, p[0]) else 0
+        off = n if reached(t, p[_SWITCH.time]) else 0
         for i in range(n):
             y[i] = u[off + i]

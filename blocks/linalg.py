@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numba.extending import overload, register_jitable
 
-from .base import Param
+from .base import Param, param_index
 
 
 def matvec_add(M, v, out):
@@ -61,11 +61,16 @@ def _fill_jit(out, value):
     return impl
 
 
+#: The parameters of a state-space block (:func:`pack_ss`): the sizes, then ``A``, ``B``, ``C``, ``D``
+#: row-major; the offsets of ``B``, ``C``, ``D`` follow from the sizes (:func:`unpack_ss`).
+SS_INDEX = param_index("StateSpace", "n", "m", "r", ("A", None))
+
+
 @register_jitable
 def unpack_ss(p):
-    """Split ``p = [n, m, r, A, B, C, D]`` into the four matrices (views)."""
-    n, m, r = int(p[0]), int(p[1]), int(p[2])
-    o = 3
+    """Split ``p = [n, m, r, A, B, C, D]`` (:data:`SS_INDEX`) into the four matrices (views)."""
+    n, m, r = int(p[SS_INDEX.n]), int(p[SS_INDEX.m]), int(p[SS_INDEX.r])
+    o = SS_INDEX.A
     A = p[o : o + n * n].reshape(n, n)
     o += n * n
     B = p[o : o + n * m].reshape(n, m)

@@ -12,7 +12,7 @@ import operator
 
 import numpy as np
 
-from .base import Block, Param, Relation
+from .base import Block, Param, Relation, param_index
 from .rng import standard_normal, uniform01
 from .sources import Constant
 from .validate import finite, nonnegative, positive_int
@@ -20,9 +20,14 @@ from .validate import seed as check_seed
 
 __all__ = ["UniformNoise", "GaussianNoise"]
 
+_UNIFORM = param_index("UniformNoise", "low", "high", "seed")
+_GAUSSIAN = param_index("GaussianNoise", "std", "mean", "seed")
+
 
 class UniformNoise(Block):
     """Uniform samples in ``[low, high)``, held between sample hits."""
+
+    param_index = _UNIFORM
 
     def __init__(
         self, low: float, high: float, sample_period: float | None = None, seed: int = 0, size: int = 1
@@ -43,11 +48,12 @@ class UniformNoise(Block):
     def output(t, x, u, p, y):
         n = y.size
         for j in range(n):
-            y[j] = p[0] + (p[1] - p[0]) * uniform01(p[2], x[0] * n + j)
+            low = p[_UNIFORM.low]
+            y[j] = low + (p[_UNIFORM.high] - low) * uniform01(p[_UNIFORM.seed], x[0] * n + j)
 
     def continuous_equivalent(self, p):
         """Its mean ``(low + high) / 2``, a constant."""
-        mean = np.full(self.output_width, 0.5 * (p[0] + p[1]))
+        mean = np.full(self.output_width, 0.5 * (p[_UNIFORM.low] + p[_UNIFORM.high]))
         return Constant(mean), mean
 
     @staticmethod
@@ -57,6 +63,8 @@ class UniformNoise(Block):
 
 class GaussianNoise(Block):
     """Normal samples of standard deviation ``std`` about ``mean``, held between hits."""
+
+    param_index = _GAUSSIAN
 
     def __init__(
         self, std: float, sample_period: float | None = None, seed: int = 0, mean: float = 0.0, size: int = 1
@@ -76,11 +84,11 @@ class GaussianNoise(Block):
     def output(t, x, u, p, y):
         n = y.size
         for j in range(n):
-            y[j] = p[1] + p[0] * standard_normal(p[2], x[0] * n + j)
+            y[j] = p[_GAUSSIAN.mean] + p[_GAUSSIAN.std] * standard_normal(p[_GAUSSIAN.seed], x[0] * n + j)
 
     def continuous_equivalent(self, p):
         """Its mean, a constant."""
-        mean = np.full(self.output_width, p[1])
+        mean = np.full(self.output_width, p[_GAUSSIAN.mean])
         return Constant(mean), mean
 
     @staticmethod

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba.extending import register_jitable
 
-from .base import Block, Param
+from .base import Block, Param, param_index
 from .timing import reached
 from .validate import Check, real_array
 
@@ -37,6 +37,17 @@ def _locate(t, ts, n):
         else:
             hi = mid - 1
     return lo
+
+
+#: ``p = (interpolate, t, values row-major)``: ``values`` starts after the ``n`` times.
+_PLAYBACK = param_index("Playback", "interpolate", ("t", None))
+
+
+@register_jitable
+def unpack_table(p, width):
+    """The sample times and the values (row-major, ``width`` per sample) of a Playback's ``p`` (views)."""
+    n = (p.size - _PLAYBACK.t) // (1 + width)
+    return p[_PLAYBACK.t : _PLAYBACK.t + n], p[_PLAYBACK.t + n :]
 
 
 def _sample_times(who: str, name: str, t) -> np.ndarray:
@@ -96,7 +107,7 @@ class Playback(Block):
     -----
     The table is the parameter vector ``p = (interpolate, t, values
     row-major)``; the width is the output's size and
-    ``n = (p.size - 1) / (1 + width)``. Parameters ``t`` and ``values`` can
+    ``n = (p.size - 1) / (1 + width)`` (:func:`unpack_table`). Parameters ``t`` and ``values`` can
     therefore be overridden per run with arrays of the same size (a new
     recording of the same length) without recompiling.
 
@@ -113,6 +124,8 @@ class Playback(Block):
     >>> res["block.y"].tolist()
     [10.0, 15.0, 20.0, 30.0, 40.0]
     """
+
+    param_index = _PLAYBACK
 
     def __init__(self, t, values, hold: bool = True) -> None:
         tt, v = _check_table(t, values)
@@ -135,11 +148,10 @@ class Playback(Block):
     @staticmethod
     def output(t, x, u, p, y):
         m = y.size
-        n = (p.size - 1) // (1 + m)
-        ts = p[1 : 1 + n]
-        vals = p[1 + n :]
+        ts, vals = unpack_table(p, m)
+        n = ts.size
         j = _locate(t, ts, n)
-        if j < 0 or j >= n - 1 or p[0] == 0.0:
+        if j < 0 or j >= n - 1 or p[_PLAYBACK.interpolate] == 0.0:
             j = max(j, 0)
             for c in range(m):
                 y[c] = vals[j * m + c]

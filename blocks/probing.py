@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import math
 
-from .base import Block, Param
+from .base import Block, Param, param_index
 from .validate import nonnegative, positive
 
 __all__ = ["ProbingSignal"]
+
+_PROBING = param_index("ProbingSignal", "A0", "eps", "delay")
 
 
 class ProbingSignal(Block):
@@ -38,6 +40,7 @@ class ProbingSignal(Block):
     """
 
     time_periodic = True
+    param_index = _PROBING
 
     def __init__(self, amplitude: float, eps: float, delay: float = 0.0) -> None:
         nonnegative("ProbingSignal", "amplitude", amplitude)  # the parameter A0's check, by the argument's name
@@ -57,6 +60,7 @@ class ProbingSignal(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        phase = 2.0 * math.pi * (t - p[2]) / p[1]
-        y[0] = p[0] * math.sin(phase)
-        y[1] = -(p[0] / (2.0 * math.pi)) * math.cos(phase)
+        A0 = p[_PROBING.A0]
+        phase = 2.0 * math.pi * (t - p[_PROBING.delay]) / p[_PROBING.eps]
+        y[0] = A0 * math.sin(phase)
+        y[1] = -(A0 / (2.0 * math.pi)) * math.cos(phase)

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import math
 
-from .base import Block, Param
+from .base import Block, Param, param_index
 from .functions import Gain
 from .rng import uniform01
 from .validate import nonnegative
 from .validate import seed as check_seed
 
 __all__ = ["CurrentSensor"]
+
+_SENSOR = param_index("CurrentSensor", "noise", "seed", "quantum")
 
 
 class CurrentSensor(Block):
@@ -43,6 +45,8 @@ class CurrentSensor(Block):
     0.003
     """
 
+    param_index = _SENSOR
+
     def __init__(self, noise: float = 0.0, seed: int = 0, quantum: float = 0.0, sample_period=None) -> None:
         super().__init__(
             inputs={"i": 1},
@@ -62,9 +66,10 @@ class CurrentSensor(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        v = u[0] + p[0] * (2.0 * uniform01(p[1], x[0]) - 1.0)
-        if p[2] > 0.0:
-            v = p[2] * math.floor(v / p[2] + 0.5)
+        v = u[0] + p[_SENSOR.noise] * (2.0 * uniform01(p[_SENSOR.seed], x[0]) - 1.0)
+        quantum = p[_SENSOR.quantum]
+        if quantum > 0.0:
+            v = quantum * math.floor(v / quantum + 0.5)
         y[0] = v
 
     def continuous_equivalent(self, p):

@@ -13,13 +13,18 @@ import math
 
 import numpy as np
 
-from .base import Block, Param
+from .base import Block, Param, param_index
 from .linalg import copy_into
 from .timing import TOL as _TOL
 from .timing import reached
 from .validate import finite, finite_array, in_range, nonnegative, positive
 
 __all__ = ["Constant", "Step", "Pulse", "Sine"]
+
+_CONSTANT = param_index("Constant", ("value", None))
+_STEP = param_index("Step", "time", "before", "after")
+_PULSE = param_index("Pulse", "low", "high", "period", "duty", "delay")
+_SINE = param_index("Sine", "amplitude", "frequency", "phase", "offset")
 
 
 class Constant(Block):
@@ -31,6 +36,8 @@ class Constant(Block):
     1
     """
 
+    param_index = _CONSTANT
+
     def __init__(self, value) -> None:
         v = np.atleast_1d(finite_array("Constant", "value", value)).ravel()
         if v.size == 0:
@@ -39,11 +46,13 @@ class Constant(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        copy_into(y, p)
+        copy_into(y, p, _CONSTANT.value)
 
 
 class Step(Block):
     """``before`` until ``time``, then ``after``."""
+
+    param_index = _STEP
 
     def __init__(self, time: float, before: float = 0.0, after: float = 1.0) -> None:
         params = {
@@ -55,7 +64,7 @@ class Step(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        y[0] = p[2] if reached(t, p[0]) else p[1]
+        y[0] = p[_STEP.after] if reached(t, p[_STEP.time]) else p[_STEP.before]
 
 
 class Pulse(Block):
@@ -63,6 +72,8 @@ class Pulse(Block):
 
     Before ``delay`` the output is ``low``.
     """
+
+    param_index = _PULSE
 
     def __init__(self, low: float, high: float, period: float, duty: float = 0.5, delay: float = 0.0) -> None:
         params = {
@@ -76,7 +87,8 @@ class Pulse(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        low, high, period, duty, delay = p[0], p[1], p[2], p[3], p[4]
+        low, high, period = p[_PULSE.low], p[_PULSE.high], p[_PULSE.period]
+        duty, delay = p[_PULSE.duty], p[_PULSE.delay]
         tau = (t - delay) / period
         if tau < -_TOL:
             y[0] = low
@@ -87,6 +99,8 @@ class Pulse(Block):
 
 class Sine(Block):
     """``offset + amplitude sin(2 pi frequency t + phase)``, frequency in Hz."""
+
+    param_index = _SINE
 
     def __init__(self, amplitude: float, frequency: float, phase: float = 0.0, offset: float = 0.0) -> None:
         params = {
@@ -99,4 +113,5 @@ class Sine(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        y[0] = p[3] + p[0] * math.sin(2.0 * math.pi * p[1] * t + p[2])
+        phase = 2.0 * math.pi * p[_SINE.frequency] * t + p[_SINE.phase]
+        y[0] = p[_SINE.offset] + p[_SINE.amplitude] * math.sin(phase)

@@ -3,7 +3,7 @@
 Everything here depends on :class:`BallParams`; the generic library (``blocks``) does not.
 """
 
-from .controllers import IDAPBC, BacksteppingIntegral, IntegralStateFeedback
+from .controllers import BACKSTEPPING_GAINS, IDA_PBC_GAINS, IDAPBC, BacksteppingIntegral, IntegralStateFeedback
 from .kalman import KALMAN_STATES, KalmanObserver
 from .observers import (
     AlgebraicFlux,
@@ -30,6 +30,8 @@ __all__ = [
     "IDAPBC",
     "BacksteppingIntegral",
     "IntegralStateFeedback",
+    "IDA_PBC_GAINS",
+    "BACKSTEPPING_GAINS",
     "FluxPosition",
     "FluxErrorGain",
     "AdaptiveFlux",

@@ -5,11 +5,20 @@ from __future__ import annotations
 
 import math
 
-from ..base import Block, Param
+from ..base import Block, Param, param_index
 from ..validate import finite, nonnegative, positive
 from .plant import BallParams, check_params
 
-__all__ = ["IDAPBC", "BacksteppingIntegral", "IntegralStateFeedback"]
+__all__ = ["IDAPBC", "BacksteppingIntegral", "IntegralStateFeedback", "IDA_PBC_GAINS", "BACKSTEPPING_GAINS"]
+
+#: Section VI-A: the IDA-PBC's ``Kp``, ``alpha``.
+IDA_PBC_GAINS = {"Kp": 200.7, "alpha": 33.4}
+#: Section VI-C: the backstepping + integral controller's ``Ki``, ``gamma1``, ``gamma2``.
+BACKSTEPPING_GAINS = {"Ki": 1.0, "gamma1": 340.0, "gamma2": 3.0}
+
+_IDAPBC = param_index("IDAPBC", "m", "g", "k", "Kp", "alpha")
+_BACKSTEPPING = param_index("BacksteppingIntegral", "m", "g", "R", "c", "k", "Ki", "gamma1", "gamma2")
+_FEEDBACK = param_index("IntegralStateFeedback", "lam_star", "k1", "k2", "k3", "ki")
 
 
 class IDAPBC(Block):
@@ -28,14 +37,16 @@ class IDAPBC(Block):
     params : BallParams
         ``m``, ``g`` and ``k`` are used (``R`` comes in through the port).
     Kp, alpha : float
-        Gains, > 0 (the paper: 200.7 and 33.4).
+        Gains, > 0 (the paper's: :data:`IDA_PBC_GAINS`).
 
     Examples
     --------
     >>> from blocks.maglev.plant import SIMULATION_PARAMS
-    >>> [p.name for p in IDAPBC(SIMULATION_PARAMS, Kp=200.7, alpha=33.4).inputs]
+    >>> [p.name for p in IDAPBC(SIMULATION_PARAMS, **IDA_PBC_GAINS).inputs]
     ['lam', 'q', 'p', 'i', 'R', 'q_ref']
     """
+
+    param_index = _IDAPBC
 
     def __init__(self, params: BallParams, Kp: float, alpha: float) -> None:
         params = check_params("IDAPBC", params)
@@ -47,7 +58,8 @@ class IDAPBC(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        m, g, k, Kp, alpha = p[0], p[1], p[2], p[3], p[4]
+        m, g, k = p[_IDAPBC.m], p[_IDAPBC.g], p[_IDAPBC.k]
+        Kp, alpha = p[_IDAPBC.Kp], p[_IDAPBC.alpha]
         lam_star = math.sqrt(2.0 * k * m * g)
         y[0] = u[4] * u[3] - Kp * ((u[0] - lam_star) / alpha + (u[1] - u[5])) - (alpha / m + Kp) * u[2]
 
@@ -65,8 +77,10 @@ class BacksteppingIntegral(Block):
     params : BallParams
         All five constants are used; ``R`` is the controller's nominal value.
     Ki, gamma1, gamma2 : float
-        Gains (the paper: 1, 340, 3); ``Ki >= 0``, the others > 0.
+        Gains (the paper's: :data:`BACKSTEPPING_GAINS`); ``Ki >= 0``, the others > 0.
     """
+
+    param_index = _BACKSTEPPING
 
     def __init__(self, params: BallParams, Ki: float, gamma1: float, gamma2: float) -> None:
         params = check_params("BacksteppingIntegral", params)
@@ -87,7 +101,9 @@ class BacksteppingIntegral(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        m, g, R, c, k, Ki, g1, g2 = p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7]
+        m, g, R = p[_BACKSTEPPING.m], p[_BACKSTEPPING.g], p[_BACKSTEPPING.R]
+        c, k = p[_BACKSTEPPING.c], p[_BACKSTEPPING.k]
+        Ki, g1, g2 = p[_BACKSTEPPING.Ki], p[_BACKSTEPPING.gamma1], p[_BACKSTEPPING.gamma2]
         U = (2.0 / k) * (m * g - g1 * u[1] - g2 * m * (u[0] - u[2]))
         root = math.sqrt(abs(U))
         y[0] = R * (c - u[0]) * (root if U >= 0.0 else -root) - Ki * x[0]
@@ -127,6 +143,8 @@ class IntegralStateFeedback(Block):
     (['lam', 'q', 'p', 'i', 'R', 'q_ref'], ('xi',))
     """
 
+    param_index = _FEEDBACK
+
     def __init__(self, params: BallParams, k1: float, k2: float, k3: float, ki: float, xi0: float = 0.0) -> None:
         who = "IntegralStateFeedback"
         params = check_params(who, params)
@@ -147,7 +165,8 @@ class IntegralStateFeedback(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        lam_star, k1, k2, k3, ki = p[0], p[1], p[2], p[3], p[4]
+        lam_star, ki = p[_FEEDBACK.lam_star], p[_FEEDBACK.ki]
+        k1, k2, k3 = p[_FEEDBACK.k1], p[_FEEDBACK.k2], p[_FEEDBACK.k3]
         y[0] = u[4] * u[3] - k1 * (u[0] - lam_star) - k2 * (u[1] - u[5]) - k3 * u[2] - ki * x[0]
 
     @staticmethod

@@ -22,7 +22,7 @@ import threading
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from ..base import Block, Param
+from ..base import Block, Param, param_index
 from ..validate import Check, finite, positive, positive_int, real_array
 from .plant import BallParams, LevitatedBall, check_params
 
@@ -38,6 +38,7 @@ _COV = slice(_N, _N + _N * _N)
 _UPREV = _N + _N * _N
 _COUNT = _UPREV + 1
 _STATUS = _COUNT + 1
+_KALMAN = param_index("KalmanObserver", "m", "g", "c", "k", ("Q", _N * _N), "R_meas")
 
 
 def _spd(who: str, name: str, value, shape: tuple[int, int], what: str) -> np.ndarray:
@@ -132,6 +133,7 @@ class KalmanObserver(Block):
     """
 
     python_only = True
+    param_index = _KALMAN
 
     def __init__(
         self,
@@ -230,8 +232,10 @@ class KalmanObserver(Block):
 
     def _process(self, x, u0, u1, p, jac):
         """``(x(t + T), dx(t + T)/dx(t))`` (the Jacobian only when ``jac``, else None)."""
-        m, k = p[0], p[3]
-        pp = np.array([m, p[1], 0.0, p[2], k])  # the plant's (m, g, R, c, k); R is the state's
+        m, k = p[_KALMAN.m], p[_KALMAN.k]
+        ball = LevitatedBall.param_index
+        pp = np.zeros(len(ball))  # the plant's parameters; its R is the state's, set at every stage
+        pp[ball.m], pp[ball.g], pp[ball.c], pp[ball.k] = m, p[_KALMAN.g], p[_KALMAN.c], k
         T = self.sample_period
         h = T / self.substeps
         x = np.array(x, dtype=float)
@@ -244,7 +248,7 @@ class KalmanObserver(Block):
         A[1, 2] = 1.0 / m
 
         def f(z, tau, out):
-            pp[2] = z[3]
+            pp[ball.R] = z[3]
             uu[0] = u0 + (u1 - u0) * (tau / T)
             LevitatedBall.derivative(0.0, z, uu, pp, dx)
             out[:3] = dx
@@ -311,11 +315,11 @@ class KalmanObserver(Block):
     def _step(self, x, u, p, xn):
         """One hit: predict over [t_{k-1}, t_k] unless it is the first, then update with i(t_k)."""
         f = self._filter()
-        k = p[3]
+        k = p[_KALMAN.k]
         mean = x[_MEAN].copy()
         cov = x[_COV].reshape(_N, _N).copy()
-        f.Q = p[4:20].reshape(_N, _N).copy()
-        f.R = np.array([[p[20]]])
+        f.Q = p[_KALMAN.Q : _KALMAN.Q + _N * _N].reshape(_N, _N).copy()
+        f.R = np.array([[p[_KALMAN.R_meas]]])
         first = x[_COUNT] == 0
         z = np.array([u[1]])
         if self.filter_kind == "ekf":
@@ -339,7 +343,7 @@ class KalmanObserver(Block):
 
     # The kernels are methods, not static: a python_only block may hold Python state (its scratch filter).
     def output(self, t, x, u, p, y):
-        c = p[2]
+        c = p[_KALMAN.c]
         y[0] = x[0]
         y[1] = x[1] + c
         y[2] = x[2]

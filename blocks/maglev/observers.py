@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from numba.extending import register_jitable
 
-from ..base import Block, Param
+from ..base import Block, Param, param_index
 from ..validate import finite, negative, positive, real_array
 from .plant import BallParams, check_params
 
@@ -30,6 +30,12 @@ __all__ = [
     "KKLMomentumObserver",
     "LuenbergerMomentumObserver",
 ]
+
+_VIRTUAL = param_index("VirtualOutput", "eps", "l")
+_ALGEBRAIC = param_index("AlgebraicFlux", "l")
+_FLUX = param_index("FluxObserver", "k", "gamma_lambda")
+_KKL = param_index("KKLMomentumObserver", "m", "g", "k", "gamma_p", "force")
+_LUENBERGER = param_index("LuenbergerMomentumObserver", "m", "g", "k", "c1", "c2")
 
 
 @register_jitable
@@ -62,6 +68,8 @@ class VirtualOutput(Block):
     -0.0005
     """
 
+    param_index = _VIRTUAL
+
     def __init__(self, eps: float, l: float) -> None:
         super().__init__(
             inputs={"theta2": 1},
@@ -71,7 +79,7 @@ class VirtualOutput(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        y[0] = project_below(u[0] / p[0], p[1])
+        y[0] = project_below(u[0] / p[_VIRTUAL.eps], p[_VIRTUAL.l])
 
 
 class AlgebraicFlux(Block):
@@ -90,6 +98,8 @@ class AlgebraicFlux(Block):
     ['y', 'yv_hat']
     """
 
+    param_index = _ALGEBRAIC
+
     def __init__(self, l: float) -> None:
         super().__init__(
             inputs={"y": 1, "yv_hat": 1},
@@ -99,7 +109,7 @@ class AlgebraicFlux(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        y[0] = u[0] / project_below(u[1], p[0])
+        y[0] = u[0] / project_below(u[1], p[_ALGEBRAIC.l])
 
 
 class FluxObserver(Block):
@@ -125,6 +135,8 @@ class FluxObserver(Block):
     ['u', 'y', 'yv_hat', 'R_hat']
     """
 
+    param_index = _FLUX
+
     def __init__(self, params: BallParams, gamma_lambda: float, lam0: float = 0.0) -> None:
         params = check_params("FluxObserver", params)
         super().__init__(
@@ -143,8 +155,8 @@ class FluxObserver(Block):
 
     @staticmethod
     def derivative(t, x, u, p, dx):
-        # u = (u, y, yv_hat, R_hat), p = (k, gamma_lambda)
-        dx[0] = (u[3] / p[0]) * u[1] + u[0] - p[1] * (u[1] - u[2] * x[0])
+        # u = (u, y, yv_hat, R_hat)
+        dx[0] = (u[3] / p[_FLUX.k]) * u[1] + u[0] - p[_FLUX.gamma_lambda] * (u[1] - u[2] * x[0])
 
 
 class KKLMomentumObserver(Block):
@@ -177,6 +189,8 @@ class KKLMomentumObserver(Block):
     1
     """
 
+    param_index = _KKL
+
     def __init__(self, params: BallParams, gamma_p: float, z0: float = 0.0, force: float = 0.0) -> None:
         params = check_params("KKLMomentumObserver", params)
         super().__init__(
@@ -195,12 +209,12 @@ class KKLMomentumObserver(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        y[0] = x[0] + p[3] * u[1]
+        y[0] = x[0] + p[_KKL.gamma_p] * u[1]
 
     @staticmethod
     def derivative(t, x, u, p, dx):
-        m, g, k, gp = p[0], p[1], p[2], p[3]
-        dx[0] = -(gp / m) * x[0] + (u[0] * u[0] / (2.0 * k) + p[4]) - (gp * gp / m) * u[1] - m * g
+        m, g, k, gp = p[_KKL.m], p[_KKL.g], p[_KKL.k], p[_KKL.gamma_p]
+        dx[0] = -(gp / m) * x[0] + (u[0] * u[0] / (2.0 * k) + p[_KKL.force]) - (gp * gp / m) * u[1] - m * g
 
 
 class LuenbergerMomentumObserver(Block):
@@ -230,6 +244,8 @@ class LuenbergerMomentumObserver(Block):
     2
     """
 
+    param_index = _LUENBERGER
+
     def __init__(self, params: BallParams, c1: float, c2: float, z0=(0.0, 0.0)) -> None:
         params = check_params("LuenbergerMomentumObserver", params)
         z0 = real_array("LuenbergerMomentumObserver", "z0", z0).ravel()
@@ -251,7 +267,8 @@ class LuenbergerMomentumObserver(Block):
 
     @staticmethod
     def derivative(t, x, u, p, dx):
-        m, g, k, c1, c2 = p[0], p[1], p[2], p[3], p[4]
+        m, g, k = p[_LUENBERGER.m], p[_LUENBERGER.g], p[_LUENBERGER.k]
+        c1, c2 = p[_LUENBERGER.c1], p[_LUENBERGER.c2]
         e = u[1] - x[0]
         dx[0] = x[1] / m + c1 * e
         dx[1] = u[0] * u[0] / (2.0 * k) - m * g + c2 * e

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..base import Block, Param
+from ..base import Block, Param, param_index
 from ..validate import finite, positive, real_array
 
 __all__ = ["BallParams", "SIMULATION_PARAMS", "EXPERIMENT_PARAMS", "LevitatedBall"]
@@ -86,6 +86,9 @@ SIMULATION_PARAMS = BallParams(m=0.0844, g=9.81, R=2.52, c=0.005, k=6404.2e-6)
 EXPERIMENT_PARAMS = BallParams(m=0.0844, g=9.81, R=10.615, c=0.0079, k=49950e-6)
 
 
+_BALL = param_index("LevitatedBall", *BALL_UNITS)
+
+
 def check_params(who: str, params) -> BallParams:
     """``params`` as a :class:`BallParams`, else a clear ``TypeError``.
 
@@ -127,6 +130,8 @@ class LevitatedBall(Block):
     ('lambda', 'q_minus_c', 'p')
     """
 
+    param_index = _BALL
+
     def __init__(self, params: BallParams, x0=None) -> None:
         params = check_params("LevitatedBall", params)
         if x0 is None:
@@ -154,16 +159,15 @@ class LevitatedBall(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        # p = (m, g, R, c, k)
         y[0] = x[0]
-        y[1] = x[1] + p[3]
+        y[1] = x[1] + p[_BALL.c]
         y[2] = x[2]
-        y[3] = -x[0] * x[1] / p[4]
+        y[3] = -x[0] * x[1] / p[_BALL.k]
         y[4] = x[0] * x[1]
 
     @staticmethod
     def derivative(t, x, u, p, dx):
-        m, g, R, k = p[0], p[1], p[2], p[4]
+        m, g, R, k = p[_BALL.m], p[_BALL.g], p[_BALL.R], p[_BALL.k]
         dx[0] = (R / k) * x[0] * x[1] + u[0]
         dx[1] = x[2] / m
         dx[2] = x[0] * x[0] / (2.0 * k) - m * g

@@ -14,12 +14,16 @@ from __future__ import annotations
 
 import math
 
-from ..base import Block, Param
+from ..base import Block, Param, param_index
 from ..validate import finite, negative, positive
 from .observers import project_below
 from .plant import BallParams, check_params
 
 __all__ = ["FluxPosition", "FluxErrorGain", "AdaptiveFlux", "ripple_correction"]
+
+_POSITION = param_index("FluxPosition", "eps", "db", "l")
+_ERROR_GAIN = param_index("FluxErrorGain", "eps", "l")
+_ADAPTIVE = param_index("AdaptiveFlux", "k")
 
 
 def ripple_correction(g: float, eps: float) -> float:
@@ -63,6 +67,8 @@ class FluxPosition(Block):
     ['x2f', 'lam_a']
     """
 
+    param_index = _POSITION
+
     def __init__(self, eps: float, db: float, l: float) -> None:
         super().__init__(
             inputs={"y": 1, "lam_hat": 1, "S": 1},
@@ -72,7 +78,7 @@ class FluxPosition(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        eps, db, l = p[0], p[1], p[2]
+        eps, db, l = p[_POSITION.eps], p[_POSITION.db], p[_POSITION.l]
         lam_a = u[1] - eps * u[2]
         y[0] = project_below(u[0] / u[1] + eps * u[2] * db / lam_a, l)
         y[1] = lam_a
@@ -101,6 +107,8 @@ class FluxErrorGain(Block):
     ['e', 'lam_hat', 'x2f']
     """
 
+    param_index = _ERROR_GAIN
+
     def __init__(self, eps: float, l: float) -> None:
         super().__init__(
             inputs={"e": 1, "lam_hat": 1, "x2f": 1},
@@ -110,7 +118,7 @@ class FluxErrorGain(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        y[0] = (u[1] / project_below(u[2], p[1])) * u[0] / p[0]
+        y[0] = (u[1] / project_below(u[2], p[_ERROR_GAIN.l])) * u[0] / p[_ERROR_GAIN.eps]
 
 
 class AdaptiveFlux(Block):
@@ -140,6 +148,8 @@ class AdaptiveFlux(Block):
     ('lam_hat', 'R_hat')
     """
 
+    param_index = _ADAPTIVE
+
     def __init__(self, params: BallParams, lam0: float, R0: float) -> None:
         params = check_params("AdaptiveFlux", params)
         super().__init__(
@@ -159,7 +169,7 @@ class AdaptiveFlux(Block):
 
     @staticmethod
     def derivative(t, x, u, p, dx):
-        # u = (u, y, L lt, rho lt), p = (k,)
-        yk = u[1] / p[0]
+        # u = (u, y, L lt, rho lt)
+        yk = u[1] / p[_ADAPTIVE.k]
         dx[0] = x[1] * yk + u[0] - u[2]
         dx[1] = -yk * u[3]

@@ -38,8 +38,10 @@ from blocks import (
     TimeSwitch,
     UniformNoise,
     ZeroOrderHold,
+    param_index,
 )
 from blocks.maglev import (
+    IDA_PBC_GAINS,
     IDAPBC,
     SIMULATION_PARAMS,
     AdaptiveFlux,
@@ -49,6 +51,7 @@ from blocks.maglev import (
     FluxObserver,
     FluxPosition,
     IntegralStateFeedback,
+    KalmanObserver,
     KKLMomentumObserver,
     LevitatedBall,
     LuenbergerMomentumObserver,
@@ -58,9 +61,12 @@ from blocks.maglev import (
 KERNELS = ("output", "derivative", "update", "guard")
 
 
+_FN = param_index("fn", "k", "c")
+
+
 def _fn(t, u, p, y):
-    y[0] = p[0] * u[0] * u[1] + math.sin(t)
-    y[1] = math.exp(-u[0] * u[0]) - p[1]
+    y[0] = p[_FN.k] * u[0] * u[1] + math.sin(t)
+    y[1] = math.exp(-u[0] * u[0]) - p[_FN.c]
 
 
 _A = np.array([[0.0, 1.0], [-4.0, -0.5]])
@@ -77,7 +83,7 @@ EXAMPLES = {
     "Gain": lambda: Gain(2.5, size=2),
     "Sum": lambda: Sum("+-+", size=2),
     "Product": lambda: Product(3),
-    "Function": lambda: Function(_fn, inputs=2, outputs={"y": 2}, params={"k": 1.7, "c": 0.25}),
+    "Function": lambda: Function(_fn, inputs=2, outputs={"y": 2}, params={"k": 1.7, "c": 0.25}, param_index=_FN),
     "Integrator": lambda: Integrator([0.1, -0.2]),
     "LTI": lambda: LTI((_A, _B, _C, _D), x0=[0.3, -0.4]),
     "LowPass": lambda: LowPass(5.0, x0=0.2),
@@ -101,7 +107,7 @@ EXAMPLES = {
     "FluxObserver": lambda: FluxObserver(SIMULATION_PARAMS, 8000.0),
     "KKLMomentumObserver": lambda: KKLMomentumObserver(SIMULATION_PARAMS, gamma_p=30.0),
     "LuenbergerMomentumObserver": lambda: LuenbergerMomentumObserver(SIMULATION_PARAMS, c1=700.0, c2=1e4),
-    "IDAPBC": lambda: IDAPBC(SIMULATION_PARAMS, Kp=200.7, alpha=33.4),
+    "IDAPBC": lambda: IDAPBC(SIMULATION_PARAMS, **IDA_PBC_GAINS),
     "BacksteppingIntegral": lambda: BacksteppingIntegral(SIMULATION_PARAMS, Ki=1.0, gamma1=340.0, gamma2=3.0),
     "IntegralStateFeedback": lambda: IntegralStateFeedback(SIMULATION_PARAMS, 220.0, 3401.0, 1119.0, 45349.0),
     # the flux-based sensorless scheme (docs/sensorless.md)
@@ -192,6 +198,16 @@ def test_kernels_compile_and_match_python(cls):
             # the same IEEE operations in the same order (numba does not enable fastmath); allow a
             # few ulp for libm calls (sin, exp, log, cos) that LLVM may resolve differently
             np.testing.assert_allclose(got, expected, rtol=4 * np.finfo(float).eps, atol=0.0, err_msg=f"{name} t={t}")
+
+
+@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
+def test_every_block_with_parameters_declares_where_its_kernels_read_them(cls):
+    # the constructor holds a declared index to its parameters; a block without one reads p by bare offsets
+    python_only = {"KalmanObserver": lambda: KalmanObserver(SIMULATION_PARAMS, "ekf", sample_period=1e-3)}
+    blk = {**EXAMPLES, **python_only}[cls.__name__]()
+    if blk.p.size:
+        assert blk.param_index is not None, f"{cls.__name__} declares no param_index"
+        assert blk.param_index._fields[0] == blk.param_names[0]
 
 
 def test_kernels_accept_views_like_the_engine_passes():

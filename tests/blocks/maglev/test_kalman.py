@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from blocks import Block, Constant, CurrentSensor, ProbingSignal, Step, Sum
-from blocks.maglev import IDAPBC, SIMULATION_PARAMS, BallParams, LevitatedBall
+from blocks.maglev import IDA_PBC_GAINS, IDAPBC, SIMULATION_PARAMS, BallParams, LevitatedBall
 from blocks.maglev.kalman import KalmanObserver
 from systems import Diagram, DiagramError, Schedule, SimulationError, simulate
 
@@ -38,7 +38,7 @@ def _loop(observer=None, amplitude=A0, noise=0.0, reference=None):
     d = Diagram()
     d.add("ball", LevitatedBall(P, x0=(P.flux_eq - EPS * amplitude / (2 * math.pi), 0.0, 0.0)))
     d.add("probe", ProbingSignal(amplitude, EPS))
-    d.add("ctrl", IDAPBC(P, 200.7, 33.4))
+    d.add("ctrl", IDAPBC(P, **IDA_PBC_GAINS))
     d.add("R", Constant(P.R))
     d.add("ref", Constant(0.0) if reference is None else reference)
     d.add("u", Sum("++"))
@@ -142,13 +142,10 @@ def noisy_record():
 
 def _kernel_run(kf, u, i, n):
     """Drive the block's update kernel over n hits; the states after each hit."""
-    x = kf.x0.copy()
-    xn = np.empty_like(x)
+    x = kf.x0
     out = np.empty((n, x.size))
     for k in range(n):
-        kf.update(k * T, x, np.array([u[k], i[k]]), kf.p, xn)
-        x[:] = xn
-        out[k] = x
+        x = out[k] = kf.evaluate(k * T, x, [u[k], i[k]])[1]
     return out
 
 
@@ -239,7 +236,7 @@ def test_same_diagram_runs_twice_identically_and_closes_a_sensorless_loop():
     # no output depends directly on an input: the estimates can drive the controller
     loop = Diagram()
     loop.add("ball", LevitatedBall(P))
-    loop.add("ctrl", IDAPBC(P, 200.7, 33.4))
+    loop.add("ctrl", IDAPBC(P, **IDA_PBC_GAINS))
     loop.add("ref", Constant(0.0))
     loop.add("kf", KalmanObserver(P, "ekf", sample_period=T))
     for name in ("lam", "q", "p", "R"):

@@ -26,6 +26,7 @@ from blocks import (
     Sum,
 )
 from blocks.maglev import (
+    IDA_PBC_GAINS,
     IDAPBC,
     SIMULATION_PARAMS,
     AlgebraicFlux,
@@ -41,14 +42,11 @@ from systems import Diagram, simulate
 
 P = SIMULATION_PARAMS
 EPS = 1 / 300
-KP, ALPHA = 200.7, 33.4
+KP, ALPHA = IDA_PBC_GAINS["Kp"], IDA_PBC_GAINS["alpha"]
 
 
 def _out(blk, t, u=(), x=None):
-    y = np.zeros(blk.output_width)
-    x = blk.x0 if x is None else np.asarray(x, float)
-    blk.output(t, x, np.asarray(u, float), blk.p, y)
-    return y
+    return blk.evaluate(t, x, u)[0]
 
 
 # -- probing signal ---------------------------------------------------------------------------
@@ -358,12 +356,9 @@ def test_ida_pbc_law_and_its_closed_loop_poles():
     x = np.array([lam_star, -P.c, 0.0])
 
     def f(x):
-        y = np.zeros(5)
-        ball.output(0.0, x, np.zeros(1), ball.p, y)
+        y = ball.evaluate(0.0, x)[0]
         uu = _out(c, 0.0, [y[0], y[1], y[2], y[3], P.R, 0.0])
-        dx = np.zeros(3)
-        ball.derivative(0.0, x, uu, ball.p, dx)
-        return dx
+        return ball.evaluate(0.0, x, uu)[1]
 
     J = np.column_stack([(f(x + h) - f(x - h)) / 2e-9 for h in np.eye(3) * 1e-9])
     kk = lam_star / P.k
@@ -393,7 +388,7 @@ def test_backstepping_holds_the_steady_state_current_at_the_reference():
         (lambda: FluxObserver(P, -1.0), "FluxObserver: parameter gamma_lambda must be > 0, got -1.0"),
         (lambda: KKLMomentumObserver(P, 0.0), "KKLMomentumObserver: parameter gamma_p must be > 0"),
         (lambda: LuenbergerMomentumObserver(P, 1.0, -2.0), "LuenbergerMomentumObserver: parameter c2 must be > 0"),
-        (lambda: IDAPBC(P, -200.7, ALPHA), "IDAPBC: parameter Kp must be > 0, got -200.7"),
+        (lambda: IDAPBC(P, -1.0, ALPHA), "IDAPBC: parameter Kp must be > 0, got -1.0"),
         (lambda: IDAPBC(P, KP, 0.0), "IDAPBC: parameter alpha must be > 0, got 0.0"),
         (lambda: BacksteppingIntegral(P, 1.0, 0.0, 3.0), "BacksteppingIntegral: parameter gamma1 must be > 0"),
         (lambda: ProbingSignal(1.0, 0.0), "ProbingSignal: parameter eps must be > 0, got 0.0"),

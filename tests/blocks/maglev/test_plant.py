@@ -16,15 +16,11 @@ P = SIMULATION_PARAMS
 
 
 def _f(ball: LevitatedBall, x, u) -> np.ndarray:
-    dx = np.zeros(3)
-    ball.derivative(0.0, np.asarray(x, float), np.array([u], float), ball.p, dx)
-    return dx
+    return ball.evaluate(0.0, x, [u])[1]
 
 
 def _outputs(ball: LevitatedBall, x) -> np.ndarray:
-    y = np.zeros(5)
-    ball.output(0.0, np.asarray(x, float), np.zeros(1), ball.p, y)
-    return y
+    return ball.evaluate(0.0, x)[0]
 
 
 def test_table_one_presets():

@@ -49,16 +49,11 @@ ULP = np.finfo(float).eps
 
 
 def _out(blk, t, u, x=None):
-    y = np.full(blk.output_width, np.nan)
-    x = blk.x0 if x is None else np.asarray(x, float)
-    blk.output(t, x, np.asarray(u, float), blk.p, y)
-    return y
+    return blk.evaluate(t, x, u)[0]
 
 
 def _deriv(blk, t, u, x):
-    dx = np.full(blk.n_states, np.nan)
-    blk.derivative(t, np.asarray(x, float), np.asarray(u, float), blk.p, dx)
-    return dx
+    return blk.evaluate(t, x, u)[1]
 
 
 # -- FluxPosition and ripple_correction --------------------------------------------------------
