@@ -284,8 +284,8 @@ class _Leaves:
         # length (``view``): LLVM addresses a port as base + constant
         self.views: dict[str, str] = {}  # "ub[3:5]" -> its name, "v7"
         self.scratches: dict[str, int] = {}  # stack arrays for outputs read in part, by name
-        self.first: list[str] = []  # stage 0: outputs and the gathers before them
-        self.later: list[str] = []  # stages 1 .. S-1: the outputs some block reads
+        self.stage0: list[str] = []  # outputs and the gathers before them, at stage 0
+        self.later: list[str] = []  # the same at stages 1 .. S-1: only what some block reads
         self.derivatives: list[str] = []
         self.updates: list[str] = []  # the discrete updates, at the end of the step
         self.commits: list[str] = []  # unheld discrete states shown from the next hit on
@@ -314,18 +314,18 @@ class _Leaves:
         else:
             xv = self.view("xs[0:0]")
         uv, pv, yv = self.view(f"ub[{_sl(leaf.u)}]"), self.view(f"P[{_sl(leaf.p)}]"), self.view(f"sig[{_sl(leaf.y)}]")
-        per = None
+        hit = None  # a discrete leaf's index: its flag hit{i} and its RunData.period[i]
         if leaf.state_kind == "discrete":
-            per = len(self.src.periods)
+            hit = len(self.src.periods)
             self.src.periods.append(leaf.name)
-        self._outputs(leaf, (xv, uv, pv, yv), per)
+        self._outputs(leaf, (xv, uv, pv, yv), hit)
         blk = leaf.block
         if leaf.state_kind == "continuous" and blk.derivative is not no_derivative:
             at = _sl(leaf.x).replace(":", ", ")
             kst = f"row(kst, s, {self.sched.n_cont}, {at})"  # straight into row s, as the interpreted kst[s][leaf.x]
             self.derivatives.append(f"{self.kernel(blk.derivative, leaf.name)}(ts, {xv}, {uv}, {pv}, {kst})")
-        if per is not None and blk.update is not no_update:
-            self._update(leaf, xv, pv, per)
+        if hit is not None and blk.update is not no_update:
+            self._update(leaf, xv, pv, hit)
         if blk.guard is not None:
             g = self.kernel(blk.guard, leaf.name)
             self.src.guards.add(int(g[1:]))
@@ -333,22 +333,22 @@ class _Leaves:
             self.guards.append("if code != 0:")
             self.guards.append(f"    return {GUARD}, k, n_rec, {i}, float(code)")
 
-    def _outputs(self, leaf: Leaf, views: tuple[str, str, str, str], per: int | None) -> None:
+    def _outputs(self, leaf: Leaf, views: tuple[str, str, str, str], hit: int | None) -> None:
         blk = leaf.block
         xv, uv, pv, yv = views
         fed = leaf.gather_dst.size and blk.has_feedthrough()
-        held = per is not None and blk.hold_output
+        held = hit is not None and blk.hold_output
         gather = _copy("ub", "sig", (leaf.gather_dst, leaf.gather_src)) if fed else []
-        first, later = list(gather), [] if held else list(gather)
+        stage0, later = list(gather), [] if held else list(gather)
         if blk.output is not no_output:
             call = f"{self.kernel(blk.output, leaf.name)}(ts, {xv}, {uv}, {pv}, {{}})"
-            first.append(call.format(yv))
+            stage0.append(call.format(yv))
             if not held:
                 later += self._later_output(leaf, call, yv)
-        for lines, body in ((self.first, first), (self.later, later)):
+        for lines, body in ((self.stage0, stage0), (self.later, later)):
             if body:
                 lines.append(f"# {leaf.name} ({blk.kind})")
-                lines += [f"if hit{per}:", *_indent(body, 1)] if held else body
+                lines += [f"if hit{hit}:", *_indent(body, 1)] if held else body
 
     def _later_output(self, leaf: Leaf, call: str, yv: str) -> list[str]:
         """The output call at the later stages: in full, or only the entries some block reads, or none.
@@ -368,18 +368,18 @@ class _Leaves:
         lines = [f"{sv}[{j}] = sig[{y0 + j}]" for j in range(ny)]  # as if it were sig
         return lines + [call.format(sv)] + [f"sig[{y0 + j}] = {sv}[{j}]" for j in used]
 
-    def _update(self, leaf: Leaf, xv: str, pv: str, per: int) -> None:
+    def _update(self, leaf: Leaf, xv: str, pv: str, hit: int) -> None:
         blk = leaf.block
         upd = self.kernel(blk.update, leaf.name)
         u0, xn = self.view(f"ub0[{_sl(leaf.u)}]"), self.view(f"xn[{_sl(leaf.x)}]")
         # the interpreted engine copies every entry of xn[leaf.x] back, written or not
-        self.updates += [f"if hit{per}:", f"    {upd}(t, {xv}, {u0}, {pv}, {xn})"]
+        self.updates += [f"if hit{hit}:", f"    {upd}(t, {xv}, {u0}, {pv}, {xn})"]
         xr = range(leaf.x.start, leaf.x.stop)
         if blk.hold_output:
             self.updates += _copy("xd", "xn", (xr, xr), "    ")
         elif xr:
             # unheld outputs read the state at every stage: x[k+1] shows from the next hit on
-            self.commits += [f"if hit{per} and k > 0:", *_copy("xd", "xn", (xr, xr), "    ")]
+            self.commits += [f"if hit{hit} and k > 0:", *_copy("xd", "xn", (xr, xr), "    ")]
 
 
 def _delay_lines(sched: Schedule) -> tuple[list[str], list[str]]:
@@ -438,7 +438,7 @@ def _stages(sched: Schedule, leaves: _Leaves) -> tuple[list[str], list[str]]:
         }
     )
     first = ["s = 0", "ts = t + c[0] * dt", f"for i in range({NC}):", "    xs[i] = xc[i]"]
-    first += load + leaves.first + late_gather + leaves.guards + _check_and_record(sched)
+    first += load + leaves.stage0 + late_gather + leaves.guards + _check_and_record(sched)
     first += ["if last:", "    break", *_copy("ub0", "ub", (kept, kept)), *store, *leaves.derivatives]
     later = [
         "ts = t + c[s] * dt",

@@ -29,9 +29,6 @@ def split_address(addr: str, role: str = "a signal address") -> tuple[str, str |
     return (head, port) if head else (port, None)
 
 
-_split = split_address  # the name systems/bridge.py imports
-
-
 def _check_identifier(what: str, name: object) -> None:
     if not isinstance(name, str):
         raise DiagramError(

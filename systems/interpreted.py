@@ -146,7 +146,7 @@ class _BoundRun:
     def _bind(self, plan: Plan, P: np.ndarray) -> None:
         sched = plan.sched
         read = sched.read_signals()
-        self.first_calls, self.later_calls, self.updates, self.commits, self.guards = [], [], [], [], []
+        self.stage0_calls, self.later_calls, self.updates, self.commits, self.guards = [], [], [], [], []
         self.der_calls = [[] for _ in range(plan.method.stages)]
         skipped = []  # (dst, src) of fed blocks skipped after stage 0: copied with the late gather there
         for i, leaf in enumerate(sched.leaves):
@@ -174,7 +174,7 @@ class _BoundRun:
         hits = period if blk.hold_output else 0  # a held output runs at stage 0 of its hits only
         out = None if blk.output is no_output else blk.output
         if out is not None or gd is not None:
-            self.first_calls.append((out, xv, uv, pv, yv, gd, gs, hits))
+            self.stage0_calls.append((out, xv, uv, pv, yv, gd, gs, hits))
         if hits:
             return
         # after stage 0 only outputs some block reads are needed (the check and the record are done)
@@ -209,7 +209,7 @@ class _BoundRun:
                 for xv, xnv, period in self.commits:
                     if k % period == 0:
                         xv[:] = xnv
-            self._stage_first(k, t)
+            self._stage0(k, t)
             stop = self._check(t)
             if stop is not None:
                 return stop[0], k, n_rec, stop[1], stop[2]
@@ -242,12 +242,12 @@ class _BoundRun:
         for _src, dst, N, buf, init in self.lines:
             ub[dst] = buf[k % N, s] if k >= N else init
 
-    def _stage_first(self, k: int, t: float) -> None:
+    def _stage0(self, k: int, t: float) -> None:
         """Stage 0 up to the checks: every output in execution order (held ones at their hits), every gather."""
         ts = t + self.c[0] * self.dt
         self._stage_start(k, 0)
         ub, sig = self.ub, self.sig
-        for fn, xv, uv, pv, yv, gd, gs, hits in self.first_calls:
+        for fn, xv, uv, pv, yv, gd, gs, hits in self.stage0_calls:
             if hits and k % hits:
                 continue
             if gd is not None:
@@ -311,9 +311,7 @@ class _BoundRun:
 
 
 #: The frames of a step that know its time ``t``
-_STEP_CODES = {
-    getattr(_BoundRun, f).__code__ for f in ("_stage_first", "_check", "_stage_end", "_stage_later", "_advance")
-}
+_STEP_CODES = {getattr(_BoundRun, f).__code__ for f in ("_stage0", "_check", "_stage_end", "_stage_later", "_advance")}
 
 
 class _FloatingPointEvents:

@@ -13,6 +13,8 @@ from .errors import DiagramError
 
 @dataclass(frozen=True)
 class Method:
+    """An explicit Runge-Kutta method: its Butcher tableau ``a``, weights ``b``, nodes ``c`` and order."""
+
     name: str
     a: np.ndarray  # (s, s) strictly lower triangular
     b: np.ndarray  # (s,)
@@ -21,6 +23,7 @@ class Method:
 
     @property
     def stages(self) -> int:
+        """The number of derivative evaluations per step."""
         return self.b.size
 
 
