@@ -240,6 +240,26 @@ def test_guard_matches(rich):
     assert_same(ei.result, ec.result)
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+@pytest.mark.parametrize("engine", ["interpreted", "compiled"])
+def test_a_progress_bar_changes_no_sample_and_no_stop(rich, engine):
+    # with a bar, both engines run the steps in about 200 spans (runtime.spans), their state and the
+    # count of recorded samples carried from span to span; a stop in a late span is the same stop
+    d, cd = rich
+    kw = dict(record=["sub.late", "ig.y", "sens.y", "dlti.y"], record_every=7, engine=engine)
+    assert_same(simulate(d, 0.5, DT, **kw), simulate(d, 0.5, DT, progress=True, **kw), matmul=())
+    for params in ({"kg.k": 3000.0}, {"wall.limit": 0.12}):  # a divergence, a guard
+        errs = []
+        for progress in (False, True):
+            with pytest.raises(SimulationError) as info:
+                simulate(d, 0.5, DT, params=params, progress=progress, **kw)
+            errs.append(info.value)
+        quiet, shown = errs
+        assert str(shown) == str(quiet) and (shown.t, shown.block, shown.port) == (quiet.t, quiet.block, quiet.port)
+        assert shown.t > 0.05 and len(shown.result) == len(quiet.result) > 5  # steps 64 and 252: spans 33 and 127
+        assert_same(quiet.result, shown.result, matmul=())
+
+
 class PyGain(Gain):
     """A block that insists on Python (as the filterpy Kalman filters do)."""
 
