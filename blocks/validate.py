@@ -142,21 +142,6 @@ def each_of(values: tuple[float, ...], valid: str) -> Check:
     return Check(valid, _real_array, lambda arr: bool(np.all(np.isin(arr, allowed))))
 
 
-def check_fields(obj, who: str, rules: dict, optional: dict | None = None) -> None:
-    """Check and normalize the fields of a frozen dataclass in place.
-
-    ``rules`` maps a checker ``check(who, name, value)`` (``positive``,
-    ``finite``, ...) to the field names it applies to; in ``optional`` a field
-    that is None stays None.
-    """
-    for may_be_none, table in ((False, rules), (True, optional or {})):
-        for check, names in table.items():
-            for name in names:
-                value = getattr(obj, name)
-                if not (may_be_none and value is None):
-                    object.__setattr__(obj, name, check(who, name, value))
-
-
 def instance(who: str, name: str, value, cls: type, example: str):
     """``value`` if it is a ``cls``, else a ``TypeError`` naming ``who``, ``name`` and a valid ``example``."""
     if isinstance(value, cls):

@@ -28,20 +28,24 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 
 from blocks import Block, Constant, CurrentSensor, ProbingSignal, Pulse, Sum, TimeSwitch
-from blocks.maglev import EXPERIMENT_PARAMS, IDAPBC, SIMULATION_PARAMS, BacksteppingIntegral, BallParams, LevitatedBall
+from blocks.maglev import (
+    BACKSTEPPING_GAINS,
+    EXPERIMENT_PARAMS,
+    IDA_PBC_GAINS,
+    IDAPBC,
+    SIMULATION_PARAMS,
+    BacksteppingIntegral,
+    BallParams,
+    LevitatedBall,
+)
 from blocks.maglev.plant import check_params
 from blocks.validate import nonnegative
 
 from ..diagram import Diagram
 from ..result import Result
 from ..simulate import simulate
-from .observer import (
-    EXPERIMENT_TUNING,
-    SIMULATION_TUNING,
-    AdaptiveObserver,
-    ObserverTuning,
-    check_tuning,
-)
+from .observer import EXPERIMENT_TUNING, SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
+from .tuning import ProbingTuning, check_tuning
 
 __all__ = [
     "ClosedLoop",
@@ -59,16 +63,12 @@ __all__ = [
     "check_estimator",
     "check_probing_dt",
     "switched",
+    "override_gains",
 ]
 
 #: The ports an estimator needs to stand in for the adaptive observer.
 ESTIMATOR_INPUTS = ("u", "i")
 ESTIMATOR_OUTPUTS = ("yv_hat", "q_hat", "lam_hat", "p_hat", "R_hat")
-
-#: Section VI-A: ``Kp``, ``alpha``.
-IDA_PBC_GAINS = {"Kp": 200.7, "alpha": 33.4}
-#: Section VI-C: ``Ki``, ``gamma1``, ``gamma2``.
-BACKSTEPPING_GAINS = {"Ki": 1.0, "gamma1": 340.0, "gamma2": 3.0}
 
 # The paper's reference is "a pulse train" without levels: this project's choice
 # (docs/paper.md): rest at the initial position 0, steps of 1 mm away from the
@@ -126,7 +126,7 @@ def check_estimator(who: str, estimator) -> Diagram | Block:
     return estimator
 
 
-def check_probing_dt(tuning: ObserverTuning, dt: float) -> None:
+def check_probing_dt(tuning: ProbingTuning, dt: float) -> None:
     """Raise ``ValueError`` unless ``dt`` gives at least 20 steps per probing period ``tuning.eps``.
 
     The check of a loop whose estimator brings no ``check_dt`` of its own:
@@ -161,7 +161,7 @@ def switched(loop: Diagram, name: str, before: str, after: str, time: float | No
     return f"sw_{name}.y"
 
 
-def _dt_check(estimator, tuning: ObserverTuning) -> Callable[[float], None]:
+def _dt_check(estimator, tuning: ProbingTuning) -> Callable[[float], None]:
     """The estimator's own ``check_dt`` (or its tuning's), else the probing check."""
     own = getattr(estimator, "check_dt", None)
     if callable(own):
@@ -170,6 +170,17 @@ def _dt_check(estimator, tuning: ObserverTuning) -> Callable[[float], None]:
     if callable(getattr(sub, "check_dt", None)):
         return sub.check_dt
     return lambda dt: check_probing_dt(tuning, dt)
+
+
+def _check_reference(ref) -> Block:
+    """``ref`` if it is a block with one scalar output and no input or one scalar input, else a ``TypeError``."""
+    scalar = isinstance(ref, Block) and [p.size for p in ref.outputs] == [1]
+    if not scalar or [p.size for p in ref.inputs] not in ([], [1]):
+        raise TypeError(
+            "reference must be a block with one scalar output and no input (a source, e.g. Pulse) or one "
+            f"scalar input (e.g. Gain(1.0), exposed as the loop's input 'r' for the bridge), got {ref!r}"
+        )
+    return ref
 
 
 class ClosedLoop(Diagram):
@@ -183,14 +194,15 @@ class ClosedLoop(Diagram):
     Attributes
     ----------
     params : BallParams
-    tuning : ObserverTuning
-        The probing (``A0``, ``eps``) and, for the built-in observer, its gains.
+    tuning : ProbingTuning
+        The probing (``A0``, ``eps``) and, for the built-in observer, its gains
+        (an :class:`ObserverTuning`; a :class:`SensorlessTuning` in the sensorless loop).
     mode : str
     observers : list of str
         Names of the estimators fed ``u`` and ``i_meas`` (``"obs"`` first).
     """
 
-    def __init__(self, params: BallParams, tuning: ObserverTuning, mode: str) -> None:
+    def __init__(self, params: BallParams, tuning: ProbingTuning, mode: str) -> None:
         super().__init__()
         self.params, self.tuning, self.mode = params, tuning, mode
         self.observers: list[str] = []
@@ -227,62 +239,66 @@ class ClosedLoop(Diagram):
         self._dt_checks.append(_dt_check(estimator, self.tuning))
         return estimator
 
+    def assemble(
+        self,
+        *,
+        x0=None,
+        noise: float = 0.0,
+        seed: int = 0,
+        quantum: float = 0.0,
+        noise_period: float | None = None,
+        reference: Block | None = None,
+        estimator: Diagram | Block | None = None,
+        actuator: Block | Diagram | None = None,
+        voltage: str | None = None,
+    ) -> None:
+        """Add what every closed loop has around its controller, and expose the loop's signals.
+
+        The plant ``ball`` (from ``x0``), the probing ``probe``, the current
+        sensor ``sensor`` (``noise``, ``seed``, ``quantum``, ``noise_period``:
+        :class:`blocks.CurrentSensor`), the reference ``ref`` (:func:`pulse_reference`
+        by default; a block with one scalar input makes it the loop's input
+        ``r``), the true resistance ``R``, the voltage sum ``u = u_C + s``
+        (the caller feeds ``u.u1``), an ``actuator`` ``act`` between ``u.y`` and
+        the plant if given, and the estimator ``obs`` (``AdaptiveObserver`` of
+        the loop's tuning unless ``estimator``) fed ``voltage`` (the applied
+        voltage by default). The caller adds its controller ``ctrl`` before
+        (its output ``u`` is exposed as ``u_C``) and wires it after.
+        """
+        P, T = self.params, self.tuning
+        self.add("ball", LevitatedBall(P, x0))
+        self.add("probe", ProbingSignal(T.A0, T.eps))
+        self.add("sensor", CurrentSensor(noise, seed, quantum, noise_period))
+        ref = _check_reference(pulse_reference() if reference is None else reference)
+        self.add("ref", ref)
+        if ref.inputs:  # the reference as an input of the loop: q / r in frequency
+            self.expose_input("r", f"ref.{ref.inputs[0].name}")
+        self.add("R", Constant(P.R))
+        self.add("u", Sum("++"))
+        self.connect("ball.i", "sensor.i")
+        self.connect("probe.s", "u.u2")
+        if actuator is None:
+            self.connect("u.y", "ball.u")
+        else:
+            self.add("act", actuator)
+            self.connect("u.y", "act.u")
+            self.connect("act.y", "ball.u")
+            self.applied = "act.y"
+        self.add_observer("obs", AdaptiveObserver(P, T) if estimator is None else estimator, voltage)
+        for name in ("q", "lam", "p", "i"):
+            self.expose_output(name, f"ball.{name}")
+        self.expose_output("R", "R.y")
+        self.expose_output("i_meas", "sensor.i_meas")
+        self.expose_output("u", self.applied)
+        self.expose_output("u_C", "ctrl.u")
+        self.expose_output("q_ref", f"ref.{ref.outputs[0].name}")
+        for name in ("q_hat", "yv_hat", "lam_hat", "p_hat", "R_hat"):
+            self.expose_output(name, f"obs.{name}")
+
     def run(self, t_final: float, dt: float, **kwargs) -> Result:
         """``simulate(self, t_final, dt, **kwargs)`` after :meth:`check_dt`."""
         self.check_dt(dt)
         return simulate(self, t_final, dt, **kwargs)
-
-
-def _common(
-    loop: ClosedLoop,
-    P: BallParams,
-    T: ObserverTuning,
-    x0,
-    noise,
-    seed,
-    quantum,
-    noise_period,
-    reference,
-    estimator,
-    actuator: Block | Diagram | None = None,
-    voltage: str | None = None,
-):
-    # actuator: a block "act" (u -> y) between the commanded voltage u.y and the plant;
-    # voltage: the signal the observer sees (the applied voltage by default)
-    loop.add("ball", LevitatedBall(P, x0))
-    loop.add("probe", ProbingSignal(T.A0, T.eps))
-    loop.add("sensor", CurrentSensor(noise, seed, quantum, noise_period))
-    ref = pulse_reference() if reference is None else reference
-    scalar = isinstance(ref, Block) and [p.size for p in ref.outputs] == [1]
-    if not scalar or [p.size for p in ref.inputs] not in ([], [1]):
-        raise TypeError(
-            "reference must be a block with one scalar output and no input (a source, e.g. Pulse) or one "
-            f"scalar input (e.g. Gain(1.0), exposed as the loop's input 'r' for the bridge), got {ref!r}"
-        )
-    loop.add("ref", ref)
-    if ref.inputs:  # the reference as an input of the loop: q / r in frequency
-        loop.expose_input("r", f"ref.{ref.inputs[0].name}")
-    loop.add("R", Constant(P.R))
-    loop.add("u", Sum("++"))
-    loop.connect("ball.i", "sensor.i")
-    loop.connect("probe.s", "u.u2")
-    if actuator is None:
-        loop.connect("u.y", "ball.u")
-    else:
-        loop.add("act", actuator)
-        loop.connect("u.y", "act.u")
-        loop.connect("act.y", "ball.u")
-        loop.applied = "act.y"
-    loop.add_observer("obs", AdaptiveObserver(P, T) if estimator is None else estimator, voltage)
-    for name in ("q", "lam", "p", "i"):
-        loop.expose_output(name, f"ball.{name}")
-    loop.expose_output("R", "R.y")
-    loop.expose_output("i_meas", "sensor.i_meas")
-    loop.expose_output("u", loop.applied)
-    loop.expose_output("u_C", "ctrl.u")
-    loop.expose_output("q_ref", f"ref.{ref.outputs[0].name}")
-    for name in ("q_hat", "yv_hat", "lam_hat", "p_hat", "R_hat"):
-        loop.expose_output(name, f"obs.{name}")
 
 
 def _momentum(who: str, tuning: ObserverTuning, observer: str | None) -> ObserverTuning:
@@ -294,8 +310,14 @@ def _momentum(who: str, tuning: ObserverTuning, observer: str | None) -> Observe
     return tuning.with_(momentum=observer)
 
 
-def _gains(who: str, defaults: Mapping[str, float], gains: Mapping[str, float] | None) -> dict[str, float]:
-    """``defaults`` updated with ``gains``, refusing names it does not know."""
+def override_gains(who: str, defaults: Mapping[str, float], gains: Mapping[str, float] | None) -> dict[str, float]:
+    """``defaults`` updated with ``gains``, refusing names it does not know (an error naming ``who``).
+
+    Examples
+    --------
+    >>> override_gains("demo", IDA_PBC_GAINS, {"Kp": 100.0})
+    {'Kp': 100.0, 'alpha': 33.4}
+    """
     g = dict(defaults)
     if gains:
         unknown = set(gains) - set(g)
@@ -369,17 +391,25 @@ def paper_loop(
     if mode not in ("state-feedback", "sensorless"):
         raise ValueError(f"paper_loop: mode must be 'state-feedback' or 'sensorless', got {mode!r}")
     P = check_params("paper_loop", params)
-    T = check_tuning("paper_loop", tuning)
+    T = check_tuning("paper_loop", tuning, ObserverTuning)
     T = _momentum("paper_loop", T, observer)  # an invalid name is the first error
     if observer is not None and estimator is not None:
         raise ValueError("paper_loop: observer= selects the built-in observer's momentum; not with estimator=")
     if estimator is not None:
         check_estimator("paper_loop", estimator)
     nonnegative("paper_loop", "noise", noise)
-    g = _gains("paper_loop", IDA_PBC_GAINS, gains)
+    g = override_gains("paper_loop", IDA_PBC_GAINS, gains)
     loop = ClosedLoop(P, T, mode)
     loop.add("ctrl", IDAPBC(P, g["Kp"], g["alpha"]))
-    _common(loop, P, T, x0, noise, seed, quantum, noise_period, reference, estimator)
+    loop.assemble(
+        x0=x0,
+        noise=noise,
+        seed=seed,
+        quantum=quantum,
+        noise_period=noise_period,
+        reference=reference,
+        estimator=estimator,
+    )
     loop.connect("ctrl.u", "u.u1")
     loop.connect(loop.exposed_outputs["q_ref"], "ctrl.q_ref")
     if mode == "state-feedback":
@@ -423,13 +453,13 @@ def experiment_loop(
     0.03
     """
     P = check_params("experiment_loop", params)
-    T = check_tuning("experiment_loop", tuning)
+    T = check_tuning("experiment_loop", tuning, ObserverTuning)
     T = _momentum("experiment_loop", T, observer)
     nonnegative("experiment_loop", "noise", noise)
-    g = _gains("experiment_loop", BACKSTEPPING_GAINS, gains)
+    g = override_gains("experiment_loop", BACKSTEPPING_GAINS, gains)
     loop = ClosedLoop(P, T, "experiment")
     loop.add("ctrl", BacksteppingIntegral(P, g["Ki"], g["gamma1"], g["gamma2"]))
-    _common(loop, P, T, x0, noise, seed, quantum, noise_period, reference, None)
+    loop.assemble(x0=x0, noise=noise, seed=seed, quantum=quantum, noise_period=noise_period, reference=reference)
     loop.connect("ctrl.u", "u.u1")
     loop.connect(loop.exposed_outputs["q_ref"], "ctrl.q_ref")
     loop.connect("ball.q", "ctrl.q")

@@ -16,10 +16,10 @@ and the current ``i``.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
+from typing import ClassVar
 
-from blocks import WZOH, Delay, Function, Gain, GradientEstimator, LowPass, ProbingSignal, Sum
+from blocks import WZOH, Delay, Function, Gain, GradientEstimator, LowPass, ProbingSignal, Sum, param_index
 from blocks.maglev import (
     AlgebraicFlux,
     BallParams,
@@ -27,15 +27,14 @@ from blocks.maglev import (
     KKLMomentumObserver,
     LuenbergerMomentumObserver,
     VirtualOutput,
-    project_below,
 )
 from blocks.maglev.plant import check_params
-from blocks.validate import check_fields, finite, instance, negative, nonnegative, positive, positive_int
+from blocks.validate import finite, positive
 
 from ..diagram import Diagram
+from .tuning import MIN_STEPS_PER_PERIOD, ProbingTuning, check_tuning
 
 __all__ = [
-    "ProbingTiming",
     "ObserverTuning",
     "SIMULATION_TUNING",
     "EXPERIMENT_TUNING",
@@ -43,77 +42,14 @@ __all__ = [
     "MIN_STEPS_PER_PERIOD",
     "initial_estimates",
     "add_regressand",
+    "add_lemma1",
+    "add_virtual_output",
+    "position_estimate",
 ]
-
-#: Fewest integration steps per probing period the observer accepts.
-MIN_STEPS_PER_PERIOD = 20
-_TOL = 1e-6
-
-
-class ProbingTiming:
-    """What every probing-based tuning derives from ``A0``, ``eps``, ``n`` and ``start``: the delay,
-    the regressor's mean square, and the checks of a step size against them."""
-
-    @property
-    def d(self) -> float:
-        """The delay ``d = n eps`` [s]."""
-        return self.n * self.eps
-
-    @property
-    def t_start(self) -> float:
-        """When the virtual-output adaptation starts [s]: ``start``, or ``2d``."""
-        return 2.0 * self.d if self.start is None else self.start
-
-    @property
-    def mean_S2(self) -> float:
-        """``<S^2> = A0^2 / (8 pi^2)``, the mean of the squared regressor over a period."""
-        return self.A0**2 / (8.0 * math.pi**2)
-
-    def suggest_dt(self, dt: float) -> float:
-        """The largest ``eps / N``, ``N >= 20`` a whole number, not above ``dt``."""
-        N = max(MIN_STEPS_PER_PERIOD, math.ceil(self.eps / dt - _TOL))
-        return self.eps / N
-
-    def _dt_hint(self, dt: float) -> str:
-        good = self.suggest_dt(dt)
-        return f"; use dt = {good:.10g} s (eps / {round(self.eps / good)})"
-
-    def with_(self, **changes):
-        """A validated copy with some fields changed."""
-        return replace(self, **changes)
-
-    def check_probing(self, dt: float, who: str | None = None, what: str = "the observer") -> None:
-        """Raise ``ValueError`` unless ``dt`` gives at least 20 steps per probing period ``eps``."""
-        who = type(self).__name__ if who is None else who
-        per = self.eps / dt
-        if per < MIN_STEPS_PER_PERIOD - _TOL:
-            raise ValueError(
-                f"{who}: dt = {dt:g} s gives {per:.4g} steps per probing period eps = {self.eps:g} s; "
-                f"{what} needs at least {MIN_STEPS_PER_PERIOD}{self._dt_hint(dt)}"
-            )
-
-    def check_dt(self, dt: float) -> None:
-        """Raise ``ValueError`` unless ``dt`` resolves the probing and the delays.
-
-        Requires at least 20 steps per probing period ``eps`` and ``d``, ``2d``
-        whole numbers of steps; the message suggests a valid ``dt`` (a whole
-        fraction of ``eps``).
-        """
-        who = type(self).__name__
-        dt = positive(f"{who}.check_dt", "dt", dt)
-        self.check_probing(dt)
-        hint = self._dt_hint(dt)
-        for name, value in (("d", self.d), ("2d", 2.0 * self.d)):
-            r = value / dt
-            if abs(r - round(r)) > _TOL * max(1.0, r):
-                raise ValueError(
-                    f"{who}: {name} = {value:g} s is {r:.6g} steps of dt = {dt:g} s; "
-                    f"it must be a whole number of steps{hint}"
-                )
 
 
 @dataclass(frozen=True)
-class ObserverTuning(ProbingTiming):
+class ObserverTuning(ProbingTuning):
     """Gains, probing and initial estimates of the adaptive observer.
 
     Parameters
@@ -176,21 +112,23 @@ class ObserverTuning(ProbingTiming):
     c1: float | None = field(default=None)
     c2: float | None = field(default=None)
 
+    FIELDS: ClassVar = {
+        **ProbingTuning.FIELDS,
+        "a": (positive, "1/s"),
+        "gamma": (positive, None),
+        "gamma_R": (positive, None),
+        "gamma_lambda": (positive, None),
+        "gamma_p": (positive, "kg/s"),
+        "R0": (finite, "Ohm"),
+        "c1": (positive, "1/s"),
+        "c2": (positive, None),
+    }
+    example: ClassVar = "SIMULATION_TUNING"
+
     def __post_init__(self) -> None:
-        who = "ObserverTuning"
-        check_fields(
-            self,
-            who,
-            {
-                positive: ("A0", "eps", "a", "gamma", "gamma_R", "gamma_lambda", "gamma_p"),
-                positive_int: ("n",),
-                negative: ("l",),
-                finite: ("q0", "R0", "p0"),
-            },
-            {finite: ("lam0",), nonnegative: ("start",), positive: ("c1", "c2")},
-        )
+        super().__post_init__()
         if self.momentum not in ("kkl", "luenberger"):
-            raise ValueError(f"{who}: momentum must be 'kkl' or 'luenberger', got {self.momentum!r}")
+            raise ValueError(f"ObserverTuning: momentum must be 'kkl' or 'luenberger', got {self.momentum!r}")
 
     def luenberger_gains(self, m: float) -> tuple[float, float]:
         """``(c1, c2)``, the given ones or the KKL-matched defaults for mass ``m``."""
@@ -209,22 +147,33 @@ EXPERIMENT_TUNING = ObserverTuning(
 )
 
 
+_RESISTANCE = param_index("resistance_output", "a")
+_POSITION = param_index("position", "c")
+
+
 def _resistance_output(t, u, p, y):
-    # Y_R = -v1 + a lam_alg - a v2 (eq. 24), u = (v1, lam_alg, v2), p = (a,)
-    y[0] = -u[0] + p[0] * (u[1] - u[2])
+    # Y_R = -v1 + a lam_alg - a v2 (eq. 24), u = (v1, lam_alg, v2)
+    y[0] = -u[0] + p[_RESISTANCE.a] * (u[1] - u[2])
 
 
 def _position(t, u, p, y):
-    # q_hat = c + yv_hat (eq. 32), p = (c,)
-    y[0] = p[0] + u[0]
+    # q_hat = c + yv_hat (eq. 32)
+    y[0] = p[_POSITION.c] + u[0]
 
 
-def check_tuning(who: str, tuning) -> ObserverTuning:
-    """``tuning`` if it is an :class:`ObserverTuning`, else a clear ``TypeError``."""
-    return instance(who, "tuning", tuning, ObserverTuning, "SIMULATION_TUNING")
+def position_estimate(params: BallParams) -> Function:
+    """The block ``q_hat = c + yv_hat`` (eq. 32): input ``u`` (``yv_hat``), output ``y``, parameter ``c`` [m].
+
+    Examples
+    --------
+    >>> from blocks.maglev import SIMULATION_PARAMS
+    >>> position_estimate(SIMULATION_PARAMS).evaluate(0.0, u=[-0.002])[0].tolist()
+    [0.003]
+    """
+    return Function(_position, params=params.declared("c"), param_index=_POSITION)
 
 
-def initial_estimates(params: BallParams, tuning: ObserverTuning) -> dict[str, float]:
+def initial_estimates(params: BallParams, tuning: ProbingTuning) -> dict[str, float]:
     """The observer's initial state, shared by the composed and the Prop. 5 observer.
 
     ``theta2 = eps yv0`` with ``yv0 = min(q0 - c, l)``; the filters start at
@@ -242,8 +191,8 @@ def initial_estimates(params: BallParams, tuning: ObserverTuning) -> dict[str, f
     -0.005
     """
     P, T = params, tuning
-    yv0 = project_below(T.q0 - P.c, T.l)
-    lam0 = P.flux_eq if T.lam0 is None else T.lam0
+    yv0 = T.initial_position(P)
+    lam0 = T.initial_flux(P)
     i0 = -lam0 * yv0 / P.k
     return {
         "theta2": T.eps * yv0,
@@ -326,7 +275,7 @@ class AdaptiveObserver(Diagram):
     def __init__(self, params: BallParams, tuning: ObserverTuning = SIMULATION_TUNING) -> None:
         super().__init__()
         P = check_params("AdaptiveObserver", params)
-        T = check_tuning("AdaptiveObserver", tuning)
+        T = check_tuning("AdaptiveObserver", tuning, ObserverTuning)
         self.params, self.tuning = P, T
         x0 = initial_estimates(P, T)
         add_regressand(self, P, T)
@@ -337,7 +286,10 @@ class AdaptiveObserver(Diagram):
         self.add("v2", LowPass(T.a, x0=x0["v2"]))
         self.add("y_k", Gain(1.0 / P.k))
         self.add("phiR", LowPass(T.a, x0=x0["phiR"]))
-        self.add("YR", Function(_resistance_output, inputs={"v1": 1, "lam_alg": 1, "v2": 1}, params={"a": T.a}))
+        YR = Function(
+            _resistance_output, inputs={"v1": 1, "lam_alg": 1, "v2": 1}, params=T.declared("a"), param_index=_RESISTANCE
+        )
+        self.add("YR", YR)
         self.add("R", GradientEstimator(T.gamma_R, x0["R"]))
         self.add("flux", FluxObserver(P, T.gamma_lambda, x0["lam"]))
         if T.momentum == "kkl":
@@ -345,7 +297,7 @@ class AdaptiveObserver(Diagram):
         else:
             c1, c2 = T.luenberger_gains(P.m)
             self.add("momentum", LuenbergerMomentumObserver(P, c1, c2, z0=(x0["yv"], x0["p"])))
-        self.add("q_hat", Function(_position, params={"c": P.c}))
+        self.add("q_hat", position_estimate(P))
 
         self.expose_input("u", "v1.u", "flux.u")
         self.expose_input("i", "y.u")

@@ -26,15 +26,20 @@ from __future__ import annotations
 
 import math
 
-from blocks import Block
+from blocks import Block, Param, param_index
 from blocks.maglev import BallParams, project_below
 from blocks.maglev.plant import check_params
 from blocks.timing import reached
+from blocks.validate import nonnegative, positive
 
 from ..diagram import Diagram
-from .observer import SIMULATION_TUNING, ObserverTuning, add_regressand, check_tuning, initial_estimates
+from .observer import SIMULATION_TUNING, ObserverTuning, add_regressand, initial_estimates
+from .tuning import check_tuning
 
 __all__ = ["Prop5Observer", "MonolithicObserver"]
+
+#: chi's gains and probing (from the tuning), then the ball constants of the model.
+_PROP5 = param_index("Prop5Observer", *"A0 eps d a gamma gamma_R gamma_lambda gamma_p l start m g c k".split())
 
 
 class Prop5Observer(Block):
@@ -59,10 +64,11 @@ class Prop5Observer(Block):
     """
 
     time_periodic = True
+    param_index = _PROP5
 
     def __init__(self, params: BallParams, tuning: ObserverTuning = SIMULATION_TUNING) -> None:
         P = check_params("Prop5Observer", params)
-        T = check_tuning("Prop5Observer", tuning)
+        T = check_tuning("Prop5Observer", tuning, ObserverTuning)
         if T.momentum != "kkl":
             raise ValueError(
                 f"Prop5Observer: Prop. 5 uses the KKL momentum observer; tuning.momentum is {T.momentum!r}, "
@@ -73,20 +79,11 @@ class Prop5Observer(Block):
             inputs={"u": 1, "y": 1, "Y": 1},
             outputs={"yv_hat": 1, "q_hat": 1, "lam_hat": 1, "p_hat": 1, "R_hat": 1},
             params={
-                "A0": T.A0,
-                "eps": T.eps,
-                "d": T.d,
-                "a": T.a,
-                "gamma": T.gamma,
-                "gamma_R": T.gamma_R,
-                "gamma_lambda": T.gamma_lambda,
-                "gamma_p": T.gamma_p,
-                "l": T.l,
-                "start": T.t_start,
-                "m": P.m,
-                "g": P.g,
-                "c": P.c,
-                "k": P.k,
+                **T.declared("A0", "eps"),
+                "d": Param(T.d, positive, unit="s"),
+                **T.declared("a", "gamma", "gamma_R", "gamma_lambda", "gamma_p", "l"),
+                "start": Param(T.t_start, nonnegative, unit="s"),
+                **P.declared("m", "g", "c", "k"),
             },
             state="continuous",
             x0=[x0[n] for n in ("theta2", "v1", "v2", "phiR", "R", "lam", "z")],
@@ -96,7 +93,7 @@ class Prop5Observer(Block):
 
     @staticmethod
     def output(t, x, u, p, y):
-        eps, gp, l, c = p[1], p[7], p[8], p[12]
+        eps, gp, l, c = p[_PROP5.eps], p[_PROP5.gamma_p], p[_PROP5.l], p[_PROP5.c]
         yv = project_below(x[0] / eps, l)
         y[0] = yv
         y[1] = c + yv
@@ -106,9 +103,10 @@ class Prop5Observer(Block):
 
     @staticmethod
     def derivative(t, x, u, p, dx):
-        A0, eps, d, a = p[0], p[1], p[2], p[3]
-        gamma, gR, gl, gp, l, start = p[4], p[5], p[6], p[7], p[8], p[9]
-        m, g, k = p[10], p[11], p[13]
+        A0, eps, d, a = p[_PROP5.A0], p[_PROP5.eps], p[_PROP5.d], p[_PROP5.a]
+        gamma, gR, gl, gp = p[_PROP5.gamma], p[_PROP5.gamma_R], p[_PROP5.gamma_lambda], p[_PROP5.gamma_p]
+        l, start = p[_PROP5.l], p[_PROP5.start]
+        m, g, k = p[_PROP5.m], p[_PROP5.g], p[_PROP5.k]
         uu, yy, YY = u[0], u[1], u[2]
         S = -(A0 / (2.0 * math.pi)) * math.cos(2.0 * math.pi * (t - d) / eps)
         yv = project_below(x[0] / eps, l)
@@ -140,7 +138,7 @@ class MonolithicObserver(Diagram):
     def __init__(self, params: BallParams, tuning: ObserverTuning = SIMULATION_TUNING) -> None:
         super().__init__()
         P = check_params("MonolithicObserver", params)
-        T = check_tuning("MonolithicObserver", tuning)
+        T = check_tuning("MonolithicObserver", tuning, ObserverTuning)
         self.params, self.tuning = P, T
         add_regressand(self, P, T)
         self.add("prop5", Prop5Observer(P, T))

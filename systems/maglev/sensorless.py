@@ -20,14 +20,16 @@ signal).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
-from blocks import Function, Gain, GradientEstimator, LowPass, ProbingSignal, Product, ScheduledGain
+from blocks import Gain, GradientEstimator, LowPass, ProbingSignal, Product, ScheduledGain
 from blocks.maglev import AdaptiveFlux, BallParams, FluxErrorGain, FluxPosition, KKLMomentumObserver, ripple_correction
 from blocks.maglev.plant import check_params
-from blocks.validate import check_fields, finite, instance, negative, nonnegative, positive, positive_int
+from blocks.validate import finite, positive
 
 from ..diagram import Diagram
-from .observer import ProbingTiming, _position, add_lemma1, add_regressand, add_virtual_output, initial_estimates
+from .observer import add_lemma1, add_regressand, add_virtual_output, initial_estimates, position_estimate
+from .tuning import ProbingTuning, check_tuning
 
 __all__ = ["SensorlessTuning", "SENSORLESS_TUNING", "SensorlessObserver", "POSITIONS"]
 
@@ -36,7 +38,7 @@ POSITIONS = ("flux", "demod")
 
 
 @dataclass(frozen=True)
-class SensorlessTuning(ProbingTiming):
+class SensorlessTuning(ProbingTuning):
     """Probing, gains and initial estimates of :class:`SensorlessObserver`.
 
     Parameters
@@ -106,21 +108,24 @@ class SensorlessTuning(ProbingTiming):
     schedule: bool = True
     position: str = "flux"
 
+    FIELDS: ClassVar = {
+        **ProbingTuning.FIELDS,
+        "lam0": (positive, "Wb"),
+        "rate": (positive, "1/s"),
+        "L0": (positive, "1/s"),
+        "L1": (positive, "1/s"),
+        "tau": (positive, "s"),
+        "i_star": (positive, "A"),
+        "gamma_p": (positive, "kg/s"),
+        "a_pf": (positive, "1/s"),
+        "R0": (finite, "Ohm"),
+    }
+    example: ClassVar = "SENSORLESS_TUNING"
+
     def __post_init__(self) -> None:
-        who = "SensorlessTuning"
-        check_fields(
-            self,
-            who,
-            {
-                positive: ("A0", "eps", "rate", "L0", "L1", "tau", "i_star", "gamma_p", "a_pf"),
-                positive_int: ("n",),
-                negative: ("l",),
-                finite: ("q0", "R0", "p0"),
-            },
-            {positive: ("lam0",), nonnegative: ("start",)},
-        )
+        super().__post_init__()
         if self.position not in POSITIONS:
-            raise ValueError(f"{who}: position must be one of {POSITIONS}, got {self.position!r}")
+            raise ValueError(f"SensorlessTuning: position must be one of {POSITIONS}, got {self.position!r}")
 
     @property
     def gamma(self) -> float:
@@ -155,10 +160,6 @@ class SensorlessTuning(ProbingTiming):
 SENSORLESS_TUNING = SensorlessTuning()
 
 
-def _check_tuning(who: str, tuning) -> SensorlessTuning:
-    return instance(who, "tuning", tuning, SensorlessTuning, "SENSORLESS_TUNING")
-
-
 class SensorlessObserver(Diagram):
     """Flux-based position, demodulated flux error, adaptive flux and resistance, KKL momentum.
 
@@ -187,7 +188,7 @@ class SensorlessObserver(Diagram):
     def __init__(self, params: BallParams, tuning: SensorlessTuning = SENSORLESS_TUNING) -> None:
         super().__init__()
         P = check_params("SensorlessObserver", params)
-        T = _check_tuning("SensorlessObserver", tuning)
+        T = check_tuning("SensorlessObserver", tuning, SensorlessTuning)
         self.params, self.tuning = P, T
         x0 = initial_estimates(P, T)  # the same start rules as the adaptive observer's
         self.add("probe", ProbingSignal(T.A0, T.eps))
@@ -209,7 +210,7 @@ class SensorlessObserver(Diagram):
         self.add("flux", AdaptiveFlux(P, x0["lam"], x0["R"]))
         self.add("momentum", KKLMomentumObserver(P, T.gamma_p, z0=x0["z"], force=T.force(P.k)))
         self.add("pf", LowPass(T.a_pf, x0=T.p0))
-        self.add("q_hat", Function(_position, params={"c": P.c}))
+        self.add("q_hat", position_estimate(P))
 
         self.expose_input("u", "flux.u")
         self.expose_input("i", "y.u")

@@ -18,8 +18,9 @@ from blocks.maglev.plant import check_params
 from blocks.validate import nonnegative
 
 from ..diagram import Diagram
-from .loops import ClosedLoop, _common, _gains, check_estimator, switched
-from .sensorless import SENSORLESS_TUNING, SensorlessObserver, SensorlessTuning, _check_tuning
+from .loops import ClosedLoop, check_estimator, override_gains, switched
+from .sensorless import SENSORLESS_TUNING, SensorlessObserver, SensorlessTuning
+from .tuning import check_tuning
 
 __all__ = ["POLES", "POLES_NO_INTEGRAL", "VOLTAGES", "integral_gains", "averaged_plant", "sensorless_loop"]
 
@@ -158,7 +159,7 @@ def sensorless_loop(
         raise ValueError(f"{who}: voltage must be one of {VOLTAGES}, got {voltage!r}")
     P = check_params(who, params)
     M = P if model is None else check_params(who, model)
-    T = _check_tuning(who, tuning)
+    T = check_tuning(who, tuning, SensorlessTuning)
     nonnegative(who, "noise", noise)
     if warmup is not None:
         nonnegative(who, "warmup", warmup)
@@ -170,7 +171,7 @@ def sensorless_loop(
         if missing:
             raise ValueError(f"{who}: the estimator {obs.kind} lacks outputs {missing} the controller reads")
     placed = integral_gains(M, poles or (POLES if integral else POLES_NO_INTEGRAL), integral)
-    g = _gains(who, placed, gains)
+    g = override_gains(who, placed, gains)
     loop = ClosedLoop(P, T, mode)
     loop.add("ctrl", IntegralStateFeedback(M, g["k1"], g["k2"], g["k3"], g["ki"]))
     observed = {"applied": None, "commanded": "u.y", "u_C": "ctrl.u"}[voltage]
@@ -178,7 +179,17 @@ def sensorless_loop(
         loop.add("u_cmd", Sum("++"))  # u_C + s as commanded, before the cut
         observed = "u_cmd.y"
     ref = Constant(0.0) if cut and reference is None else reference
-    _common(loop, P, T, x0, noise, seed, quantum, noise_period, ref, obs, actuator, observed)
+    loop.assemble(
+        x0=x0,
+        noise=noise,
+        seed=seed,
+        quantum=quantum,
+        noise_period=noise_period,
+        reference=ref,
+        estimator=obs,
+        actuator=actuator,
+        voltage=observed,
+    )
     if cut:
         loop.expose_input("u_C_in", "u.u1")
         if voltage == "commanded":

@@ -24,16 +24,30 @@ regression ``Z_w[y] - Z_w[xi] yv_hat = theta yv_hat``, filtered by
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from typing import ClassVar
 
-from blocks import WZOH, Constant, Function, Gain, GradientEstimator, Integrator, LowPass, ProbingSignal, Product, Sum
+from blocks import (
+    WZOH,
+    Constant,
+    Function,
+    Gain,
+    GradientEstimator,
+    Integrator,
+    LowPass,
+    Param,
+    ProbingSignal,
+    Product,
+    Sum,
+    param_index,
+)
 from blocks.maglev import BallParams, KKLMomentumObserver, project_below
 from blocks.maglev.plant import check_params
-from blocks.validate import check_fields, finite, instance, negative, nonnegative, positive, positive_int
+from blocks.validate import positive, positive_int
 
 from ..diagram import Diagram
-from .observer import _position
+from .observer import position_estimate
+from .tuning import ProbingTuning, check_tuning, probing_mean_square
 
 __all__ = ["SlidingWindowVirtualOutput", "SlidingWindowTuning", "SLIDING_WINDOW_TUNING", "SlidingWindowObserver"]
 
@@ -82,7 +96,7 @@ class SlidingWindowVirtualOutput(Diagram):
         self.eps = positive(who, "eps", eps)
         self.n = positive_int(who, "n", n)
         w = self.n * self.eps
-        mean_S2 = self.A0**2 / (8.0 * math.pi**2)
+        mean_S2 = probing_mean_square(self.A0)
         self.add("avg", WZOH(w))
         self.add("dev", Sum("+-"))
         self.add("mod", Product(2))
@@ -104,7 +118,7 @@ class SlidingWindowVirtualOutput(Diagram):
 
 
 @dataclass(frozen=True)
-class SlidingWindowTuning:
+class SlidingWindowTuning(ProbingTuning):
     """Probing, gains and initial estimates of the sliding-window observer.
 
     The defaults are the CDC paper's quotes for the 2018 design (``n = 5``,
@@ -166,28 +180,19 @@ class SlidingWindowTuning:
     p0: float = 0.0
     start: float | None = None
 
-    def __post_init__(self) -> None:
-        check_fields(
-            self,
-            "SlidingWindowTuning",
-            {
-                positive: ("A0", "eps", "alpha", "gamma", "gamma_p"),
-                positive_int: ("n",),
-                negative: ("l",),
-                finite: ("q0", "p0"),
-            },
-            {positive: ("R",), finite: ("lam0",), nonnegative: ("start",)},
-        )
+    FIELDS: ClassVar = {
+        **ProbingTuning.FIELDS,
+        "alpha": (positive, "s"),
+        "gamma": (positive, "1/s"),
+        "gamma_p": (positive, "kg/s"),
+        "R": (positive, "Ohm"),
+    }
+    example: ClassVar = "SLIDING_WINDOW_TUNING"
 
     @property
     def window(self) -> float:
-        """The window ``w = n eps`` [s]."""
-        return self.n * self.eps
-
-    @property
-    def t_start(self) -> float:
-        """When the flux adaptation starts [s]: ``start``, or ``2 n eps``."""
-        return 2.0 * self.window if self.start is None else self.start
+        """The window ``w = n eps`` [s] (the delay ``d`` of the other tunings)."""
+        return self.d
 
     @property
     def lag(self) -> float:
@@ -200,24 +205,26 @@ class SlidingWindowTuning:
         """
         return self.window / 2.0 + self.alpha + 1.0 / self.gamma
 
-    def with_(self, **changes) -> SlidingWindowTuning:
-        """A validated copy with some fields changed."""
-        return replace(self, **changes)
-
 
 #: The 2018 design as the CDC paper quotes it (n = 5, eps = 1/300, alpha = 0.01, gamma = 50).
 SLIDING_WINDOW_TUNING = SlidingWindowTuning()
 
 
+_PROJECT = param_index("project", "l")
+_PEBO = param_index("pebo_rate", "R", "k")
+_NORMALIZED = param_index("normalized", "l")
+
+
 def _project(t, u, p, y):
-    # yv_hat <= l < 0 (eq. 21), p = (l,)
-    y[0] = project_below(u[0], p[0])
+    # yv_hat <= l < 0 (eq. 21)
+    y[0] = project_below(u[0], p[_PROJECT.l])
 
 
 def _pebo_rate(t, u, p, y):
-    # xi' = (R / k) y + u and the assumed R itself; u = (u, y), p = (R, k)
-    y[0] = (p[0] / p[1]) * u[1] + u[0]
-    y[1] = p[0]
+    # xi' = (R / k) y + u and the assumed R itself; u = (u, y)
+    R = p[_PEBO.R]
+    y[0] = (R / p[_PEBO.k]) * u[1] + u[0]
+    y[1] = R
 
 
 def _regressand(t, u, p, y):
@@ -227,11 +234,7 @@ def _regressand(t, u, p, y):
 
 def _normalized(t, u, p, y):
     # Y_f / phi_f; phi_f <= l < 0 already (a positive filter of a signal <= l started <= l), projected again for safety
-    y[0] = u[0] / project_below(u[1], p[0])
-
-
-def check_sw_tuning(who: str, tuning) -> SlidingWindowTuning:
-    return instance(who, "tuning", tuning, SlidingWindowTuning, "SLIDING_WINDOW_TUNING")
+    y[0] = u[0] / project_below(u[1], p[_NORMALIZED.l])
 
 
 class SlidingWindowObserver(Diagram):
@@ -274,32 +277,35 @@ class SlidingWindowObserver(Diagram):
     def __init__(self, params: BallParams, tuning: SlidingWindowTuning = SLIDING_WINDOW_TUNING) -> None:
         super().__init__()
         P = check_params("SlidingWindowObserver", params)
-        T = check_sw_tuning("SlidingWindowObserver", tuning)
+        T = check_tuning("SlidingWindowObserver", tuning, SlidingWindowTuning)
         self.params, self.tuning = P, T
         R = P.R if T.R is None else T.R
-        yv0 = project_below(T.q0 - P.c, T.l)
-        lam0 = P.flux_eq if T.lam0 is None else T.lam0
+        yv0 = T.initial_position(P)
+        lam0 = T.initial_flux(P)
         a = 1.0 / T.alpha
         self.add("y", Gain(-P.k))
         self.add("probe", ProbingSignal(T.A0, T.eps))
         self.add("sw", SlidingWindowVirtualOutput(T.A0, T.eps, T.n))
-        self.add("yv", Function(_project, params={"l": T.l}))
-        self.add(
-            "pebo",
-            Function(_pebo_rate, inputs={"u": 1, "y": 1}, outputs={"rate": 1, "R": 1}, params={"R": R, "k": P.k}),
+        self.add("yv", Function(_project, params=T.declared("l"), param_index=_PROJECT))
+        pebo_params = {"R": Param(R, positive, unit="Ohm"), **P.declared("k")}
+        pebo = Function(
+            _pebo_rate, inputs={"u": 1, "y": 1}, outputs={"rate": 1, "R": 1}, params=pebo_params, param_index=_PEBO
         )
+        self.add("pebo", pebo)
         self.add("xi", Integrator(0.0))
         self.add("xi_avg", WZOH(T.window))
         self.add("Y", Function(_regressand, inputs={"y_avg": 1, "xi_avg": 1, "yv": 1}))
         # The filters start at rest at the initial estimates (Y_f / phi_f = lam0 at t = 0).
         self.add("Yf", LowPass(a, x0=lam0 * yv0))
         self.add("phif", LowPass(a, x0=yv0))
-        self.add("ratio", Function(_normalized, inputs={"Y": 1, "phi": 1}, params={"l": T.l}))
+        self.add(
+            "ratio", Function(_normalized, inputs={"Y": 1, "phi": 1}, params=T.declared("l"), param_index=_NORMALIZED)
+        )
         self.add("one", Constant(1.0))
         self.add("theta", GradientEstimator(T.gamma, lam0, start=T.t_start))
         self.add("lam", Sum("++"))
         self.add("momentum", KKLMomentumObserver(P, T.gamma_p, z0=T.p0 - T.gamma_p * yv0))
-        self.add("q_hat", Function(_position, params={"c": P.c}))
+        self.add("q_hat", position_estimate(P))
 
         self.expose_input("u", "pebo.u")
         self.expose_input("i", "y.u")

@@ -426,3 +426,57 @@ def test_the_tables_cover_every_parameter_of_every_library_block():
         for name in blk.param_names:  # what a block catalogue reads
             assert blk.param_checks[name].valid and name in blk.param_units
     assert math.isclose(LevitatedBall(P).param("m"), P.m) and LevitatedBall(P).param_units["R"] == "Ohm"
+
+
+# -- the paper's assemblies: their inner parameters are checked like their tunings' fields --------------
+
+
+def _paper_systems() -> dict:
+    from systems.maglev import AdaptiveObserver, MonolithicObserver, SensorlessObserver, SlidingWindowObserver
+
+    return {
+        "adaptive": AdaptiveObserver(P),
+        "sensorless": SensorlessObserver(P),
+        "sliding": SlidingWindowObserver(P),
+        "prop5": MonolithicObserver(P),
+    }
+
+
+PAPER_OVERRIDES = [
+    ("adaptive", "YR.a", -500.0, r"block 'YR' \(Function\): parameter a must be > 0, got -500"),
+    ("adaptive", "q_hat.c", 0.0, r"block 'q_hat' \(Function\): parameter c must be > 0, got 0"),
+    ("sensorless", "q_hat.c", -0.005, r"block 'q_hat' \(Function\): parameter c must be > 0"),
+    ("sliding", "yv.l", 5e-4, r"block 'yv' \(Function\): parameter l must be < 0, got 0\.0005"),
+    ("sliding", "ratio.l", 0.0, r"block 'ratio' \(Function\): parameter l must be < 0, got 0"),
+    ("sliding", "pebo.R", -2.52, r"block 'pebo' \(Function\): parameter R must be > 0"),
+    ("sliding", "pebo.k", 0.0, r"block 'pebo' \(Function\): parameter k must be > 0"),
+    ("prop5", "prop5.eps", -0.01, r"block 'prop5' \(Prop5Observer\): parameter eps must be > 0"),
+    ("prop5", "prop5.gamma", 0.0, r"block 'prop5' \(Prop5Observer\): parameter gamma must be > 0"),
+    ("prop5", "prop5.l", 1e-3, r"block 'prop5' \(Prop5Observer\): parameter l must be < 0"),
+    ("prop5", "prop5.start", -1.0, r"block 'prop5' \(Prop5Observer\): parameter start must be >= 0"),
+    ("prop5", "prop5.c", -0.005, r"block 'prop5' \(Prop5Observer\): parameter c must be > 0"),
+]
+
+
+@pytest.mark.parametrize(
+    "system, name, value, match", PAPER_OVERRIDES, ids=[f"{s}:{n}" for s, n, _, _ in PAPER_OVERRIDES]
+)
+def test_the_paper_systems_refuse_overrides_their_tunings_refuse(system, name, value, match):
+    # before: plain values in params={...}, so any finite override passed (a negative pole, a positive bound)
+    diagram = _paper_systems()[system]
+    with pytest.raises(ValueError, match=match):
+        seed_params(diagram, 0, {name: value})
+    assert seed_params(diagram, 0, {name: _paper_value(diagram, name)}) == {}  # the constructed value passes
+
+
+def _paper_value(diagram, name: str) -> float:
+    block, _, param = name.rpartition(".")
+    return diagram.blocks[block].param(param)
+
+
+def test_the_paper_systems_declare_units():
+    systems = _paper_systems()
+    assert systems["adaptive"].blocks["YR"].param_units == {"a": "1/s"}
+    assert systems["sliding"].blocks["pebo"].param_units == {"R": "Ohm", "k": "H m"}
+    prop5 = systems["prop5"].blocks["prop5"]
+    assert (prop5.param_units["eps"], prop5.param_units["d"], prop5.param_units["l"]) == ("s", "s", "m")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from blocks import Constant, Function, ProbingSignal, Sum
-from blocks.maglev import IDAPBC, SIMULATION_PARAMS, LevitatedBall
+from blocks.maglev import IDA_PBC_GAINS, IDAPBC, SIMULATION_PARAMS, LevitatedBall
 from systems import Diagram, DiagramError, simulate
 from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver
 from systems.maglev.sliding_window import (
@@ -167,7 +167,7 @@ def _state_feedback_loop(observer):
     d = Diagram()
     d.add("ball", LevitatedBall(P, x0=(P.flux_eq - EPS * A0 / (2 * math.pi), 0.0, 0.0)))
     d.add("probe", ProbingSignal(A0, EPS))
-    d.add("ctrl", IDAPBC(P, 200.7, 33.4))
+    d.add("ctrl", IDAPBC(P, **IDA_PBC_GAINS))
     d.add("R", Constant(P.R))
     d.add("ref", Constant(0.0))
     d.add("u", Sum("++"))
@@ -192,7 +192,7 @@ def _linear_virtual_output():
     G = yv / (j omega) gives yv; the mechanics and the controller's feedback of the flux
     ripple add the O(eps^2) terms the averaging analysis drops.
     """
-    Kp, alpha = 200.7, 33.4
+    Kp, alpha = IDA_PBC_GAINS["Kp"], IDA_PBC_GAINS["alpha"]
     lam, yv = P.flux_eq, -P.c
     A = np.array([[-Kp / alpha, -Kp, -(alpha / P.m + Kp)], [0.0, 0.0, 1.0 / P.m], [lam / P.k, 0.0, 0.0]])
     B, C = np.array([1.0, 0.0, 0.0]), np.array([yv, lam, 0.0])
