@@ -17,6 +17,7 @@ from blocks import Block
 
 from ..diagram import Diagram
 from ..errors import DiagramError
+from ..runtime import parameters
 from ..schedule import Schedule
 from .averaging import check_harmonics, common_period, harmonic_leaf, quadrature_points, surrogate
 from .flat import FlatModel
@@ -96,13 +97,11 @@ def build_models(
     >>> m.flat.state_names, m.omega
     (['block.x'], None)
     """
-    from ..runtime import parameters as _params
-
     d = as_diagram(diagram)
     order = check_pade_order(pade_order)
     H = check_harmonics(harmonics)
     sched = Schedule.build(d)
-    kernels = _kernels(sched, _params(sched, params), averaged)
+    kernels = _kernels(sched, parameters(sched, params), averaged)
     periodic = [name for name, k in kernels.items() if k.time_periodic]
     T = common_period(kernels) if averaged else None
     omega = None if T is None else 2.0 * np.pi / T
