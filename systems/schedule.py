@@ -87,6 +87,24 @@ class Flat:
         return names
 
 
+def _leaf_output(d: Diagram, prefix: str, addr: str) -> tuple[str, str]:
+    """The leaf output behind output ``addr`` of diagram ``d`` (at path ``prefix``), through exposed outputs."""
+    head, port = split_address(addr)
+    b = d.blocks[head]
+    if isinstance(b, Block):
+        return prefix + head, port
+    return _leaf_output(b, prefix + head + ".", b.exposed_outputs[port])
+
+
+def _leaf_inputs(d: Diagram, prefix: str, addr: str) -> list[tuple[str, str]]:
+    """The leaf inputs behind input ``addr`` of diagram ``d`` (at path ``prefix``), through exposed inputs."""
+    head, port = split_address(addr)
+    b = d.blocks[head]
+    if isinstance(b, Block):
+        return [(prefix + head, port)]
+    return [leaf for t in b.exposed_inputs[port] for leaf in _leaf_inputs(b, prefix + head + ".", t)]
+
+
 def flatten(diagram: Diagram) -> Flat:
     """Resolve nesting into leaf blocks and leaf-to-leaf feeds."""
     if isinstance(diagram, Block):
@@ -99,20 +117,6 @@ def flatten(diagram: Diagram) -> Flat:
     feeds: dict[tuple[str, str], tuple[str, str]] = {}
     aliases: dict[str, tuple[str, str]] = {}
     input_aliases: dict[str, list[tuple[str, str]]] = {}
-
-    def out_of(d: Diagram, prefix: str, addr: str) -> tuple[str, str]:
-        head, port = split_address(addr)
-        b = d.blocks[head]
-        if isinstance(b, Block):
-            return prefix + head, port
-        return out_of(b, prefix + head + ".", b.exposed_outputs[port])
-
-    def ins_of(d: Diagram, prefix: str, addr: str) -> list[tuple[str, str]]:
-        head, port = split_address(addr)
-        b = d.blocks[head]
-        if isinstance(b, Block):
-            return [(prefix + head, port)]
-        return [leaf for t in b.exposed_inputs[port] for leaf in ins_of(b, prefix + head + ".", t)]
 
     exposed_targets: dict[str, list[str]] = {}
     inside: dict[int, str] = {}  # the diagrams being walked (by id) -> their paths, to catch self-nesting
@@ -129,12 +133,12 @@ def flatten(diagram: Diagram) -> Flat:
                 for n, ts in b.exposed_inputs.items():
                     exposed_targets[f"{prefix}{name}.{n}"] = [f"{prefix}{name}.{t}" for t in ts]
             for p in b.outputs:
-                aliases[f"{prefix}{name}.{p.name}"] = out_of(d, prefix, f"{name}.{p.name}")
+                aliases[f"{prefix}{name}.{p.name}"] = _leaf_output(d, prefix, f"{name}.{p.name}")
             for p in b.inputs:
-                input_aliases[f"{prefix}{name}.{p.name}"] = ins_of(d, prefix, f"{name}.{p.name}")
+                input_aliases[f"{prefix}{name}.{p.name}"] = _leaf_inputs(d, prefix, f"{name}.{p.name}")
         for src, dst in d.connections:
-            s = out_of(d, prefix, src)
-            for leaf_in in ins_of(d, prefix, dst):
+            s = _leaf_output(d, prefix, src)
+            for leaf_in in _leaf_inputs(d, prefix, dst):
                 feeds[leaf_in] = s
         del inside[id(d)]
 
@@ -143,8 +147,10 @@ def flatten(diagram: Diagram) -> Flat:
         src = feeds.get(targets[0]) if targets else None
         if src is not None:
             aliases.setdefault(addr, src)
-    top_inputs = {n: [leaf for t in ts for leaf in ins_of(diagram, "", t)] for n, ts in diagram.exposed_inputs.items()}
-    top_outputs = {n: out_of(diagram, "", s) for n, s in diagram.exposed_outputs.items()}
+    top_inputs = {
+        n: [leaf for t in ts for leaf in _leaf_inputs(diagram, "", t)] for n, ts in diagram.exposed_inputs.items()
+    }
+    top_outputs = {n: _leaf_output(diagram, "", s) for n, s in diagram.exposed_outputs.items()}
     for n, s in top_outputs.items():
         aliases.setdefault(n, s)
     for n, ts in diagram.exposed_inputs.items():
