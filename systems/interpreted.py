@@ -93,7 +93,7 @@ def _late_gathers(sched: Schedule, skipped: list) -> list:
     return out
 
 
-mul, add = np.multiply, np.add
+_mul, _add = np.multiply, np.add
 
 
 class _BoundRun:
@@ -112,7 +112,8 @@ class _BoundRun:
 
     def __init__(self, plan: Plan, P: np.ndarray, n_steps: int, rec: np.ndarray) -> None:
         sched, m = plan.sched, plan.method
-        self.n_steps, self.dt, self.c, self.stages = n_steps, plan.dt, m.c, m.stages
+        self.n_steps, self.dt, self.stages = n_steps, plan.dt, m.stages
+        self.offsets = [m.c[s] * plan.dt for s in range(m.stages)]  # c_s dt: each stage's t_k + c_s dt is one addition
         self._allocate(sched, m.stages)
         self._bind(plan, P)
         self.lines = [
@@ -203,27 +204,34 @@ class _BoundRun:
     def steps(self, k0: int, k1: int, n_rec: int) -> tuple:
         """Steps ``k0 .. k1 - 1``: ``(status, step, n_rec, leaf index, guard code)`` (``runtime.drive``)."""
         dt, every, n_steps = self.dt, self.record_every, self.n_steps
+        stage0, check, record, stage_end, later_stages, advance = (
+            self._stage0,
+            self._check,
+            self._record,
+            self._stage_end,
+            self._later_stages,
+            self._advance,
+        )
         for k in range(k0, k1):
             t = k * dt
             if k:
                 for xv, xnv, period in self.commits:
                     if k % period == 0:
                         xv[:] = xnv
-            self._stage0(k, t)
-            stop = self._check(t)
+            ts = stage0(k, t)
+            stop = check(t)
             if stop is not None:
                 return stop[0], k, n_rec, stop[1], stop[2]
             if k % every == 0:
-                self._record(n_rec)
+                record(n_rec)
                 n_rec += 1
             if k == n_steps:
                 break
             if self.updates:
                 self.ub0[:] = self.ub
-            self._stage_end(k, t, 0)
-            for s in range(1, self.stages):
-                self._stage_later(k, t, s)
-            self._advance(k, t)
+            stage_end(k, t, 0, ts)
+            later_stages(k, t)
+            advance(k, t)
         return OK, k1, n_rec, -1, 0.0
 
     def _stage_start(self, k: int, s: int) -> None:
@@ -233,8 +241,8 @@ class _BoundRun:
             xc, xs, tmp = self.xc, self.xs, self.tmp
             base = xc
             for coef, kj in self.combos[s]:
-                mul(kj, coef, out=tmp)
-                add(base, tmp, out=xs)
+                _mul(kj, coef, out=tmp)
+                _add(base, tmp, out=xs)
                 base = xs
             if base is xc:
                 xs[:] = xc
@@ -242,9 +250,9 @@ class _BoundRun:
         for _src, dst, N, buf, init in self.lines:
             ub[dst] = buf[k % N, s] if k >= N else init
 
-    def _stage0(self, k: int, t: float) -> None:
+    def _stage0(self, k: int, t: float) -> float:
         """Stage 0 up to the checks: every output in execution order (held ones at their hits), every gather."""
-        ts = t + self.c[0] * self.dt
+        ts = t + self.offsets[0]
         self._stage_start(k, 0)
         ub, sig = self.ub, self.sig
         for fn, xv, uv, pv, yv, gd, gs, hits in self.stage0_calls:
@@ -257,6 +265,7 @@ class _BoundRun:
         gdst, gsrc = self.late_gathers[0]
         if gdst is not None:
             ub[gdst] = sig[gsrc]
+        return ts
 
     def _check(self, t: float) -> tuple | None:
         """``(GUARD, leaf index, code)`` for a guard that fired, ``(DIVERGED, -1, 0.0)`` for a non-finite value."""
@@ -274,35 +283,34 @@ class _BoundRun:
         else:
             np.take(self.sig, self.record_index, out=self.rec[n_rec])
 
-    def _stage_end(self, k: int, t: float, s: int) -> None:
-        """The delay lines store this stage's inputs; the continuous blocks evaluate their derivatives."""
-        ts = t + self.c[s] * self.dt
+    def _stage_end(self, k: int, t: float, s: int, ts: float) -> None:
+        """The delay lines store stage ``s``'s inputs; the continuous blocks evaluate their derivatives at ``ts``."""
         ub = self.ub
         for src, _dst, N, buf, _init in self.lines:
             buf[k % N, s] = ub[src]
         for fn, xv, uv, pv, dx in self.der_calls[s]:
             fn(ts, xv, uv, pv, dx)
 
-    def _stage_later(self, k: int, t: float, s: int) -> None:
-        """Stage ``s > 0``: the outputs some block reads, the gathers, the delay lines, the derivatives."""
-        ts = t + self.c[s] * self.dt
-        self._stage_start(k, s)
-        ub, sig = self.ub, self.sig
-        for fn, xv, uv, pv, yv, gd, gs in self.later_calls:
-            if gd is not None:
-                ub[gd] = sig[gs]
-            fn(ts, xv, uv, pv, yv)
-        gdst, gsrc = self.late_gathers[1]
-        if gdst is not None:
-            ub[gdst] = sig[gsrc]
-        self._stage_end(k, t, s)
+    def _later_stages(self, k: int, t: float) -> None:
+        """Stages ``1 .. S-1``: the outputs some block reads, the gathers, the delay lines, the derivatives."""
+        ub, sig, calls, (gdst, gsrc) = self.ub, self.sig, self.later_calls, self.late_gathers[1]
+        for s in range(1, self.stages):
+            ts = t + self.offsets[s]
+            self._stage_start(k, s)
+            for fn, xv, uv, pv, yv, gd, gs in calls:
+                if gd is not None:
+                    ub[gd] = sig[gs]
+                fn(ts, xv, uv, pv, yv)
+            if gdst is not None:
+                ub[gdst] = sig[gsrc]
+            self._stage_end(k, t, s, ts)
 
     def _advance(self, k: int, t: float) -> None:
         """``x_{k+1} = x_k + dt sum_s b_s k_s``; the discrete blocks with a hit at ``t_k`` update."""
         xc, tmp = self.xc, self.tmp
         for coef, ks in self.weights:
-            mul(ks, coef, out=tmp)
-            add(xc, tmp, out=xc)
+            _mul(ks, coef, out=tmp)
+            _add(xc, tmp, out=xc)
         for fn, xv, uv, pv, xnv, period, held in self.updates:
             if k % period == 0:
                 fn(t, xv, uv, pv, xnv)
@@ -311,7 +319,7 @@ class _BoundRun:
 
 
 #: The frames of a step that know its time ``t``
-_STEP_CODES = {getattr(_BoundRun, f).__code__ for f in ("_stage0", "_check", "_stage_end", "_stage_later", "_advance")}
+_STEP_CODES = {getattr(_BoundRun, f).__code__ for f in ("_stage0", "_check", "_stage_end", "_later_stages", "_advance")}
 
 
 class _FloatingPointEvents:
