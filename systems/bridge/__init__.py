@@ -11,9 +11,10 @@ averaged model (``systems.bridge.averaging``) about the periodic orbit. See
 ``docs/linearization.md``.
 """
 
-from .errors import LinearizationError, OperatingPointWarning, TimePeriodicWarning
+from .errors import ApproximationWarning, LinearizationError, OperatingPointWarning, TimePeriodicWarning
 from .export import initial_state, to_control
 from .linearization import OperatingPoint, linearize, operating_point
+from .loops import Margins, loop_transfer, margins
 
 __all__ = [
     "to_control",
@@ -21,6 +22,10 @@ __all__ = [
     "operating_point",
     "initial_state",
     "OperatingPoint",
+    "loop_transfer",
+    "margins",
+    "Margins",
+    "ApproximationWarning",
     "LinearizationError",
     "OperatingPointWarning",
     "TimePeriodicWarning",

@@ -1,8 +1,8 @@
-"""What the bridge raises and warns: a point it cannot linearize, and linearizations that mean little."""
+"""What the bridge raises and warns: a point it cannot linearize, linearizations that mean little, approximations."""
 
 from __future__ import annotations
 
-__all__ = ["LinearizationError", "OperatingPointWarning", "TimePeriodicWarning"]
+__all__ = ["ApproximationWarning", "LinearizationError", "OperatingPointWarning", "TimePeriodicWarning"]
 
 
 class LinearizationError(ValueError):
@@ -15,3 +15,7 @@ class TimePeriodicWarning(UserWarning):
 
 class OperatingPointWarning(UserWarning):
     """``linearize`` at its default point, the initial state, which is not an equilibrium."""
+
+
+class ApproximationWarning(UserWarning):
+    """A model holds an approximation the user did not ask for by name (a Pade delay, a hold as a half-period delay)."""

@@ -17,33 +17,15 @@ from blocks import Block
 from ..diagram import Diagram, split_address
 from .averaging import harmonic_name
 from .leaf import LeafModel, scalar_names
+from .linearization import half_holds, sampled_model, sampling
 from .model import build_models
+from .named import state_space
 
-__all__ = ["initial_state", "state_space", "to_control"]
+__all__ = ["initial_state", "to_control"]
 
 
 def _port_signal(port: str, size: int, s: int, k: int) -> str:
     return harmonic_name(scalar_names(port, size)[s], k)
-
-
-def state_space(A, B, C, D, *, states: list[str], inputs: list[str], outputs: list[str], name: str | None = None):
-    """``control.ss`` with names, also without inputs.
-
-    python-control 0.10.2 collapses a ``(1, 0)`` matrix to ``(0, 0)`` and then
-    rejects a one-state or one-output system without inputs; such a system is
-    built with a dummy input that is then removed.
-    """
-    import control
-
-    kw = {} if name is None else {"name": name}
-    if B.shape[1] or (A.shape[0] != 1 and C.shape[0] != 1):
-        return control.ss(A, B, C, D, states=states, inputs=inputs, outputs=outputs, **kw)
-    sys = control.ss(
-        A, np.zeros((A.shape[0], 1)), C, np.zeros((C.shape[0], 1)), states=states, inputs=["_"], outputs=outputs, **kw
-    )
-    sys.B, sys.D = np.zeros((A.shape[0], 0)), np.zeros((C.shape[0], 0))
-    sys.ninputs, sys.input_index = 0, {}
-    return sys
 
 
 def _leaf_system(model: LeafModel, name: str):
@@ -129,6 +111,7 @@ def to_control(
     harmonics: int = 1,
     params: Mapping[str, object] | None = None,
     name: str | None = None,
+    sampled: bool | None = None,
 ):
     """``diagram`` as a python-control input/output system.
 
@@ -162,11 +145,19 @@ def to_control(
         Parameter overrides ``{"block.param": value}``, as in ``simulate``.
     name : str, optional
         Name of the top-level python-control system.
+    sampled : bool, optional
+        Where discrete blocks hold their outputs between the hits of a sample
+        period (``None``, the default): the exact sampled-data linearization at
+        the initial state, a discrete-time ``StateSpace`` with ``dt`` the period
+        (:func:`~systems.bridge.linearize` with ``sampled=True``). ``False``: the
+        continuous equivalents, each hold behind a half-period delay, warned as
+        an approximation.
 
     Returns
     -------
-    control.InterconnectedSystem
-        A ``control.LinearICSystem`` (a ``StateSpace``) when every block is linear.
+    control.InterconnectedSystem or control.StateSpace
+        A ``control.LinearICSystem`` (a ``StateSpace``) when every block is
+        linear; discrete-time when sampled.
 
     Raises
     ------
@@ -187,7 +178,13 @@ def to_control(
     >>> sys.state_labels
     ['f.x']
     """
-    m = build_models(diagram, pade_order, averaged, params, harmonics)
+    rates = sampling(diagram, sampled, averaged)
+    if rates is not None:
+        sys, ins, outs = sampled_model(diagram, rates, 0.0, None, None, pade_order, params, None, None)
+        return state_space(
+            sys.A, sys.B, sys.C, sys.D, states=sys.states, inputs=ins, outputs=outs, dt=sys.dt, name=name
+        )
+    m = build_models(diagram, pade_order, averaged, params, harmonics, half_holds=half_holds(diagram, sampled))
     return _interconnect(m.diagram, "", m.leaves, m.flat.harmonics, 1, name)
 
 
@@ -198,6 +195,7 @@ def initial_state(
     averaged: bool = False,
     harmonics: int = 1,
     params: Mapping | None = None,
+    sampled: bool | None = None,
 ) -> np.ndarray:
     """The state of ``to_control(diagram, pade_order, averaged=...)`` at which a simulation starts.
 
@@ -212,5 +210,7 @@ def initial_state(
     >>> x0.size, round(float(to_control(dl, pade_order=2).output(0.0, x0, [2.0])[0]), 12)
     (2, 2.0)
     """
-    m = build_models(diagram, pade_order, averaged, params, harmonics)
-    return m.flat.x_init
+    rates = sampling(diagram, sampled, averaged)
+    if rates is not None:
+        return sampled_model(diagram, rates, 0.0, "initial", None, pade_order, params, None, None)[0].x0
+    return build_models(diagram, pade_order, averaged, params, harmonics).flat.x_init

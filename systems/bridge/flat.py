@@ -10,6 +10,7 @@ systems and ``control.interconnect``.
 
 from __future__ import annotations
 
+import copy
 import functools
 import re
 
@@ -105,6 +106,30 @@ class FlatModel:
             H[rows, c] = 1.0
         return in_names, H
 
+    def cut(self, leaf_port: str, label: str) -> FlatModel:
+        """A copy with the loop opened at signal ``"leaf.port"``: its consumers fed by a new exposed input ``label``.
+
+        Every coordinate of the signal stops feeding (its harmonics too, in an
+        averaged model); the new input drives the consumers' mean coordinate,
+        and the copy outputs the signal itself (its mean), so the transfer from
+        the one to the other is the loop's.
+        """
+        names, rows = self.signal_rows(leaf_port, label)
+        leaf, _, port = leaf_port.rpartition(".")
+        i = self.index[leaf]
+        coord = self.models[i].out_coord
+        own = [self.y_off[i] + coord[(port, s, k)] for s in range(len(names)) for k in range(self.harmonics)]
+        new = copy.copy(self)
+        new.src = self.src.copy()
+        cols = np.zeros((self.n_u, len(names)))
+        for j, r in enumerate(rows):
+            cols[self.src == r, j] = 1.0
+        new.src[np.isin(self.src, own)] = -1
+        new.H = np.hstack([self.H, cols])
+        new.in_names = [*self.in_names, *names]
+        new.out_names, new.out_rows = list(names), list(rows)
+        return new
+
     @property
     def x_init(self) -> np.ndarray:
         """The state a simulation starts from: each leaf's ``x_init``, in order."""
@@ -175,8 +200,8 @@ class FlatModel:
             m.jacobian(t, self._xs(X, i), U[self.u_off[i] : self.u_off[i] + m.n_in]) for i, m in enumerate(self.models)
         ]
 
-    def assemble(self, jacs, out_rows=None) -> tuple[np.ndarray, ...]:
-        """The closed interconnection of the leaf Jacobians: ``(A, B, C, D)`` from exposed inputs to ``out_rows``."""
+    def stacked(self, jacs) -> tuple[np.ndarray, ...]:
+        """The leaf Jacobians side by side, ``(A, B, C, D)`` block diagonal, and the feeds ``G`` (``u = G y + H w``)."""
         from scipy.linalg import block_diag
 
         A = block_diag(*[j[0] for j in jacs]) if jacs else np.zeros((0, 0))
@@ -186,6 +211,11 @@ class FlatModel:
         G = np.zeros((self.n_u, self.n_y))
         fed = np.flatnonzero(self.src >= 0)
         G[fed, self.src[fed]] = 1.0
+        return A, B, C, D, G
+
+    def assemble(self, jacs, out_rows=None) -> tuple[np.ndarray, ...]:
+        """The closed interconnection of the leaf Jacobians: ``(A, B, C, D)`` from exposed inputs to ``out_rows``."""
+        A, B, C, D, G = self.stacked(jacs)
         M = np.eye(self.n_y) - D @ G
         try:
             Minv_C = np.linalg.solve(M, C)

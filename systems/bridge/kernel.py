@@ -17,7 +17,7 @@ from blocks import Block
 
 from ..errors import DiagramError
 
-__all__ = ["Kernel", "continuous_kernel"]
+__all__ = ["Kernel", "continuous_kernel", "discrete_kernel"]
 
 
 @dataclass
@@ -130,3 +130,32 @@ def continuous_kernel(path: str, block: Block, P: np.ndarray) -> Kernel:
         linear=sub.linear,
     )
     return Kernel(**base)
+
+
+def discrete_kernel(block: Block, P: np.ndarray, residual: bool = False) -> Kernel:
+    """A held discrete block as the sampled-data model takes it: its output, and its update in the derivative slot.
+
+    The slot then holds ``x[k+1]`` (``residual=False``, for the Jacobians of
+    the sampled model) or ``x[k+1] - x[k]``, whose zeros are the block's fixed
+    points (``residual=True``, for the equilibrium search).
+    """
+    update = block.update
+
+    def step(t, x, u, p, xn):
+        update(t, x, u, p, xn)
+        if residual:
+            xn -= x
+
+    return Kernel(
+        block=block,
+        output=block.output,
+        derivative=step,
+        p=np.array(P, dtype=float),
+        x0=block.x0.copy(),
+        state_names=block.state_names,
+        n_out=block.output_width,
+        width=block.input_width,
+        linear=block.linear,
+        time_periodic=bool(block.time_periodic),
+        period=block.period,
+    )

@@ -18,13 +18,15 @@ from blocks.validate import finite
 
 from ..diagram import Diagram
 from ..errors import suggest
+from ..schedule import Schedule
 from .equilibrium import find_equilibrium
-from .errors import OperatingPointWarning, TimePeriodicWarning
-from .export import state_space
+from .errors import ApproximationWarning, OperatingPointWarning, TimePeriodicWarning
 from .flat import FlatModel
-from .model import Models, build_models
+from .model import Models, as_diagram, build_models
+from .named import state_space
+from .sampled import Rates, SampledSystem, exact_delays, held_discrete, sample_rates, sampled_system, warn_approximate
 
-__all__ = ["OperatingPoint", "linearize", "operating_point"]
+__all__ = ["OperatingPoint", "linearize", "operating_point", "operating_state", "sampling", "sampled_model"]
 
 
 @dataclass
@@ -99,7 +101,7 @@ def _finite(what: str, value) -> float:
     return finite("the operating point", what, value)
 
 
-def _point(m: Models, t: float, x, u, guess=None) -> tuple[np.ndarray, np.ndarray]:
+def operating_state(m: Models, t: float, x, u, guess=None) -> tuple[np.ndarray, np.ndarray]:
     """The operating state and exposed inputs ``(X, w)`` that ``x``, ``u`` and ``guess`` ask for."""
     fm = m.flat
     X_init = fm.x_init
@@ -185,6 +187,82 @@ def _outputs(m: Models, outputs: Sequence[str] | str | None) -> tuple[list[str],
     return out_names, rows
 
 
+def sampling(diagram: Diagram | Block, sampled: bool | None, averaged: bool = False) -> Rates | None:
+    """The rates of the sampled-data model ``diagram`` gets, or None for a continuous-time model.
+
+    ``sampled=None``: a sampled model when some discrete block holds its output
+    between hits of a sample period; ``True`` demands one; ``False`` keeps the
+    continuous equivalents. Averaging and sampling do not combine.
+    """
+    if sampled not in (None, True, False):
+        raise ValueError(f"sampled must be None, True or False, got {sampled!r}")
+    rates = sample_rates(Schedule.build(as_diagram(diagram))) if sampled is not False else None
+    if sampled is True and rates is None:
+        raise ValueError(
+            "sampled=True: no discrete block holds its output between sample hits (a DiscreteLTI, a ZeroOrderHold "
+            "with a sample_period), so there is nothing to sample; leave sampled=None"
+        )
+    if rates is not None and averaged:
+        raise ValueError(
+            "averaged=True with held discrete blocks: the averaged models are continuous; pass sampled=False to "
+            "average with the discrete blocks' continuous equivalents"
+        )
+    return rates
+
+
+def half_holds(diagram: Diagram | Block, sampled: bool | None) -> dict[str, float]:
+    """With ``sampled=False``, the held discrete blocks, which the continuous model lags by half a period (warned)."""
+    if sampled is not False:
+        return {}
+    sched = Schedule.build(as_diagram(diagram))
+    holds = held_discrete(sched)
+    if holds:
+        listing = ", ".join(f"{n!r} ({sched.leaf(n).block.kind}, T = {T:g} s)" for n, T in holds.items())
+        warnings.warn(
+            f"sampled=False: the holds of {listing} are modelled as their continuous equivalents behind a "
+            "half-period delay e^(-s T/2) (a Pade approximant): an approximation of the sampled loop, fair well "
+            "below the Nyquist frequency pi/T; leave sampled=None for the exact discrete-time model",
+            ApproximationWarning,
+            stacklevel=4,
+        )
+    return holds
+
+
+def sampled_model(
+    diagram: Diagram | Block, rates: Rates, t: float, x, u, pade_order: int, params, outputs, guess, cut=None
+) -> tuple[SampledSystem, list[str], list[str]]:
+    """The exact sampled-data linearization: the model, its input names and its output names.
+
+    The operating point is found on the diagram with each held discrete
+    block's update as the residual ``x[k+1] - x[k]`` (its fixed points);
+    ``x`` refers to the flat states (the continuous model's names). ``cut``:
+    ``(signal, label)`` to open the loop there (``FlatModel.cut``); the model
+    then outputs that signal.
+    """
+    d, held = as_diagram(diagram), frozenset(rates.steps)
+    point = build_models(d, pade_order, False, params, discrete=held, residual=True)
+    X, w = operating_state(point, t, x, u, guess)
+    if x is None:
+        fp = point.flat
+        _, U_p, r = fp.evaluate(t, X, w)
+        _warn_moving(fp, t, fp.assemble(fp.leaf_jacobians(t, X, U_p), out_rows=[])[0], X, U_p, r)
+    m = build_models(d, pade_order, False, params, discrete=held)
+    fm = m.flat
+    _, U, _ = fm.evaluate(t, X, w)
+    if rates.hyper_steps == 1:
+        delays, approximate = exact_delays(fm, m.sched, held, rates.base)
+    else:
+        delays, approximate = [], [leaf.name for leaf in m.sched.leaves if leaf.block.delays]
+    warn_approximate(approximate, m.sched, pade_order)
+    jacs = fm.leaf_jacobians(t, X, U)
+    if cut is not None:
+        fm = fm.cut(*cut)
+        out_names, rows = fm.out_names, fm.out_rows
+    else:
+        out_names, rows = _outputs(m, outputs)
+    return sampled_system(fm, jacs, held, rates, delays, rows), list(fm.in_names), out_names
+
+
 def operating_point(
     diagram: Diagram | Block,
     t: float = 0.0,
@@ -196,10 +274,12 @@ def operating_point(
     harmonics: int = 1,
     params: Mapping | None = None,
     guess=None,
+    sampled: bool | None = None,
 ) -> OperatingPoint:
     """The operating point :func:`linearize` uses, with every signal's value (and ripple when averaged).
 
-    Parameters as in :func:`linearize` (``guess`` included).
+    Parameters as in :func:`linearize` (``guess`` and ``sampled`` included;
+    sampled, an equilibrium is a fixed point of the discrete blocks' updates).
 
     Examples
     --------
@@ -212,8 +292,11 @@ def operating_point(
     3.0
     """
     t = _finite("t (the time of the operating point, s)", t)
-    m = build_models(diagram, pade_order, averaged, params, harmonics)
-    X, w = _point(m, t, x, u, guess)
+    rates = sampling(diagram, sampled, averaged)
+    held = frozenset(rates.steps) if rates is not None else frozenset()
+    holds = half_holds(diagram, sampled)
+    m = build_models(diagram, pade_order, averaged, params, harmonics, discrete=held, residual=True, half_holds=holds)
+    X, w = operating_state(m, t, x, u, guess)
     return _point_record(m, t, X, w)
 
 
@@ -229,6 +312,7 @@ def linearize(
     params: Mapping | None = None,
     outputs: Sequence[str] | None = None,
     guess=None,
+    sampled: bool | None = None,
 ):
     """The linearization of ``diagram`` as a named ``control.StateSpace``.
 
@@ -277,6 +361,14 @@ def linearize(
         (``"obs.theta2.theta"``, named ``"obs_theta2_theta"``: python-control
         allows no dots in signal names).
 
+    sampled : bool, optional
+        With discrete blocks that hold their outputs between the hits of a
+        sample period (``None``, the default): the exact sampled-data model,
+        discrete-time with ``dt`` the period (the hyperperiod of commensurate
+        periods), states the flat model's plus the registers of exact delays;
+        ``x`` then names the flat states (``systems.bridge.sampled``).
+        ``False``: the continuous equivalents of ``docs/linearization.md``.
+
     Returns
     -------
     control.StateSpace
@@ -305,10 +397,14 @@ def linearize(
     (-3.0, ['i.x'])
     """
     t = _finite("t (the time of the operating point, s)", t)
-    m = build_models(diagram, pade_order, averaged, params, harmonics)
+    rates = sampling(diagram, sampled, averaged)
+    if rates is not None:
+        sys, ins, outs = sampled_model(diagram, rates, t, x, u, pade_order, params, outputs, guess)
+        return state_space(sys.A, sys.B, sys.C, sys.D, states=sys.states, inputs=ins, outputs=outs, dt=sys.dt)
+    m = build_models(diagram, pade_order, averaged, params, harmonics, half_holds=half_holds(diagram, sampled))
     _warn_periodic(m, t)
     fm = m.flat
-    X, w = _point(m, t, x, u, guess)
+    X, w = operating_state(m, t, x, u, guess)
     _, U, dX = fm.evaluate(t, X, w)
     jacs = fm.leaf_jacobians(t, X, U)
     out_names, rows = _outputs(m, outputs)

@@ -8,6 +8,7 @@ them by the diagram's feeds.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -21,7 +22,7 @@ from ..runtime import parameters
 from ..schedule import Schedule
 from .averaging import check_harmonics, common_period, harmonic_leaf, quadrature_points, surrogate
 from .flat import FlatModel
-from .kernel import Kernel, continuous_kernel
+from .kernel import Kernel, continuous_kernel, discrete_kernel
 from .leaf import LeafModel, check_pade_order, plain_leaf
 
 __all__ = ["Models", "as_diagram", "build_models"]
@@ -58,13 +59,23 @@ class Models:
     averaged: bool
     omega: float | None
     periodic: list[str] = field(default_factory=list)
+    discrete: frozenset[str] = frozenset()  # leaves kept discrete: a sampled-data model's
 
 
-def _kernels(sched: Schedule, P: np.ndarray, averaged: bool) -> dict[str, Kernel]:
-    """Each leaf's kernel with the run's parameters ``P``; averaged, its surrogate's if it declares one."""
+def _kernels(
+    sched: Schedule, P: np.ndarray, averaged: bool, discrete: frozenset[str], residual: bool
+) -> dict[str, Kernel]:
+    """Each leaf's kernel with the run's parameters ``P``; averaged, its surrogate's if it declares one.
+
+    The leaves in ``discrete`` keep their own discrete update (``discrete_kernel``) instead of a continuous
+    equivalent: the sampled-data model's.
+    """
     kernels = {}
     for leaf in sched.leaves:
         blk = leaf.block
+        if leaf.name in discrete:
+            kernels[leaf.name] = discrete_kernel(blk, P[leaf.p], residual)
+            continue
         if averaged:
             sub = surrogate(leaf.name, blk)
             if sub is not blk and not np.array_equal(P[leaf.p], blk.p):
@@ -87,6 +98,10 @@ def build_models(
     averaged: bool,
     params: Mapping[str, object] | None,
     harmonics: int = 1,
+    *,
+    discrete: frozenset[str] = frozenset(),
+    residual: bool = False,
+    half_holds: Mapping[str, float] | None = None,
 ) -> Models:
     """The plain or (``averaged``) harmonic models of ``diagram``, its delays as Pade lines of ``pade_order``.
 
@@ -101,16 +116,52 @@ def build_models(
     order = check_pade_order(pade_order)
     H = check_harmonics(harmonics)
     sched = Schedule.build(d)
-    kernels = _kernels(sched, parameters(sched, params), averaged)
+    kernels = _kernels(sched, parameters(sched, params), averaged, frozenset(discrete), residual)
     periodic = [name for name, k in kernels.items() if k.time_periodic]
     T = common_period(kernels) if averaged else None
     omega = None if T is None else 2.0 * np.pi / T
     models = {}
     for leaf in sched.leaves:
         k = kernels[leaf.name]  # k.block: the surrogate's structure (its delays) when there is one
+        if half_holds and leaf.name in half_holds:
+            k = delayed_inputs(k, half_holds[leaf.name] / 2.0)
         if omega is None:
             models[leaf.name] = plain_leaf(leaf.name, k.block, k, order)
         else:
             models[leaf.name] = harmonic_leaf(leaf.name, k.block, k, order, omega, quadrature_points(H), H)
     flat = FlatModel(d, models, harmonics=1 if omega is None else 2 * H + 1, flat=sched.flat)
-    return Models(d, sched, flat, models, omega is not None, omega, periodic)
+    return Models(d, sched, flat, models, omega is not None, omega, periodic, frozenset(discrete))
+
+
+@dataclass
+class _Ports:
+    """A block's ports as a :func:`delayed_inputs` kernel sees them: the same, every input also delayed."""
+
+    block: Block
+    delays: tuple
+
+    def __getattr__(self, name):
+        return getattr(self.block, name)
+
+
+def delayed_inputs(kernel: Kernel, delay: float) -> Kernel:
+    """``kernel`` reading each input port ``delay`` seconds late: a hold's half-period lag, ``e^{-s T / 2}``.
+
+    The bridge turns the delayed copies into Pade lines like any other; the
+    kernel's own input is then the delayed one (its ports still name the
+    undelayed signal the diagram feeds).
+    """
+    from blocks import DelayedInput
+
+    blk = kernel.block
+    n = kernel.width
+    ports = _Ports(blk, tuple(DelayedInput(p.name, delay, 0.0) for p in blk.inputs))
+    out, der = kernel.output, kernel.derivative
+
+    def output(t, x, u, p, y):
+        out(t, x, u[n:], p, y)
+
+    def derivative(t, x, u, p, dx):
+        der(t, x, u[n:], p, dx)
+
+    return dataclasses.replace(kernel, block=ports, output=output, derivative=derivative, width=2 * n)

@@ -27,6 +27,7 @@ from blocks import (
 from blocks.maglev import IDAPBC, SIMULATION_PARAMS, LevitatedBall, VirtualOutput
 from systems import Diagram, DiagramError, simulate
 from systems.bridge import (
+    ApproximationWarning,
     LinearizationError,
     TimePeriodicWarning,
     initial_state,
@@ -252,10 +253,16 @@ def test_discrete_blocks_get_continuous_equivalents():
     d.expose_input("r", "zoh.u", "sum.u2")
     d.expose_output("y", "dlti.y")
     d.expose_output("s", "sum.y")
-    lin = linearize(d)
-    # DiscreteLTI -> the continuous system it samples (matrix log), ZOH -> identity
-    np.testing.assert_allclose(lin.poles(), [-2.0], rtol=1e-9)
+    with pytest.warns(ApproximationWarning, match=r"holds of 'zoh' \(ZeroOrderHold, T = 0.01 s\), 'dlti'"):
+        lin = linearize(d, sampled=False, pade_order=2)
+    # DiscreteLTI -> the continuous system it samples (matrix log), ZOH -> identity, each behind e^{-s T / 2}
+    slow = [p for p in lin.poles() if abs(p) < 100]
+    np.testing.assert_allclose(slow, [-2.0], rtol=1e-9)
     np.testing.assert_allclose(lin(0.0, squeeze=False)[0, 0], 1.5, rtol=1e-9)
+    sampled = linearize(d)  # by default the exact discrete-time model: the hold, then G sampled
+    assert sampled.dt == T
+    np.testing.assert_allclose(sampled.poles(), [math.exp(-2.0 * T)], rtol=1e-12)
+    np.testing.assert_allclose(sampled(1.0, squeeze=False)[0, 0], 1.5, rtol=1e-9)
     op = operating_point(d, u=[0.25])
     assert op["noise.y"] == pytest.approx(2.0, abs=1e-15)  # the noise's mean
     assert op["s"] == pytest.approx(2.25, abs=1e-15)
@@ -316,7 +323,10 @@ def test_bad_input_gets_clear_errors():
     disc.expose_input("u", "k.u")
     disc.expose_output("y", "k.y")
     with pytest.raises(DiagramError, match=r"'k' \(_Counter\) is discrete with a state"):
-        to_control(disc)
+        with pytest.warns(ApproximationWarning):
+            to_control(disc, sampled=False)  # a continuous model needs its continuous equivalent
+    counter = to_control(disc)  # sampled, it needs none: x[k+1] = x[k] + u[k]
+    assert counter.dt == 0.1 and counter.A[0, 0] == pytest.approx(1.0) and counter.B[0, 0] == pytest.approx(1.0)
     with pytest.raises(ValueError, match="pade_order must be an integer >= 1"):
         to_control(Delay(0.1), pade_order=0)
     with pytest.raises(ValueError, match=r"x has 2 entries; the model has 1 \(block\.x\)"):
