@@ -1,4 +1,4 @@
-"""What every study shares: its output folder, settings, summary, report and figures.
+"""What every study shares: its output folder, settings, cached runs, summary, report and figures.
 
 A study writes ``summary.json`` (its parameters, the package versions, the
 headline numbers), PNG figures with labelled axes and units, and ``report.md``.
@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import math
 import os
 import platform
 import secrets
@@ -31,6 +32,8 @@ PACKAGES = ("numpy", "scipy", "control", "numba", "filterpy", "matplotlib")
 #: The packages whose versions can change the numbers of a finished run (matplotlib only draws them).
 COMPUTING = ("numpy", "scipy", "control", "numba", "filterpy")
 _ROOT = Path(__file__).resolve().parents[1]
+#: Bump to invalidate every study's cached loop runs (:func:`run_cached`) when their computation changes.
+RUN_VERSION = 1
 _CODE_DIGEST: str | None = None
 
 
@@ -195,6 +198,83 @@ class StudyContext:
         }
         (self.out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
         (self.out / "report.md").write_text(f"# Study `{self.name}`\n\n" + "\n".join(self.report))
+
+
+def run_cached(
+    ctx: StudyContext,
+    key: dict,
+    build: Callable,
+    t_final: float,
+    dt: float,
+    record: list[str],
+    record_every: int,
+    engine: str,
+) -> dict:
+    """Simulate the loop ``build()`` once per ``key`` (plus the run's own settings); keep a partial run on failure.
+
+    ``build()`` returns a diagram with ``run(t_final, dt, record=, record_every=, engine=)`` (a
+    :class:`systems.maglev.loops.ClosedLoop`). Returns the recorded arrays plus ``t``, and scalars
+    ``_engine``, ``_wall_s``, ``_stop_t`` (NaN when the run finished), ``_stop_msg`` and
+    ``_warnings`` (engine fallbacks, to report). A run that stops with a
+    :class:`systems.SimulationError` (the ball reached the magnet) keeps what it recorded.
+    """
+    from systems import SimulationError
+    from systems.simulate import EngineFallbackWarning
+
+    def compute() -> dict:
+        loop = build()
+        t0 = time.perf_counter()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", EngineFallbackWarning)
+            try:
+                res = loop.run(t_final, dt, record=record, record_every=record_every, engine=engine)
+                stop_t, msg = math.nan, ""
+            except SimulationError as err:
+                if err.result is None or len(err.result) == 0:
+                    raise
+                res, stop_t, msg = err.result, float(err.t), str(err)
+        out = {"t": res.t, **{name: res[name] for name in record}}
+        out["_engine"] = np.array(str(res.info.get("engine", "?")))
+        out["_wall_s"] = np.array(time.perf_counter() - t0)
+        out["_stop_t"] = np.array(stop_t)
+        out["_stop_msg"] = np.array(msg)
+        out["_warnings"] = np.array(" | ".join(str(w.message) for w in caught))
+        return out
+
+    full = {
+        **key,
+        "t_final": t_final,
+        "dt": dt,
+        "record": record,
+        "record_every": record_every,
+        "version": RUN_VERSION,
+    }
+    data = ctx.cached(full, compute)
+    for name in ("_engine", "_stop_msg", "_warnings"):
+        data[name] = str(np.asarray(data[name]))
+    for name in ("_wall_s", "_stop_t"):
+        data[name] = float(np.asarray(data[name]))
+    return data
+
+
+def runs_table(runs: dict[str, dict], skip: Callable[[str], bool] = lambda name: False) -> str:
+    """The engine, wall time and warnings of each run of :func:`run_cached`, a Markdown table."""
+    rows = [
+        {"run": name, "engine": d["_engine"], "wall [s]": d["_wall_s"], "warnings": d["_warnings"] or "-"}
+        for name, d in runs.items()
+        if not skip(name)
+    ]
+    return table(rows)
+
+
+def matplotlib_pyplot():
+    """``matplotlib.pyplot`` on the file backend (Agg): studies draw figures to files, never to a screen."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def table(rows: list[dict], floatfmt: str = ".4g") -> str:
