@@ -62,16 +62,20 @@ from systems.maglev.loops import REFERENCE_HIGH, ClosedLoop, paper_loop, pulse_r
 from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver
 from systems.maglev.sliding_window import SLIDING_WINDOW_TUNING, SlidingWindowObserver
 
-from .common import StudyContext, table
-from .paper_observer import (
-    NOISE_PERIOD,
-    averaged_start_flux,
-    error_stats,
-    noise_period,
-    probing_average,
-    state_feedback_poles,
+from .common import StudyContext, matplotlib_pyplot, table
+from .metrics import (
+    after,
+    amplitudes,
+    convergence_time,
+    moving_rms,
+    peak_frequency,
+    rms,
+    seed_mean,
+    steady_state,
     steady_windows,
+    window_mask,
 )
+from .paper import NOISE_PERIOD, averaged_start_flux, loop_mode_hz, noise_period
 from .settings import (
     ENGINE,
     Setting,
@@ -428,119 +432,162 @@ def compute_estimator(ctx: StudyContext, s: dict, case: dict, name: str, loop_ca
     return ctx.cached(key, compute)
 
 
+def run_set(ctx: StudyContext, s: dict, case: dict, keep_loop: bool = False) -> tuple[dict, object | None]:
+    """Every estimator of the study on one measurement set: ``{name: stored errors}`` (each cached on disk).
+
+    The loop runs at most once for the set, and only if an estimator is not cached; with ``keep_loop``
+    its result is returned too (None when nothing ran), for the cost replays.
+    """
+    loop_cache: dict = {}
+    data = {name: compute_estimator(ctx, s, case, name, loop_cache) for name in s["estimators"]}
+    loop = loop_cache.get((case["case"], case["seed"])) if keep_loop else None
+    return data, None if loop is None else loop[0]
+
+
 # -- metrics -----------------------------------------------------------------
 def hold_windows(s: dict) -> list[tuple[float, float]]:
     """``[b - ss_window, b)`` for every end ``b`` of a hold phase after the first, ``b <= horizon``."""
     return steady_windows(s["horizon"], s["ref_delay"], s["ref_period"], s["ss_window"])
 
 
-def convergence_time(t: np.ndarray, err: np.ndarray, band: float, t_end: float, window: float) -> float:
-    """First time in ``[0, t_end)`` after which the trailing ``window`` mean of ``err`` stays within ``band``.
-
-    NaN when it is outside the band at the end of the phase (or non-finite).
-
-    Examples
-    --------
-    >>> t = np.arange(0, 1, 0.01)
-    >>> round(convergence_time(t, np.exp(-5 * t), 0.1, 1.0, 0.01), 6)  # e^{-5 t} <= 0.1 from t = 0.4605
-    0.47
-    """
-    m = t < t_end - 1e-12
-    t, e = t[m], np.asarray(err[m], dtype=float)
-    if not t.size or not np.all(np.isfinite(e)):
-        return math.nan
-    avg = probing_average(t, e, window) if t.size > 1 else e  # trailing mean, shorter at the start
-    bad = np.flatnonzero(np.abs(avg) > band)
-    if not bad.size:
-        return 0.0
-    if bad[-1] == e.size - 1:
-        return math.nan
-    return float(t[bad[-1] + 1])
-
-
 def metrics(s: dict, data: dict, clean: dict | None) -> dict:
-    """The metrics of one estimator on one measurement set (``clean``: the same estimator noise-free)."""
+    """The metrics of one estimator on one measurement set (``clean``: the same estimator noise-free).
+
+    ``t_conv`` is NaN when not reached (:func:`studies.metrics.convergence_time`).
+    """
     t = data["t"]
-    rms_mask = t >= s["rms_from"] - 1e-12
-    wins = hold_windows(s)
+    rms_mask = after(t, s["rms_from"])
     out = {}
     for x in QUANTITIES:
         e = np.asarray(data[x], dtype=float)
-        m = {"rms": error_stats(e, rms_mask)["rms"]}
-        if clean is not None:
-            m["noise_rms"] = error_stats(e - np.asarray(clean[x], dtype=float), rms_mask)["rms"]
-        else:
-            m["noise_rms"] = 0.0
-        means, stds = [], []
-        for a, b in wins:
-            w = (t >= a - 1e-12) & (t < b - 1e-12)
-            if w.any():
-                means.append(np.mean(e[w]))
-                stds.append(np.std(e[w]))
-        m["ss_mean"] = float(np.mean(means)) if means else math.nan
-        m["ss_std"] = float(np.sqrt(np.mean(np.square(stds)))) if stds else math.nan
-        m["t_conv"] = convergence_time(t, e, s["bands"][x], s["ref_delay"], s["conv_window"])
+        m = {"rms": rms(e, rms_mask)}
+        m["noise_rms"] = 0.0 if clean is None else rms(e - np.asarray(clean[x], dtype=float), rms_mask)
+        m["ss_mean"], m["ss_std"] = steady_state(t, e, hold_windows(s))
+        m["t_conv"] = convergence_time(t, e, s["bands"][x], window=s["conv_window"], until=s["ref_delay"])
         out[x] = m
     return out
 
 
-def _mean_over_seeds(per_seed: list[dict]) -> dict:
-    out = {}
-    for x in QUANTITIES:
-        out[x] = {}
-        for key in per_seed[0][x]:
-            vals = np.array([d[x][key] for d in per_seed], dtype=float)
-            # t_conv: NaN (not converged) in any seed makes the mean NaN, as it should
-            out[x][key] = float(np.mean(vals))
+def mean_over_seeds(per_seed: list[dict]) -> dict:
+    """Each metric's mean over the seeds (:func:`studies.metrics.seed_mean`: a ``t_conv`` not reached in one seed
+    is not reached)."""
+    return {x: {key: seed_mean([d[x][key] for d in per_seed]) for key in per_seed[0][x]} for x in QUANTITIES}
+
+
+def collect(s: dict, cases: list[dict], sets: list[dict]) -> dict:
+    """The metrics of every estimator on every measurement set, and what the report needs of the runs.
+
+    ``per``: (case label, estimator) -> per-seed metrics; ``clean``: the noise-free data of each
+    estimator; ``traces``: the data the figures draw; ``notes``: Kalman failures; ``seconds``: wall
+    times per estimator; ``digests``: the true trajectories' digests (one when all cases share it).
+    """
+    out = {"per": {}, "clean": {}, "traces": {}, "notes": [], "seconds": {}, "digests": set()}
+    for case, data in zip(cases, sets):
+        for name in s["estimators"]:
+            d = data[name]
+            if case["noise"] == 0.0:
+                out["clean"][name] = d
+            m = metrics(s, d, None if case["noise"] == 0.0 else out["clean"][name])
+            out["per"].setdefault((case["case"], name), []).append(m)
+            if case["seed"] == s["figure_seed"] or case["noise"] == 0.0:
+                out["traces"][(case["case"], name)] = d
+            note = str(d["note"])
+            if note:
+                out["notes"].append(f"{name}, {case['case']}, seed {case['seed']}: {note}")
+            out["seconds"].setdefault(name, []).append(float(d["seconds"]))
+            out["digests"].add(str(d["truth_digest"]))
     return out
 
 
-def loop_mode_hz() -> float:
-    """Frequency [Hz] of the oscillatory pole pair of the state-feedback IDA-PBC loop, linearized.
-
-    With ``u = R i - Kp ((lam - lam*) / alpha + q - q*) - (alpha / m + Kp) p + s`` the resistive drop
-    cancels, so the linearization holds at any operating position (``tests/systems/test_loops.py``).
-
-    Examples
-    --------
-    >>> round(loop_mode_hz(), 1)
-    15.6
-    """
-    from systems.maglev.loops import IDA_PBC_GAINS
-
-    poles = state_feedback_poles(IDA_PBC_GAINS["Kp"], IDA_PBC_GAINS["alpha"], SIMULATION_PARAMS)
-    return float(np.max(np.abs(poles.imag)) / (2.0 * math.pi))
-
-
-def amplitudes(t: np.ndarray, x: np.ndarray, freqs: list[float], t0: float, t1: float) -> list[float]:
-    """Amplitudes of the sinusoids at ``freqs`` [Hz] in ``x`` over ``[t0, t1)``, by least squares with a quadratic trend.
-
-    Examples
-    --------
-    >>> t = np.arange(0, 1, 1e-4)
-    >>> [round(a, 6) for a in amplitudes(t, 2 * np.sin(2 * np.pi * 15 * t) + np.cos(2 * np.pi * 300 * t), [15, 300], 0, 1)]
-    [2.0, 1.0]
-    """
-    m = (t >= t0 - 1e-12) & (t < t1 - 1e-12)
-    tt, xx = t[m] - t0, np.asarray(x[m], dtype=float)
-    cols = [np.ones_like(tt), tt, tt**2]
-    for f in freqs:
-        cols += [np.sin(2 * math.pi * f * tt), np.cos(2 * math.pi * f * tt)]
-    coef = np.linalg.lstsq(np.column_stack(cols), xx, rcond=None)[0]
-    return [float(math.hypot(coef[3 + 2 * j], coef[4 + 2 * j])) for j in range(len(freqs))]
+def claim_ratios(s: dict, summary: dict, per: dict, labels: list[str]) -> tuple[dict, dict]:
+    """The paper's claim per noisy case: noise RMS of the sliding window over the adaptive observer's
+    (position, flux, momentum), and the position ratio's range over the seeds; empty without both."""
+    if not {"adaptive", "sliding"} <= set(s["estimators"]):
+        return {}, {}
+    claim = {
+        lab: {
+            x: summary[lab]["sliding"][x]["noise_rms"] / summary[lab]["adaptive"][x]["noise_rms"]
+            for x in "q lam p".split()
+        }
+        for lab in labels[1:]
+    }
+    spread = {}
+    for lab in labels[1:]:
+        r = [a["q"]["noise_rms"] / b["q"]["noise_rms"] for a, b in zip(per[(lab, "sliding")], per[(lab, "adaptive")])]
+        spread[lab] = [float(min(r)), float(max(r))]
+    return claim, spread
 
 
-def error_peak_hz(t: np.ndarray, err: np.ndarray, t0: float) -> float:
-    """The frequency [Hz] of the largest spectral peak of ``err`` over ``t >= t0`` (mean removed, Hann window)."""
-    m = t >= t0 - 1e-12
-    e = np.asarray(err[m], dtype=float)
-    if e.size < 8:
-        return math.nan
-    e = (e - e.mean()) * np.hanning(e.size)
-    f = np.fft.rfftfreq(e.size, t[1] - t[0])
-    F = np.abs(np.fft.rfft(e))
-    F[0] = 0.0
-    return float(f[int(np.argmax(F))])
+def kalman_ratios(s: dict, summary: dict, labels: list[str]) -> dict:
+    """Per Kalman filter and noisy case: the adaptive observer's noise RMS over the filter's, per quantity."""
+    kal = {}
+    for kf in ("ekf", "ukf"):
+        if kf in s["estimators"] and "adaptive" in s["estimators"]:
+            kal[kf] = {
+                lab: {
+                    x: summary[lab]["adaptive"][x]["noise_rms"] / summary[lab][kf][x]["noise_rms"] for x in QUANTITIES
+                }
+                for lab in labels[1:]
+            }
+    return kal
+
+
+def sliding_R_bias(s: dict, clean: dict) -> dict | None:
+    """The sliding window's known R bias, measured against ``lam_hat - lambda = -(R_assumed - R) i lag``
+    (noise-free, steady-state windows); None without both sliding windows."""
+    if not {"sliding", "sliding_R0"} <= set(s["estimators"]):
+        return None
+    d0, d1 = clean["sliding"], clean["sliding_R0"]
+    diff, i_w = [], []
+    for w in hold_windows(s):
+        m = window_mask(d0["t"], [w])
+        if m.any():
+            diff.append(np.mean(np.asarray(d1["lam"][m], float) - np.asarray(d0["lam"][m], float)))
+            i_w.append(np.mean(d0["i_true"][m]))
+    if not diff:
+        return None
+    lag = SLIDING_WINDOW_TUNING.lag
+    return {
+        "measured_Wb": [float(v) for v in diff],
+        "predicted_Wb": [float(-(s["R0"] - SIMULATION_PARAMS.R) * i * lag) for i in i_w],
+        "R_assumed": s["R0"],
+        "R_true": SIMULATION_PARAMS.R,
+        "lag_s": lag,
+    }
+
+
+def headline(ctx: StudyContext, s: dict, c: dict, summary: dict, labels: list[str], costs: list[dict]) -> None:
+    """The numbers of ``summary.json``."""
+    h = ctx.headline
+    h["metrics"] = summary
+    h["per_seed"] = {f"{lab} | {n}": v for (lab, n), v in c["per"].items()}
+    # the plant's trajectory is the same in every noise case (state feedback on true states)
+    h["truth_identical_across_noise_cases"] = len(c["digests"]) == 1
+    h["cost"] = costs
+    h["engines"] = {n: ("interpreted" if n in ("ekf", "ukf") else s["engine"]) for n in s["estimators"]}
+    h["wall_seconds_per_run"] = {n: float(np.mean(v)) for n, v in c["seconds"].items()}
+    h["kalman_failures"] = c["notes"]
+    claim, spread = claim_ratios(s, summary, c["per"], labels)
+    if claim:
+        h["noise_rms_ratio_sliding_over_adaptive"] = claim
+        h["claim_less_noise_sensitive_position"] = {lab: bool(v["q"] > 1.0) for lab, v in claim.items()}
+        h["noise_rms_ratio_position_seed_range"] = spread
+    h["noise_rms_ratio_adaptive_over_kalman"] = kalman_ratios(s, summary, labels)
+    bias = sliding_R_bias(s, c["clean"])
+    if bias:
+        h["sliding_R_bias"] = bias
+    # why the noise-free signal-injection errors are large after each step: the loop's lightly damped mode
+    h["loop_mode_hz"] = loop_mode_hz()
+    if "lam_true" in c["clean"].get("adaptive", {}):
+        d = c["clean"]["adaptive"]
+        freqs = [h["loop_mode_hz"], 1.0 / SIMULATION_TUNING.eps]
+        a_mode, a_probe = amplitudes(d["t"], d["lam_true"], freqs, s["ref_delay"], s["ref_delay"] + 0.5)
+        h["flux_after_first_step_Wb"] = {"loop_mode": a_mode, "probing": a_probe}
+    h["clean_position_error_peak_hz"] = {
+        n: peak_frequency(c["clean"][n]["t"], c["clean"][n]["q"], s["rms_from"])
+        for n in ("adaptive", "sliding")
+        if n in s["estimators"]
+    }
 
 
 # -- cost --------------------------------------------------------------------
@@ -619,204 +666,82 @@ def measure_costs(s: dict, res) -> list[dict]:
     return rows
 
 
-# -- figures -----------------------------------------------------------------
-def _moving_rms(e: np.ndarray, n: int) -> np.ndarray:
-    c = np.concatenate([[0.0], np.cumsum(np.asarray(e, dtype=float) ** 2)])
-    j = np.arange(1, e.size + 1)
-    lo = np.maximum(j - n, 0)
-    return np.sqrt(np.maximum((c[j] - c[lo]) / (j - lo), 0.0))
-
-
-def _figures(ctx: StudyContext, s: dict, traces: dict, case_labels: list[str]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    colors = {"adaptive": "C0", "sliding": "C1", "sliding_R0": "C2", "ekf": "C3", "ukf": "C4"}
-    # the pairs that coincide (same position for both sliding windows, EKF ~ UKF) stay visible
-    styles = {"adaptive": "-", "sliding": "-", "sliding_R0": "--", "ekf": "-", "ukf": "--"}
-    win = 0.05
-    for x in QUANTITIES:
-        fig, axes = plt.subplots(len(case_labels), 1, figsize=(7.5, 2.0 + 1.9 * len(case_labels)), sharex=True)
-        axes = np.atleast_1d(axes)
-        for ax, label in zip(axes, case_labels):
-            low = math.inf
-            for name in s["estimators"]:
-                d = traces.get((label, name))
-                if d is None:
-                    continue
-                t = d["t"]
-                n = max(1, int(round(win / (t[1] - t[0]))))
-                y = _moving_rms(d[x], n)
-                step = max(1, n // 10)
-                y = y[::step]
-                ax.plot(t[::step], y, lw=0.9, ls=styles[name], color=colors[name], label=LABELS[name])
-                settled = y[t[::step] >= 0.2 * s["ref_delay"]]
-                if settled.size and np.any(settled > 0):
-                    low = min(low, float(np.min(settled[settled > 0])))
-            ax.axhline(s["bands"][x], color="k", ls=":", lw=0.8)
-            ax.set_yscale("log")
-            if np.isfinite(low):  # start-up values near 0 would stretch the log axis over decades of nothing
-                ax.set_ylim(bottom=0.5 * low)
-            ax.set_title(f"noise: {label}", fontsize=9)
-            ax.set_ylabel(f"RMS error [{UNITS[x]}]")
-            ax.grid(True, which="major", alpha=0.3)
-        axes[0].legend(fontsize=7, ncol=3, loc="upper right")
-        axes[-1].set_xlabel("time t [s]")
-        fig.suptitle(
-            f"{NAMES[x]}: moving RMS ({win * 1e3:.0f} ms) of the estimation error, seed {s['figure_seed']}; "
-            f"dotted: convergence band",
-            fontsize=9,
-        )
-        fig.tight_layout()
-        zero = " (the sliding window's R error with the true R is 0 and not drawn)" if x == "R" else ""
-        ctx.figure(
-            fig,
-            f"error_{x}",
-            f"{NAMES[x].capitalize()} estimation error of each estimator, per noise case{zero}",
-        )
-
-
 # -- the study ---------------------------------------------------------------
 def run(ctx: StudyContext) -> None:
+    """Run the study into ``ctx`` (see the module docstring)."""
     s = _settings(ctx)
-    P = SIMULATION_PARAMS
-    cases = noise_cases(s)
-    loop_cache: dict = {}
-    per: dict = {}  # (case label, estimator) -> list of per-seed metrics
-    traces: dict = {}
-    clean: dict = {}
-    notes: list[str] = []
-    run_seconds: dict = {}
-    digests: set = set()
     t_wall = time.perf_counter()
+    cases = noise_cases(s)
     # cost: replays of the first noisy measurement set, recorded by a loop run just long enough; the
     # study's own run of that set serves when it is made here and long enough (replays cut it to length)
     cost_case = cases[1] if len(cases) > 1 else cases[0]
-    cost_horizon = max(s[f"cost_horizon_{e}"] for e in s["cost_engines"]) if s["cost_engines"] else 0.0
-    cost_res = None
+    cost_horizon = max((s[f"cost_horizon_{e}"] for e in s["cost_engines"]), default=0.0)
+    sets, cost_res = [], None
     for case in cases:
-        for name in s["estimators"]:
-            data = compute_estimator(ctx, s, case, name, loop_cache)
-            if case["noise"] == 0.0:
-                clean[name] = data
-            m = metrics(s, data, None if case["noise"] == 0.0 else clean[name])
-            per.setdefault((case["case"], name), []).append(m)
-            if case["seed"] == s["figure_seed"] or case["noise"] == 0.0:
-                traces[(case["case"], name)] = data
-            note = str(data["note"])
-            if note:
-                notes.append(f"{name}, {case['case']}, seed {case['seed']}: {note}")
-            run_seconds.setdefault(name, []).append(float(data["seconds"]))
-            digests.add(str(data["truth_digest"]))
-        tag = (case["case"], case["seed"])
-        if case is cost_case and tag in loop_cache and cost_horizon <= s["horizon"]:
-            cost_res = loop_cache[tag][0]
-    labels = list(dict.fromkeys(c["case"] for c in cases))
-    summary = {lab: {n: _mean_over_seeds(per[(lab, n)]) for n in s["estimators"]} for lab in labels}
-    # the plant's trajectory is the same in every noise case (state feedback on true states)
-    same_truth = len(digests) == 1
-
+        data, res = run_set(ctx, s, case, keep_loop=case is cost_case and cost_horizon <= s["horizon"])
+        sets.append(data)
+        cost_res = res if res is not None else cost_res
+    c = collect(s, cases, sets)
+    labels = list(dict.fromkeys(case["case"] for case in cases))
+    summary = {lab: {n: mean_over_seeds(c["per"][(lab, n)]) for n in s["estimators"]} for lab in labels}
     costs = []
     if s["cost_engines"]:
         costs = measure_costs(s, cost_res if cost_res is not None else run_loop(s, cost_case, cost_horizon)[0])
-
-    # -- headline ------------------------------------------------------------
-    ctx.headline["metrics"] = summary
-    ctx.headline["per_seed"] = {f"{lab} | {n}": v for (lab, n), v in per.items()}
-    ctx.headline["truth_identical_across_noise_cases"] = same_truth
-    ctx.headline["cost"] = costs
-    ctx.headline["engines"] = {n: ("interpreted" if n in ("ekf", "ukf") else s["engine"]) for n in s["estimators"]}
-    ctx.headline["wall_seconds_per_run"] = {n: float(np.mean(v)) for n, v in run_seconds.items()}
-    ctx.headline["kalman_failures"] = notes
-    claim = {}
-    if "adaptive" in s["estimators"] and "sliding" in s["estimators"]:
-        for lab in labels[1:]:
-            claim[lab] = {
-                x: summary[lab]["sliding"][x]["noise_rms"] / summary[lab]["adaptive"][x]["noise_rms"]
-                for x in ("q", "lam", "p")
-            }
-        ctx.headline["noise_rms_ratio_sliding_over_adaptive"] = claim
-        ctx.headline["claim_less_noise_sensitive_position"] = {lab: bool(v["q"] > 1.0) for lab, v in claim.items()}
-        spread = {}
-        for lab in labels[1:]:
-            pairs = zip(per[(lab, "sliding")], per[(lab, "adaptive")])
-            r = [a["q"]["noise_rms"] / b["q"]["noise_rms"] for a, b in pairs]
-            spread[lab] = [float(min(r)), float(max(r))]
-        ctx.headline["noise_rms_ratio_position_seed_range"] = spread
-    kal = {}
-    for kf in ("ekf", "ukf"):
-        if kf in s["estimators"] and "adaptive" in s["estimators"]:
-            kal[kf] = {
-                lab: {
-                    x: summary[lab]["adaptive"][x]["noise_rms"] / summary[lab][kf][x]["noise_rms"] for x in QUANTITIES
-                }
-                for lab in labels[1:]
-            }
-    ctx.headline["noise_rms_ratio_adaptive_over_kalman"] = kal
-    # the sliding-window observer's known R bias: lam_hat - lambda = -(R_assumed - R) i lag in steady state
-    if {"sliding", "sliding_R0"} <= set(s["estimators"]):
-        d0, d1 = clean["sliding"], clean["sliding_R0"]
-        t = d0["t"]
-        diff, i_w = [], []
-        for a, b in hold_windows(s):
-            w = (t >= a - 1e-12) & (t < b - 1e-12)
-            if w.any():
-                diff.append(np.mean(np.asarray(d1["lam"][w], float) - np.asarray(d0["lam"][w], float)))
-                i_w.append(np.mean(d0["i_true"][w]))
-        if diff:
-            lag = SLIDING_WINDOW_TUNING.lag
-            pred = [-(s["R0"] - P.R) * i * lag for i in i_w]
-            ctx.headline["sliding_R_bias"] = {
-                "measured_Wb": [float(v) for v in diff],
-                "predicted_Wb": [float(v) for v in pred],
-                "R_assumed": s["R0"],
-                "R_true": P.R,
-                "lag_s": lag,
-            }
-
-    # why the noise-free signal-injection errors are large after each step: the loop's lightly damped mode
-    ctx.headline["loop_mode_hz"] = loop_mode_hz()
-    if "lam_true" in clean.get("adaptive", {}):
-        d = clean["adaptive"]
-        a_mode, a_probe = amplitudes(
-            d["t"],
-            d["lam_true"],
-            [ctx.headline["loop_mode_hz"], 1.0 / SIMULATION_TUNING.eps],
-            s["ref_delay"],
-            s["ref_delay"] + 0.5,
-        )
-        ctx.headline["flux_after_first_step_Wb"] = {"loop_mode": a_mode, "probing": a_probe}
-    ctx.headline["clean_position_error_peak_hz"] = {
-        n: error_peak_hz(clean[n]["t"], clean[n]["q"], s["rms_from"])
-        for n in ("adaptive", "sliding")
-        if n in s["estimators"]
-    }
-
-    # -- report --------------------------------------------------------------
-    _report(
-        ctx,
-        s,
-        summary,
-        labels,
-        costs,
-        claim,
-        kal,
-        same_truth,
-        notes,
-        time.perf_counter() - t_wall,
-        figures=lambda: _figures(ctx, s, traces, labels),
-    )
+    headline(ctx, s, c, summary, labels, costs)
+    report(ctx, s, summary, labels, costs, c["notes"], time.perf_counter() - t_wall, c["traces"])
 
 
+# -- report ------------------------------------------------------------------
 def _fmt_t(v: float) -> str:
     return "not in phase 1" if not np.isfinite(v) else f"{v:.3f}"
 
 
-def _report(ctx, s, summary, labels, costs, claim, kal, same_truth, notes, seconds, figures) -> None:
+def report(ctx, s, summary, labels, costs, notes, seconds, traces) -> None:
+    """``report.md`` with the figures after the results table."""
+    claim = ctx.headline.get("noise_rms_ratio_sliding_over_adaptive", {})
+    kal = ctx.headline["noise_rms_ratio_adaptive_over_kalman"]
+    report_setup(ctx, s)
+    report_results(ctx, s, summary, labels, costs)
+    figures(ctx, s, traces, labels)
+    report_costs(ctx, s, costs)
+    if claim:
+        lines = [
+            f"- {lab}: noise RMS of the sliding window / adaptive = {v['q']:.3g} (position), "
+            f"{v['lam']:.3g} (flux), {v['p']:.3g} (momentum)"
+            for lab, v in claim.items()
+        ]
+        ctx.write("## The paper's claim: less noise sensitivity than the sliding window\n\n" + "\n".join(lines))
+    if kal:
+        lines = [
+            f"- {kf.upper()}, {lab}: noise RMS of the adaptive observer / {kf.upper()} = "
+            + ", ".join(f"{v[x]:.3g} ({NAMES[x]})" for x in QUANTITIES)
+            for kf, per in kal.items()
+            for lab, v in per.items()
+        ]
+        ctx.write("## The Kalman filters\n\n" + "\n".join(lines))
+    if "sliding_R_bias" in ctx.headline:
+        b = ctx.headline["sliding_R_bias"]
+        ctx.write(
+            "## The sliding window's R bias\n\nWith R assumed at R0, the flux of `sliding_R0` minus that of "
+            f"`sliding` (noise-free, steady-state windows): measured {[f'{v:.4g}' for v in b['measured_Wb']]} Wb, "
+            f"predicted `-(R0 - R) i lag` = {[f'{v:.4g}' for v in b['predicted_Wb']]} Wb "
+            f"(lag = w/2 + alpha + 1/gamma = {b['lag_s'] * 1e3:.1f} ms, docs/baselines.md)."
+        )
+    if notes:
+        ctx.write("## Kalman failures\n\n" + "\n".join(f"- {n}" for n in notes))
+    findings = [
+        *claim_findings(s, summary, labels, claim, ctx.headline),
+        *mode_findings(s, summary[labels[0]], ctx.headline),
+        *kalman_findings(s, summary, labels, kal),
+        *cost_findings(costs),
+    ]
+    if findings:
+        ctx.write("## Findings\n\n" + "\n\n".join(findings))
+    ctx.write(f"Study wall time for the runs: {seconds:.0f} s.")
+
+
+def report_setup(ctx, s) -> None:
     P = SIMULATION_PARAMS
-    n_seeds = len(s["seeds"])
     ctx.write(
         "The paper's adaptive observer against the reconstructed sliding-window observer of the 2018 design "
         "and filterpy's EKF and UKF on `(lambda, q - c, p, R)`, on the same measurements: state-feedback "
@@ -831,51 +756,28 @@ def _report(ctx, s, summary, labels, costs, claim, kal, same_truth, notes, secon
         )
     )
     lam0, q0, p0, R0 = _initial_guesses(s)
-    ctx.write(
-        "## Settings the papers leave open\n\n"
-        + table(
-            [
-                {
-                    "setting": "initial guesses, all estimators",
-                    "value": f"lam0 = {lam0:.5g} Wb, q0 = {q0:g} m, "
-                    f"p0 = {p0:g} kg m/s, R0 = {R0:g} Ohm (true R = {P.R:g})",
-                },
-                {
-                    "setting": "sliding-window R",
-                    "value": f"`sliding`: the true {P.R:g} Ohm (its best case); "
-                    f"`sliding_R0`: R0 = {R0:g} Ohm (it cannot estimate R)",
-                },
-                {
-                    "setting": "noise",
-                    "value": f"uniform +-{s['noise'] * 1e3:g} mA on the current, sample periods "
-                    f"{s['noise_periods']} ('step' = every integration step), seeds {s['seeds']}",
-                },
-                {
-                    "setting": "Kalman period",
-                    "value": f"{s['kf_period']:.4g} s ({1 / s['kf_period']:.0f} Hz), "
-                    "estimate held between hits (one sample late, the engine's convention)",
-                },
-                {"setting": "Kalman Q (diagonal, per sample)", "value": str(s["kf_Q_diag"])},
-                {
-                    "setting": "Kalman R_meas",
-                    "value": f"{s['kf_R_meas']:g} A^2 (the variance of +-3 mA uniform), the same in every noise case",
-                },
-                {"setting": "Kalman P0 (standard deviations)", "value": str(s["kf_P0_std"])},
-                {"setting": "RMS window", "value": f"t >= {s['rms_from']:g} s (step transients included)"},
-                {"setting": "steady state", "value": f"last {s['ss_window']:g} s of each hold phase after the first"},
-                {
-                    "setting": "convergence",
-                    "value": f"trailing {s['conv_window'] * 1e3:g} ms mean of the error within "
-                    f"{s['bands']} until the first step at {s['ref_delay']:g} s",
-                },
-                {
-                    "setting": "engines",
-                    "value": f"loop with the continuous estimators: {s['engine']}; Kalman "
-                    "replays: interpreted (python_only)",
-                },
-            ]
-        )
-    )
+    rows = [
+        ("initial guesses, all estimators", f"lam0 = {lam0:.5g} Wb, q0 = {q0:g} m, "
+         f"p0 = {p0:g} kg m/s, R0 = {R0:g} Ohm (true R = {P.R:g})"),
+        ("sliding-window R", f"`sliding`: the true {P.R:g} Ohm (its best case); "
+         f"`sliding_R0`: R0 = {R0:g} Ohm (it cannot estimate R)"),
+        ("noise", f"uniform +-{s['noise'] * 1e3:g} mA on the current, sample periods "
+         f"{s['noise_periods']} ('step' = every integration step), seeds {s['seeds']}"),
+        ("Kalman period", f"{s['kf_period']:.4g} s ({1 / s['kf_period']:.0f} Hz), "
+         "estimate held between hits (one sample late, the engine's convention)"),
+        ("Kalman Q (diagonal, per sample)", str(s["kf_Q_diag"])),
+        ("Kalman R_meas", f"{s['kf_R_meas']:g} A^2 (the variance of +-3 mA uniform), the same in every noise case"),
+        ("Kalman P0 (standard deviations)", str(s["kf_P0_std"])),
+        ("RMS window", f"t >= {s['rms_from']:g} s (step transients included)"),
+        ("steady state", f"last {s['ss_window']:g} s of each hold phase after the first"),
+        ("convergence", f"trailing {s['conv_window'] * 1e3:g} ms mean of the error within "
+         f"{s['bands']} until the first step at {s['ref_delay']:g} s"),
+        ("engines", f"loop with the continuous estimators: {s['engine']}; Kalman replays: interpreted (python_only)"),
+    ]  # fmt: skip
+    ctx.write("## Settings the papers leave open\n\n" + table([{"setting": k, "value": v} for k, v in rows]))
+
+
+def report_results(ctx, s, summary, labels, costs) -> None:
     rows = []
     cost_map = {(r["estimator"], r["engine"]): r for r in costs}
     for x in QUANTITIES:
@@ -896,15 +798,18 @@ def _report(ctx, s, summary, labels, costs, claim, kal, same_truth, notes, secon
                         "cost [ms per sim. s]": f"{c['ms_per_sim_s']:.3g} ({c['engine']})" if c else "-",
                     }
                 )
+    same_truth = ctx.headline["truth_identical_across_noise_cases"]
     ctx.write(
-        f"## Results (mean over {n_seeds} seeds for the noisy cases)\n\n"
+        f"## Results (mean over {len(s['seeds'])} seeds for the noisy cases)\n\n"
         "`RMS`: over the RMS window; `noise RMS`: RMS of the noisy-run error minus the noise-free error of the "
         "same estimator (the plant trajectory is the same in every case"
         + (", checked bitwise" if same_truth else ", **but it was not: see below**")
         + "), i.e. the part the noise causes; `ss mean`/`ss std`: steady state; `t_conv`: time to converge in the "
         "first hold phase. Cost: measured on the replays below.\n\n" + table(rows, ".3g")
     )
-    figures()
+
+
+def report_costs(ctx, s, costs) -> None:
     crow = [
         {
             "estimator": LABELS[r["estimator"]],
@@ -928,35 +833,6 @@ def _report(ctx, s, summary, labels, costs, claim, kal, same_truth, notes, secon
         "same footing. The Kalman filters are `python_only`: interpreted only. The machine is shared: ratios in one "
         "run are more meaningful than absolute times.\n\n" + table(crow, ".3g") + _timing_noise(costs)
     )
-    if claim:
-        lines = []
-        for lab, v in claim.items():
-            lines.append(
-                f"- {lab}: noise RMS of the sliding window / adaptive = {v['q']:.3g} (position), "
-                f"{v['lam']:.3g} (flux), {v['p']:.3g} (momentum)"
-            )
-        ctx.write("## The paper's claim: less noise sensitivity than the sliding window\n\n" + "\n".join(lines))
-    if kal:
-        lines = []
-        for kf, per in kal.items():
-            for lab, v in per.items():
-                lines.append(
-                    f"- {kf.upper()}, {lab}: noise RMS of the adaptive observer / {kf.upper()} = "
-                    + ", ".join(f"{v[x]:.3g} ({NAMES[x]})" for x in QUANTITIES)
-                )
-        ctx.write("## The Kalman filters\n\n" + "\n".join(lines))
-    if "sliding_R_bias" in ctx.headline:
-        b = ctx.headline["sliding_R_bias"]
-        ctx.write(
-            "## The sliding window's R bias\n\nWith R assumed at R0, the flux of `sliding_R0` minus that of "
-            f"`sliding` (noise-free, steady-state windows): measured {[f'{v:.4g}' for v in b['measured_Wb']]} Wb, "
-            f"predicted `-(R0 - R) i lag` = {[f'{v:.4g}' for v in b['predicted_Wb']]} Wb "
-            f"(lag = w/2 + alpha + 1/gamma = {b['lag_s'] * 1e3:.1f} ms, docs/baselines.md)."
-        )
-    if notes:
-        ctx.write("## Kalman failures\n\n" + "\n".join(f"- {n}" for n in notes))
-    _findings(ctx, s, summary, labels, costs, claim, kal)
-    ctx.write(f"Study wall time for the runs: {seconds:.0f} s.")
 
 
 def _timing_noise(costs: list[dict]) -> str:
@@ -975,133 +851,187 @@ def _timing_noise(costs: list[dict]) -> str:
     )
 
 
-def _findings(ctx, s, summary, labels, costs, claim, kal) -> None:
-    """The conclusions, written from the numbers of this run."""
+# -- findings: the conclusions, written from the numbers of this run -----------
+def claim_findings(s, summary, labels, claim, head) -> list[str]:
+    """The paper's claim against the sliding window, and what the noise period does to both."""
+    if not claim:
+        return []
     P = SIMULATION_PARAMS
-    head = ctx.headline
-    out = []
-    if claim:
-        held = all(v[x] > 1.0 for v in claim.values() for x in ("q", "lam", "p"))
-        lo = min(min(v.values()) for v in claim.values())
-        hi = max(max(v.values()) for v in claim.values())
-        seeds = head.get("noise_rms_ratio_position_seed_range", {})
-        fails = [
-            f"{NAMES[x]} with noise {lab} (ratio {v[x]:.2g})" for lab, v in claim.items() for x in v if v[x] <= 1.0
-        ]
+    held = all(v[x] > 1.0 for v in claim.values() for x in ("q", "lam", "p"))
+    lo = min(min(v.values()) for v in claim.values())
+    hi = max(max(v.values()) for v in claim.values())
+    seeds = head.get("noise_rms_ratio_position_seed_range", {})
+    fails = [f"{NAMES[x]} with noise {lab} (ratio {v[x]:.2g})" for lab, v in claim.items() for x in v if v[x] <= 1.0]
+    out = [
+        "**The paper's claim (less noise sensitivity than the sliding-window filter) "
+        + ("holds" if held else "does not hold in every case")
+        + "**"
+        + (f" (it fails for the {'; '.join(fails)})" if fails else "")
+        + f" against this reconstruction: the noise-induced RMS error of the sliding window is {lo:.2g} to "
+        f"{hi:.2g} times the adaptive observer's (position, flux, momentum; every noise case"
+        + (", position ratio per seed " + ", ".join(f"{a:.2f}-{b:.2f}" for a, b in seeds.values()) if seeds else "")
+        + "). It is a factor, not a qualitative difference: both observers filter the same demodulated "
+        f"signal at similar time scales (window {SLIDING_WINDOW_TUNING.window * 1e3:.3g} ms; adaptation rate "
+        f"`gamma <S^2>` = {SIMULATION_TUNING.gamma * SIMULATION_TUNING.mean_S2:.3g} /s)."
+    ]
+    # 10 % of |q - c| at rest
+    worst = [lab for lab in labels[1:] if summary[lab]["adaptive"]["q"]["noise_rms"] > 0.1 * (P.c - 0.0)]
+    if worst:
+        w = worst[0]
+        a = summary[w]["adaptive"]
         out.append(
-            "**The paper's claim (less noise sensitivity than the sliding-window filter) "
-            + ("holds" if held else "does not hold in every case")
-            + "**"
-            + (f" (it fails for the {'; '.join(fails)})" if fails else "")
-            + f" against this reconstruction: the noise-induced RMS error of the sliding window is {lo:.2g} to "
-            f"{hi:.2g} times the adaptive observer's (position, flux, momentum; every noise case"
-            + (", position ratio per seed " + ", ".join(f"{a:.2f}-{b:.2f}" for a, b in seeds.values()) if seeds else "")
-            + "). It is a factor, not a qualitative difference: both observers filter the same demodulated "
-            f"signal at similar time scales (window {SLIDING_WINDOW_TUNING.window * 1e3:.3g} ms; adaptation rate "
-            f"`gamma <S^2>` = {SIMULATION_TUNING.gamma * SIMULATION_TUNING.mean_S2:.3g} /s)."
+            f"In absolute terms the paper's +-{s['noise'] * 1e3:g} mA is far too much noise for both when it is "
+            f"white at the simulation rate ({', '.join(worst)}): with noise `{w}` the adaptive observer's "
+            f"position noise RMS is {a['q']['noise_rms'] * 1e3:.2g} mm (|q - c| = {P.c * 1e3:g} mm at rest, "
+            f"steps of {abs(s['ref_high']) * 1e3:g} mm), its flux {a['lam']['noise_rms']:.2g} Wb (of "
+            f"{P.flux_eq:.3g}) and its resistance {a['R']['noise_rms']:.2g} Ohm (of {P.R:g}): not the "
+            "O(eps) accuracy the paper reports. The noise period decides: white noise of period `T` has the "
+            "density `noise^2 T / 3` at the probing frequency, where the demodulators look."
         )
-        worst = [
-            lab
-            for lab in labels[1:]
-            if summary[lab]["adaptive"]["q"]["noise_rms"] > 0.1 * (P.c - 0.0)  # 10 % of |q - c| at rest
-        ]
-        if worst:
-            w = worst[0]
-            a = summary[w]["adaptive"]
-            out.append(
-                f"In absolute terms the paper's +-{s['noise'] * 1e3:g} mA is far too much noise for both when it is "
-                f"white at the simulation rate ({', '.join(worst)}): with noise `{w}` the adaptive observer's "
-                f"position noise RMS is {a['q']['noise_rms'] * 1e3:.2g} mm (|q - c| = {P.c * 1e3:g} mm at rest, "
-                f"steps of {abs(s['ref_high']) * 1e3:g} mm), its flux {a['lam']['noise_rms']:.2g} Wb (of "
-                f"{P.flux_eq:.3g}) and its resistance {a['R']['noise_rms']:.2g} Ohm (of {P.R:g}): not the "
-                "O(eps) accuracy the paper reports. The noise period decides: white noise of period `T` has the "
-                "density `noise^2 T / 3` at the probing frequency, where the demodulators look."
-            )
-        slow = [lab for lab in labels[1:] if lab.startswith("held 0.1 ")]
-        if slow:
-            a = summary[slow[0]]["adaptive"]
-            out.append(
-                f"Noise held for 0.1 s (the default sample time of Simulink's Uniform Random Number block, which "
-                f"the paper names; whether it kept the default is not said) has spectral nulls at every multiple of "
-                f"10 Hz, the probing frequency {1 / SIMULATION_TUNING.eps:.0f} Hz included: the adaptive observer's "
-                f"position noise RMS drops to {a['q']['noise_rms'] * 1e3:.2g} mm and its resistance to "
-                f"{a['R']['noise_rms']:.2g} Ohm. This is a hypothesis that would reconcile the paper's figures with "
-                "its noise level, not a finding about its setup."
-            )
-    clean = summary[labels[0]]
-    if "adaptive" in clean:
-        f0, peaks = head.get("loop_mode_hz"), head.get("clean_position_error_peak_hz", {})
-        amp = head.get("flux_after_first_step_Wb")
-        pk = ", ".join(f"{LABELS[n]} {v:.0f} Hz" for n, v in peaks.items())
+    slow = [lab for lab in labels[1:] if lab.startswith("held 0.1 ")]
+    if slow:
+        a = summary[slow[0]]["adaptive"]
         out.append(
-            f"Even noise-free, the signal-injection position estimates have an RMS error of "
-            f"{clean['adaptive']['q']['rms'] * 1e3:.2g} mm (adaptive)"
-            + (f" and {clean['sliding']['q']['rms'] * 1e3:.2g} mm (sliding window)" if "sliding" in clean else "")
-            + f" over the steps, against {s['ss_window']:g}-s steady-state biases of "
-            f"{clean['adaptive']['q']['ss_mean'] * 1e6:.0f} um: every reference step excites the IDA-PBC loop's "
-            f"lightly damped mode ({f0:.1f} Hz, decaying at 1 /s), whose flux swing"
-            + (
-                f" (amplitude {amp['loop_mode']:.2g} Wb over the first 0.5 s after the first step) is of the size "
-                f"of the probing ripple ({amp['probing']:.2g} Wb)"
-                if amp
-                else " is of the size of the probing ripple"
-            )
-            + "; the demodulators turn it into a ripple at the probing frequency +- the mode "
-            f"(spectral peak of the error: {pk}) that is still there at the end of each 2-s hold (steady-state std "
-            f"{clean['adaptive']['q']['ss_std'] * 1e3:.2g} mm). The paper's gains, not the observers, set this."
+            f"Noise held for 0.1 s (the default sample time of Simulink's Uniform Random Number block, which "
+            f"the paper names; whether it kept the default is not said) has spectral nulls at every multiple of "
+            f"10 Hz, the probing frequency {1 / SIMULATION_TUNING.eps:.0f} Hz included: the adaptive observer's "
+            f"position noise RMS drops to {a['q']['noise_rms'] * 1e3:.2g} mm and its resistance to "
+            f"{a['R']['noise_rms']:.2g} Ohm. This is a hypothesis that would reconcile the paper's figures with "
+            "its noise level, not a finding about its setup."
         )
-    if kal:
-        kf = "ekf" if "ekf" in kal else next(iter(kal))
-        per_case = kal[kf]
-        white = [lab for lab in per_case if not lab.startswith("held 0.1 ")]
-        parts = []
-        for lab in white:
-            v = per_case[lab]
-            parts.append(f"{lab}: {v['q']:.3g} (position), {v['lam']:.3g} (flux), {v['R']:.3g} (R)")
-        text = (
-            f"**The Kalman filters** (same model, same measurements) are in another class with white noise: the "
-            f"adaptive observer's noise RMS is larger by {'; '.join(parts)}. They use the force balance and the "
-            "whole model, which the signal-injection observers do not (docs/baselines.md: they converge with or "
-            "without probing)."
+    return out
+
+
+def mode_findings(s, clean, head) -> list[str]:
+    """Why the noise-free errors are large: the loop's lightly damped mode."""
+    if "adaptive" not in clean:
+        return []
+    f0, peaks = head.get("loop_mode_hz"), head.get("clean_position_error_peak_hz", {})
+    amp = head.get("flux_after_first_step_Wb")
+    pk = ", ".join(f"{LABELS[n]} {v:.0f} Hz" for n, v in peaks.items())
+    return [
+        f"Even noise-free, the signal-injection position estimates have an RMS error of "
+        f"{clean['adaptive']['q']['rms'] * 1e3:.2g} mm (adaptive)"
+        + (f" and {clean['sliding']['q']['rms'] * 1e3:.2g} mm (sliding window)" if "sliding" in clean else "")
+        + f" over the steps, against {s['ss_window']:g}-s steady-state biases of "
+        f"{clean['adaptive']['q']['ss_mean'] * 1e6:.0f} um: every reference step excites the IDA-PBC loop's "
+        f"lightly damped mode ({f0:.1f} Hz, decaying at 1 /s), whose flux swing"
+        + (
+            f" (amplitude {amp['loop_mode']:.2g} Wb over the first 0.5 s after the first step) is of the size "
+            f"of the probing ripple ({amp['probing']:.2g} Wb)"
+            if amp
+            else " is of the size of the probing ripple"
         )
-        if {"ekf", "ukf"} <= set(s["estimators"]):
-            rel = max(
-                abs(summary[lab]["ukf"][x]["rms"] - summary[lab]["ekf"][x]["rms"]) / summary[lab]["ekf"][x]["rms"]
-                for lab in labels
-                for x in QUANTITIES
-            )
-            text += f" EKF and UKF RMS errors agree within {rel * 100:.2g} % in every case: the sigma points buy nothing here."
-        slow = [lab for lab in per_case if lab.startswith("held 0.1 ")]
-        if slow:
-            v = per_case[slow[0]]
-            sig = s["noise"] / math.sqrt(3.0)
-            text += (
-                f" With the noise held 0.1 s their advantage shrinks to {v['q']:.2g} (position) and {v['lam']:.2g} "
-                f"(flux): the filter models the noise as white, so a held offset of the current reads as a position "
-                f"offset through the force balance, of the order of `(c - q) sigma_i / i` = "
-                f"{P.c * sig / P.current_eq(0.0) * 1e3:.2g} mm RMS, while the demodulation at "
-                f"{1 / SIMULATION_TUNING.eps:.0f} Hz is nearly blind to it."
-            )
-        out.append(text)
-        conv = {n: clean[n]["R"]["t_conv"] for n in ("adaptive", "ekf", "ukf") if n in clean}
-        out.append(
-            "Time to converge (noise-free, R from "
-            f"{s['R0']:g} to {P.R:g} Ohm, band {s['bands']['R']:.3g} Ohm): "
-            + ", ".join(f"{LABELS[n]} {_fmt_t(v)} s" for n, v in conv.items())
-            + "."
+        + "; the demodulators turn it into a ripple at the probing frequency +- the mode "
+        f"(spectral peak of the error: {pk}) that is still there at the end of each 2-s hold (steady-state std "
+        f"{clean['adaptive']['q']['ss_std'] * 1e3:.2g} mm). The paper's gains, not the observers, set this."
+    ]
+
+
+def kalman_findings(s, summary, labels, kal) -> list[str]:
+    """The Kalman filters against the adaptive observer, and the times to converge."""
+    if not kal:
+        return []
+    P, clean = SIMULATION_PARAMS, summary[labels[0]]
+    per_case = kal["ekf" if "ekf" in kal else next(iter(kal))]
+    parts = [
+        f"{lab}: {v['q']:.3g} (position), {v['lam']:.3g} (flux), {v['R']:.3g} (R)"
+        for lab, v in per_case.items()
+        if not lab.startswith("held 0.1 ")
+    ]
+    text = (
+        f"**The Kalman filters** (same model, same measurements) are in another class with white noise: the "
+        f"adaptive observer's noise RMS is larger by {'; '.join(parts)}. They use the force balance and the "
+        "whole model, which the signal-injection observers do not (docs/baselines.md: they converge with or "
+        "without probing)."
+    )
+    if {"ekf", "ukf"} <= set(s["estimators"]):
+        rel = max(
+            abs(summary[lab]["ukf"][x]["rms"] - summary[lab]["ekf"][x]["rms"]) / summary[lab]["ekf"][x]["rms"]
+            for lab in labels
+            for x in QUANTITIES
         )
+        text += (
+            f" EKF and UKF RMS errors agree within {rel * 100:.2g} % in every case: the sigma points buy nothing here."
+        )
+    slow = [lab for lab in per_case if lab.startswith("held 0.1 ")]
+    if slow:
+        v = per_case[slow[0]]
+        sig = s["noise"] / math.sqrt(3.0)
+        text += (
+            f" With the noise held 0.1 s their advantage shrinks to {v['q']:.2g} (position) and {v['lam']:.2g} "
+            f"(flux): the filter models the noise as white, so a held offset of the current reads as a position "
+            f"offset through the force balance, of the order of `(c - q) sigma_i / i` = "
+            f"{P.c * sig / P.current_eq(0.0) * 1e3:.2g} mm RMS, while the demodulation at "
+            f"{1 / SIMULATION_TUNING.eps:.0f} Hz is nearly blind to it."
+        )
+    conv = {n: clean[n]["R"]["t_conv"] for n in ("adaptive", "ekf", "ukf") if n in clean}
+    return [
+        text,
+        "Time to converge (noise-free, R from "
+        f"{s['R0']:g} to {P.R:g} Ohm, band {s['bands']['R']:.3g} Ohm): "
+        + ", ".join(f"{LABELS[n]} {_fmt_t(v)} s" for n, v in conv.items())
+        + ".",
+    ]
+
+
+def cost_findings(costs) -> list[str]:
+    """The cost of the adaptive observer against the Kalman filters."""
     byname = {(r["estimator"], r["engine"]): r for r in costs}
-    if ("adaptive", "compiled") in byname and ("ekf", "interpreted") in byname:
-        a, e = byname[("adaptive", "compiled")], byname[("ekf", "interpreted")]
-        ai = byname.get(("adaptive", "interpreted"))
-        u = byname.get(("ukf", "interpreted"))
-        out.append(
-            f"Cost: the adaptive observer compiled costs {a['us_per_sample']:.2g} us per RK4 step; the EKF "
-            f"{e['us_per_sample']:.3g} us per update (filterpy, interpreted only), i.e. "
-            f"{e['ratio_to_adaptive_compiled']:.3g} times the compiled adaptive observer per simulated second at "
-            f"{e['rate_hz']:.0f} Hz"
-            + (f" and {e['ratio_same_engine']:.2g} times it when both run interpreted" if ai else "")
-            + (f"; the UKF {u['us_per_sample'] / e['us_per_sample']:.2g} times the EKF." if u else ".")
+    if not (("adaptive", "compiled") in byname and ("ekf", "interpreted") in byname):
+        return []
+    a, e = byname[("adaptive", "compiled")], byname[("ekf", "interpreted")]
+    ai, u = byname.get(("adaptive", "interpreted")), byname.get(("ukf", "interpreted"))
+    return [
+        f"Cost: the adaptive observer compiled costs {a['us_per_sample']:.2g} us per RK4 step; the EKF "
+        f"{e['us_per_sample']:.3g} us per update (filterpy, interpreted only), i.e. "
+        f"{e['ratio_to_adaptive_compiled']:.3g} times the compiled adaptive observer per simulated second at "
+        f"{e['rate_hz']:.0f} Hz"
+        + (f" and {e['ratio_same_engine']:.2g} times it when both run interpreted" if ai else "")
+        + (f"; the UKF {u['us_per_sample'] / e['us_per_sample']:.2g} times the EKF." if u else ".")
+    ]
+
+
+# -- figures -----------------------------------------------------------------
+def figures(ctx: StudyContext, s: dict, traces: dict, case_labels: list[str]) -> None:
+    """Per quantity: the moving RMS of each estimator's error, one panel per noise case."""
+    plt = matplotlib_pyplot()
+    colors = {"adaptive": "C0", "sliding": "C1", "sliding_R0": "C2", "ekf": "C3", "ukf": "C4"}
+    # the pairs that coincide (same position for both sliding windows, EKF ~ UKF) stay visible
+    styles = {"adaptive": "-", "sliding": "-", "sliding_R0": "--", "ekf": "-", "ukf": "--"}
+    win = 0.05
+    for x in QUANTITIES:
+        fig, axes = plt.subplots(len(case_labels), 1, figsize=(7.5, 2.0 + 1.9 * len(case_labels)), sharex=True)
+        axes = np.atleast_1d(axes)
+        for ax, label in zip(axes, case_labels):
+            low = math.inf
+            for name in s["estimators"]:
+                d = traces.get((label, name))
+                if d is None:
+                    continue
+                t = d["t"]
+                step = max(1, int(round(win / (t[1] - t[0]))) // 10)
+                y = moving_rms(t, d[x], win)[::step]
+                ax.plot(t[::step], y, lw=0.9, ls=styles[name], color=colors[name], label=LABELS[name])
+                settled = y[t[::step] >= 0.2 * s["ref_delay"]]
+                if settled.size and np.any(settled > 0):
+                    low = min(low, float(np.min(settled[settled > 0])))
+            ax.axhline(s["bands"][x], color="k", ls=":", lw=0.8)
+            ax.set_yscale("log")
+            if np.isfinite(low):  # start-up values near 0 would stretch the log axis over decades of nothing
+                ax.set_ylim(bottom=0.5 * low)
+            ax.set_title(f"noise: {label}", fontsize=9)
+            ax.set_ylabel(f"RMS error [{UNITS[x]}]")
+            ax.grid(True, which="major", alpha=0.3)
+        axes[0].legend(fontsize=7, ncol=3, loc="upper right")
+        axes[-1].set_xlabel("time t [s]")
+        fig.suptitle(
+            f"{NAMES[x]}: moving RMS ({win * 1e3:.0f} ms) of the estimation error, seed {s['figure_seed']}; "
+            f"dotted: convergence band",
+            fontsize=9,
         )
-    if out:
-        ctx.write("## Findings\n\n" + "\n\n".join(out))
+        fig.tight_layout()
+        zero = " (the sliding window's R error with the true R is 0 and not drawn)" if x == "R" else ""
+        ctx.figure(
+            fig, f"error_{x}", f"{NAMES[x].capitalize()} estimation error of each estimator, per noise case{zero}"
+        )

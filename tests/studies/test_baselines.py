@@ -19,9 +19,9 @@ from studies.baselines import (
     ESTIMATORS,
     QUANTITIES,
     build_loop,
-    convergence_time,
     hold_windows,
     make_kalman,
+    metrics,
     replay_kalman,
 )
 from systems.maglev.loops import paper_loop
@@ -178,13 +178,15 @@ def test_paper_loop_takes_another_estimator_and_checks_dt_for_it():
     wiring = {dst: src for src, dst in loop.connections}
     assert loop.blocks["obs"] is sw
     assert wiring["obs.u"] == "u.y" and wiring["obs.i"] == "sensor.i_meas"
-    # no d = 10 eps to fit: eps / 25 is fine for the sliding window (its windows are 125 steps) ...
+    # the loop checks dt against its estimator, not the built-in observer: eps / 25 is fine for the sliding
+    # window (its window d = 5 eps is 125 steps), eps / 20.25 refused by the sliding window's own check
+    # (d = 101.25 steps), where the built-in observer's names its d = 10 eps (202.5 steps)
     loop.check_dt(T.eps / 25)
-    # ... and at eps / 20.25 the built-in observer's check refuses d = 202.5 steps, the probing check does not
-    with pytest.raises(ValueError, match="d = .* it must be a whole number of steps"):
+    with pytest.raises(ValueError, match=r"ObserverTuning: d = .* is 202.5 steps .* whole number of steps"):
         paper_loop().check_dt(T.eps / 20.25)
-    loop.check_dt(T.eps / 20.25)
-    with pytest.raises(ValueError, match="probing: dt = .* at least 20; use dt = "):
+    with pytest.raises(ValueError, match=r"SlidingWindowTuning: d = .* is 101.25 steps .* whole number of steps"):
+        loop.check_dt(T.eps / 20.25)
+    with pytest.raises(ValueError, match="dt = .* gives 10 steps per probing period .* at least 20; use dt = "):
         loop.check_dt(T.eps / 10)
     res = loop.run(0.05, T.eps / 20, engine="interpreted", record=["q_hat", "R_hat"])
     assert np.all(res["R_hat"] == P.R)  # the sliding window assumes the true R
@@ -204,15 +206,16 @@ def test_add_observer_checks_the_estimator_ports():
     assert loop.observers == ["obs", "obs2"] and sw.tuning.R == 1.0
 
 
-def test_convergence_time_and_hold_windows():
-    t = np.arange(0.0, 1.0, 1e-3)
-    assert convergence_time(t, np.zeros_like(t), 0.1, 1.0, 0.01) == 0.0  # inside from the start
-    assert math.isnan(convergence_time(t, np.ones_like(t), 0.1, 1.0, 0.01))  # never inside
-    e = np.where(t < 0.3, 1.0, 0.0)
-    # the 10 ms trailing mean drops to <= 0.1 once 9 of its 10 samples are past 0.3 s
-    assert convergence_time(t, e, 0.1, 1.0, 0.01) == pytest.approx(0.309, abs=1.5e-3)
-    # a late excursion resets it
-    e[900] = 50.0
-    assert convergence_time(t, e, 0.1, 1.0, 0.01) == pytest.approx(0.910, abs=1.5e-3)
-    s = {"ref_delay": 1.0, "ref_period": 4.0, "horizon": 9.0, "ss_window": 1.0}
+def test_hold_windows_and_the_convergence_time_of_the_metrics():
+    # t_conv: the study's call of studies.metrics.convergence_time (its cases: tests/studies/test_metrics.py)
+    s = {"ref_delay": 1.0, "rms_from": 1.0, "conv_window": 0.01, "bands": dict.fromkeys(QUANTITIES, 0.1)}
+    s.update(ref_period=4.0, horizon=9.0, ss_window=1.0)
     assert hold_windows(s) == [(2.0, 3.0), (4.0, 5.0), (6.0, 7.0), (8.0, 9.0)]
+    t = np.arange(0.0, 9.0, 1e-3)
+    e = np.where(t < 0.3, 1.0, 0.0)
+    e[1500] = 50.0  # after the first step at 1 s: not in the first hold phase, where t_conv is measured
+    m = metrics(s, dict(t=t, **dict.fromkeys(QUANTITIES, e)), None)
+    # the 10 ms trailing mean drops to <= 0.1 once 9 of its 10 samples are past 0.3 s
+    assert m["q"]["t_conv"] == pytest.approx(0.309, abs=1.5e-3)
+    never = metrics(s, dict(t=t, **dict.fromkeys(QUANTITIES, np.ones_like(t))), None)
+    assert math.isnan(never["R"]["t_conv"])  # not reached: NaN
