@@ -54,8 +54,9 @@ from systems.bridge import linearize, operating_point
 from systems.maglev.loops import IDA_PBC_GAINS
 from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
 
-from .common import StudyContext, table
-from .paper_observer import state_feedback_polynomial
+from .common import StudyContext, matplotlib_pyplot, table
+from .metrics import error_db_deg, lock_in
+from .paper import state_feedback_polynomial
 from .settings import ENGINE, Setting, SettingError, Settings, each, non_negative, nonempty, positive, whole_steps
 
 P, T = SIMULATION_PARAMS, SIMULATION_TUNING
@@ -199,18 +200,6 @@ def participation(A: np.ndarray, names: list[str]) -> list[tuple[complex, str]]:
     return [(complex(lam[i]), names[int(np.argmax(Pf[:, i]))]) for i in range(lam.size)]
 
 
-def lock_in(t: np.ndarray, x: np.ndarray, f: float) -> complex:
-    """The complex amplitude of ``x`` at ``f`` Hz (``x ~ Re(X e^{j 2 pi f t})``), Hann-weighted."""
-    w = np.hanning(t.size)
-    return complex(2.0 * np.sum(w * x * np.exp(-2j * math.pi * f * t)) / np.sum(w))
-
-
-def error_db_deg(sim: complex, model: complex) -> tuple[float, float]:
-    """The error of ``model`` against ``sim`` as (magnitude [dB], phase [deg]) of ``sim / model``."""
-    r = sim / model
-    return 20.0 * math.log10(abs(r)), math.degrees(math.atan2(r.imag, r.real))
-
-
 def verdict(*errors: tuple[float, float], tol_db: float = 1.0, tol_deg: float = 10.0) -> str:
     """``"holds"`` when every (dB, deg) error is within the tolerances, else ``"fails"``."""
     ok = all(abs(db) <= tol_db and abs(deg) <= tol_deg for db, deg in errors)
@@ -218,7 +207,7 @@ def verdict(*errors: tuple[float, float], tol_db: float = 1.0, tol_deg: float = 
 
 
 def hand_polynomial() -> np.ndarray:
-    """The published gains' state-feedback polynomial (``paper_observer.state_feedback_polynomial``)."""
+    """The published gains' state-feedback polynomial (:func:`studies.paper.state_feedback_polynomial`)."""
     return state_feedback_polynomial(IDA_PBC_GAINS["Kp"], IDA_PBC_GAINS["alpha"])
 
 
@@ -227,12 +216,12 @@ def fmt_pole(p: complex) -> str:
     return f"{p.real:.4g}" + (f" +- {p.imag:.4g}j" if p.imag > 1e-9 else "")
 
 
-def _unstable_in_band(ev: np.ndarray, band: float) -> list[complex]:
+def unstable_in_band(ev: np.ndarray, band: float) -> list[complex]:
     """The eigenvalues with ``0 <= Im < band`` and a positive real part, rightmost first."""
     return sorted((p for p in ev if abs(p.imag) < band and p.imag >= 0 and p.real > 1e-6), key=lambda p: -p.real)
 
 
-def _pole_rows(items) -> list[dict]:
+def pole_rows(items) -> list[dict]:
     """Table rows of poles (one per conjugate pair), rightmost first."""
     rows = []
     for p, name in sorted(items, key=lambda pn: (-pn[0].real, abs(pn[0].imag))):
@@ -331,58 +320,63 @@ def outcome(run: dict, q_min: float = -5e-3) -> str:
     return f"fell below {q_min * 1e3:g} mm"
 
 
+# -- the study: each item computes, then the report and figures say it ---------------------------
+def study_settings(ctx: StudyContext) -> dict:
+    """The settings and what follows from them: ``dt``, the probing frequency ``omega``, the published gains."""
+    s = dict(ctx.settings)
+    s["dt"] = T.eps / s["steps_per_period"]  # checked by check_settings
+    s["omega"] = 2 * math.pi / T.eps
+    s["Kp0"], s["alpha0"] = IDA_PBC_GAINS["Kp"], IDA_PBC_GAINS["alpha"]
+    return s
+
+
 def run(ctx: StudyContext) -> None:
     """Run the study into ``ctx`` (see the module docstring)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    t_lin = ctx.setting("t_lin")  # after the estimator's start (2d)
-    pade = ctx.setting("pade_order")
-    pade_orders = ctx.setting("pade_orders")
-    freqs = ctx.setting("freqs_hz")
-    pade_freq = ctx.setting("pade_order_freq")
-    tol_db = ctx.setting("holds_db")
-    tol_deg = ctx.setting("holds_deg")
-    amp = ctx.setting("amplitude")
-    t_sim = ctx.setting("t_sim")
-    t_skip = ctx.setting("t_skip")
-    N = ctx.setting("steps_per_period")
-    engine = ctx.setting("engine")
-    omega = 2 * math.pi / T.eps
-
-    # 1. state feedback, plain
+    s = study_settings(ctx)
     sf = reference_loop("state-feedback")
+    plain = plain_analysis(s, sf)
+    avg = averaged_analysis(s, sf)
+    tones = [run_tone(ctx, s, case) for case in tone_cases(s)]
+    freq = frequency_analysis(s, sf, avg["op"], tones)
+    ce = certainty_equivalence(s, sf, avg["op"])
+    smap = stability_map(ctx, s, avg["op"])
+    sims = [run_ce_point(ctx, s, case) for case in ce_point_cases(s, smap)]
+    headline(ctx, plain, avg, freq, ce, smap, sims)
+    report_plain(ctx, plain)
+    report_averaged(ctx, s, avg)
+    report_frequency(ctx, s, freq)
+    figure_frequency(ctx, s, freq)
+    report_certainty_equivalence(ctx, ce)
+    report_map_and_simulations(ctx, s, smap, sims)
+    figure_map(ctx, s, smap, sims)
+
+
+def plain_analysis(s: dict, sf: Diagram) -> dict:
+    """Item 1: the plant block of the plain linearization against the hand polynomial."""
     import warnings
 
     from systems.bridge import TimePeriodicWarning
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", TimePeriodicWarning)
-        plain = linearize(sf, t=t_lin, x="initial", pade_order=pade)  # the plant block at its rest point
-    idx = [plain.state_labels.index(f"ball.{s}") for s in ("lambda", "q_minus_c", "p")]
-    Ap = plain.A[np.ix_(idx, idx)]
-    coeff = np.poly(Ap)
+        plain = linearize(sf, t=s["t_lin"], x="initial", pade_order=s["pade_order"])  # the plant block at rest
+    idx = [plain.state_labels.index(f"ball.{x}") for x in ("lambda", "q_minus_c", "p")]
+    coeff = np.poly(plain.A[np.ix_(idx, idx)])
     hand = hand_polynomial()
-    poles_sf = np.roots(hand)
-    ctx.headline["state_feedback_poles"] = [[p.real, p.imag] for p in poles_sf]
-    ctx.headline["state_feedback_damping"] = [damping(p) for p in poles_sf]
-    ctx.headline["char_poly_rel_error"] = float(np.max(np.abs(coeff - hand) / np.abs(hand)))
-    ctx.write(
-        "## 1. State feedback (plain linearization)\n\n"
-        f"Characteristic polynomial of the plant block: {np.array2string(coeff, precision=6)}; by hand "
-        f"{np.array2string(hand, precision=6)} (largest relative difference {ctx.headline['char_poly_rel_error']:.2g}).\n\n"
-        + table(_pole_rows([(complex(p), "plant") for p in poles_sf]))
-    )
+    return {
+        "coeff": coeff,
+        "hand": hand,
+        "poles": np.roots(hand),
+        "rel_error": float(np.max(np.abs(coeff - hand) / np.abs(hand))),
+    }
 
-    # 2. state feedback, averaged
+
+def averaged_analysis(s: dict, sf: Diagram) -> dict:
+    """Item 2: the state-feedback loop with the observer, averaged: its orbit, slow poles and biases."""
+    t_lin, pade, omega = s["t_lin"], s["pade_order"], s["omega"]
     op = operating_point(sf, t=t_lin, averaged=True, pade_order=pade, u=[0.0])
     avg = linearize(sf, t=t_lin, x=op.x, u=[0.0], averaged=True, pade_order=pade)
-    parts = participation(avg.A, avg.state_labels)
-    slow_all = [(p, n) for p, n in parts if abs(p.imag) < omega / 2 and abs(p) > 1e-9]
-    slow = [(p, n) for p, n in slow_all if "_pade" not in n]  # the Pade lines' own poles, listed apart
-    pade_poles = sorted({(round(p.real, 6), round(abs(p.imag), 6)) for p, n in slow_all if "_pade" in n})
+    slow_all = [(p, n) for p, n in participation(avg.A, avg.state_labels) if abs(p.imag) < omega / 2 and abs(p) > 1e-9]
     biases = {
         "q_hat - q [m]": op["obs.q_hat.y"] - op["ball.q"],
         "lam_hat - lam [Wb]": op["obs.flux.lam_hat"] - op["ball.lam"],
@@ -390,40 +384,47 @@ def run(ctx: StudyContext) -> None:
         "R_hat - R [Ohm]": op["obs.R.theta"] - P.R,
         "lam ripple |lam1| [Wb]": abs(op.ripple["ball.lam"]),
     }
-    ctx.headline["averaged_equilibrium"] = biases
-    ctx.headline["averaged_sf_slow_poles"] = [[p.real, p.imag, n] for p, n in slow if p.imag >= 0]
-    ctx.write(
-        "## 2. State feedback with the observer, averaged\n\n"
-        f"{avg.nstates} states (mean, Re and Im of the first harmonic of each state); the slow poles "
-        f"(|Im| < omega/2 = {omega / 2:.0f} rad/s; the others are first-harmonic images near +-j omega), "
-        "each with the state of largest participation:\n\n"
-        + table(_pole_rows(slow))
-        + "\nThe Pade lines' own poles (each in the mean and both envelope channels; the approximants of "
-        f"exp(-s d) and exp(-2 s d)): {', '.join(f'{a:.4g} +- {b:.4g}j' if b else f'{a:.4g}' for a, b in pade_poles)}. "
-        "The WZOH's moving integral leaves one pole at 0 (conserved, uncontrollable), omitted.\n"
-        + "\nThe averaged equilibrium (the periodic orbit's mean):\n\n"
-        + table([{k: v for k, v in biases.items()}], ".4g")
+    return {
+        "op": op,
+        "nstates": avg.nstates,
+        "slow": [(p, n) for p, n in slow_all if "_pade" not in n],  # the Pade lines' own poles, listed apart
+        "pade_poles": sorted({(round(p.real, 6), round(abs(p.imag), 6)) for p, n in slow_all if "_pade" in n}),
+        "biases": biases,
+    }
+
+
+def tone_cases(s: dict) -> list[dict]:
+    """Item 3's simulations: one per reference tone."""
+    return [{"f": f, "amp": s["amplitude"], "t_sim": s["t_sim"], "dt": s["dt"]} for f in s["freqs_hz"]]
+
+
+def run_tone(ctx: StudyContext, s: dict, case: dict) -> dict:
+    """The state-feedback loop with the reference ``amp sin(2 pi f t)``: ``t``, ``q``, ``q_hat`` (cached)."""
+
+    def compute():
+        top = Diagram()
+        top.add("ref", Sine(case["amp"], case["f"]))
+        top.add("loop", reference_loop("state-feedback"))
+        top.connect("ref.y", "loop.q_ref")
+        res = simulate(top, case["t_sim"], case["dt"], record=["loop.q", "loop.q_hat"], engine=s["engine"])
+        return {"t": res.t, "q": res["loop.q"], "q_hat": res["loop.q_hat"]}
+
+    return ctx.cached({"study": "linear", **case, "pade": s["pade_order"]}, compute)
+
+
+def frequency_analysis(s: dict, sf: Diagram, op, tones: list[dict]) -> dict:
+    """Item 3: ``q / q_ref`` and ``q_hat / q`` of the averaged model (Pade order ``pade_order_freq``) against
+    the simulated tones (lock-in after ``t_skip``), and the verdict per tone."""
+    t_lin, pade_freq, amp = s["t_lin"], s["pade_order_freq"], s["amplitude"]
+    io_op = (
+        op
+        if pade_freq == s["pade_order"]
+        else operating_point(sf, t=t_lin, averaged=True, pade_order=pade_freq, u=[0.0])
     )
-
-    # 3. q_hat / q and q / q_ref in frequency: averaged model against simulations, up to a third of the
-    # probing frequency; the delays' Pade order is raised for this item (order 5 is accurate to ~19 Hz only)
-    io_op = op if pade_freq == pade else operating_point(sf, t=t_lin, averaged=True, pade_order=pade_freq, u=[0.0])
     io = linearize(sf, t=t_lin, x=io_op.x, u=[0.0], averaged=True, pade_order=pade_freq, outputs=["q", "q_hat"])
-    f_pade = (pade_freq - 1) / (4 * math.pi * T.d)  # omega d < (order - 1) / 2
-    dt = T.eps / N  # checked by check_settings
     rows, sims = [], []
-    for f in freqs:
-
-        def compute(f=f):
-            top = Diagram()
-            top.add("ref", Sine(amp, f))
-            top.add("loop", reference_loop("state-feedback"))
-            top.connect("ref.y", "loop.q_ref")
-            res = simulate(top, t_sim, dt, record=["loop.q", "loop.q_hat"], engine=engine)
-            return {"t": res.t, "q": res["loop.q"], "q_hat": res["loop.q_hat"]}
-
-        run_ = ctx.cached({"study": "linear", "f": f, "amp": amp, "t_sim": t_sim, "dt": dt, "pade": pade}, compute)
-        keep = run_["t"] >= t_skip
+    for f, run_ in zip(s["freqs_hz"], tones):
+        keep = run_["t"] >= s["t_skip"]
         t = run_["t"][keep]
         Q, Qh = lock_in(t, run_["q"][keep], f), lock_in(t, run_["q_hat"][keep], f)
         R_ = -1j * amp  # sin = Re(-j e^{j w t})
@@ -448,84 +449,47 @@ def run(ctx: StudyContext) -> None:
                 "q/q_ref error [deg]": err_q[1],
                 "q_hat/q error [dB]": err_r[0],
                 "q_hat/q error [deg]": err_r[1],
-                "averaged model": verdict(err_q, err_r, tol_db=tol_db, tol_deg=tol_deg),
+                "averaged model": verdict(err_q, err_r, tol_db=s["holds_db"], tol_deg=s["holds_deg"]),
                 "mean q_hat - q sim [m]": sim_bias,
             }
         )
-    ctx.headline["q_hat_over_q"] = rows
-    held_f = [r["f [Hz]"] for r in rows if r["averaged model"] == "holds"]
-    failed = [r["f [Hz]"] for r in rows if r["averaged model"] != "holds"]
-    ordered = sorted(rows, key=lambda r: r["f [Hz]"])
     upto = None
-    for r in ordered:  # the highest frequency up to which every tested tone holds
+    for r in sorted(rows, key=lambda r: r["f [Hz]"]):  # the highest frequency up to which every tested tone holds
         if r["averaged model"] != "holds":
             break
         upto = r["f [Hz]"]
-    ctx.headline["averaged_holds_up_to_hz"] = upto
-    ctx.headline["averaged_fails_at_hz"] = failed
-    ctx.headline["lock_in"] = {
-        "amplitude [m]": amp,
-        "window [s]": t_sim - t_skip,
-        "skipped [s]": t_skip,
-        "dt [s]": dt,
-        "pade_order_freq": pade_freq,
-        "pade band [Hz]": f_pade,
+    return {
+        "io": io,
+        "rows": rows,
+        "sims": sims,
+        "held": [r["f [Hz]"] for r in rows if r["averaged model"] == "holds"],
+        "failed": [r["f [Hz]"] for r in rows if r["averaged model"] != "holds"],
+        "upto": upto,
+        "f_pade": (pade_freq - 1) / (4 * math.pi * T.d),  # omega d < (order - 1) / 2
     }
-    fgrid = np.logspace(-1, math.log10(1.3 * max(freqs)), 300)
-    Gg = io(2j * math.pi * fgrid, squeeze=False)
-    ratio = Gg[1, 0] / Gg[0, 0]
-    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(6.5, 5))
-    a1.semilogx(fgrid, np.abs(ratio), label=f"averaged model (Pade {pade_freq})")
-    a1.semilogx([s[0] for s in sims], [abs(s[1]) for s in sims], "o", label="simulation (lock-in)")
-    a1.axvline(f_pade, color="0.6", ls=":", label="Pade band")
-    a1.set_ylabel("|q_hat / q|")
-    a1.legend()
-    a2.semilogx(fgrid, np.degrees(np.angle(ratio)))
-    a2.semilogx([s[0] for s in sims], [np.degrees(np.angle(s[1])) for s in sims], "o")
-    a2.axvline(f_pade, color="0.6", ls=":")
-    a2.set_ylabel("phase of q_hat / q [deg]")
-    a2.set_xlabel("frequency [Hz]")
-    ctx.write(
-        "## 3. q_hat / q in frequency\n\n"
-        f"Reference `q_ref = {amp:g} sin(2 pi f t)` m, simulated {t_sim:g} s at dt = eps/{N} "
-        f"(engine `{engine}`); lock-in (Hann window) over the last {t_sim - t_skip:g} s, i.e. "
-        f"{(t_sim - t_skip) * min(freqs):g} to {(t_sim - t_skip) * max(freqs):g} periods of the tone. The averaged model "
-        f"uses Pade order {pade_freq} for the delays (accurate band f < {f_pade:.3g} Hz). The errors are "
-        "simulation / averaged model; the averaged model **holds** where both q/q_ref and q_hat/q are within "
-        f"{tol_db:g} dB and {tol_deg:g} deg.\n\n"
-        + table(rows)
-        + f"\nThe averaged model holds at {', '.join(f'{f:g}' for f in held_f) or 'no tested frequency'} Hz"
-        + (f" and fails at {', '.join(f'{f:g}' for f in failed)} Hz" if failed else "")
-        + (f"; it holds for every tested tone up to {upto:g} Hz" if upto is not None else "")
-        + f". Above {f_pade:.3g} Hz the comparison also carries the Pade approximants' error, which the band "
-        "criterion no longer bounds; the measured errors include it.\n"
-    )
-    ctx.figure(fig, "q_hat_over_q", "Averaged q_hat/q of the state-feedback loop against simulated lock-in")
 
-    # 4. certainty equivalence
+
+def certainty_equivalence(s: dict, sf: Diagram, op) -> dict:
+    """Item 4: the sensorless loop's averaged poles for each Pade order and with more harmonics, and the margins
+    of the loop cut at the controller, state feedback and certainty equivalence."""
+    t_lin, pade, omega = s["t_lin"], s["pade_order"], s["omega"]
     ce = reference_loop("sensorless")
     # the certainty-equivalence orbit, searched from the state-feedback one (from the initial state the
     # damped Newton stalls: its ripple feedback through (alpha/m + Kp) gamma_p is strong)
     op_ce = operating_point(ce, t=t_lin, averaged=True, pade_order=pade, u=[0.0], guess=op)
-    ctx.headline["ce_equilibrium"] = {
-        "q [m]": op_ce["ball.q"],
-        "q_hat - q [m]": op_ce["obs.q_hat.y"] - op_ce["ball.q"],
-        "R_hat [Ohm]": op_ce["obs.R.theta"],
-    }
-    ce_rows = []
-    for order in pade_orders:
+    rows, ev_pade = [], None
+    for order in s["pade_orders"]:
         if order == pade:
             start = op_ce
         else:
             sf_o = operating_point(sf, t=t_lin, averaged=True, pade_order=order, u=[0.0])
             start = operating_point(ce, t=t_lin, averaged=True, pade_order=order, u=[0.0], guess=sf_o)
-        lin = linearize(ce, t=t_lin, x=start.x, u=[0.0], averaged=True, pade_order=order)
+        ev = np.linalg.eigvals(linearize(ce, t=t_lin, x=start.x, u=[0.0], averaged=True, pade_order=order).A)
         band = (order - 1) / (2 * T.d)
-        ev = np.linalg.eigvals(lin.A)
-        unstable = _unstable_in_band(ev, band)
+        unstable = unstable_in_band(ev, band)
         if order == pade:
             ev_pade = ev
-        ce_rows.append(
+        rows.append(
             {
                 "Pade order": order,
                 "band |Im| < [rad/s]": band,
@@ -534,18 +498,17 @@ def run(ctx: StudyContext) -> None:
                 "max Re (all slow)": max(p.real for p in ev if abs(p.imag) < omega / 2),
             }
         )
-    ctx.headline["certainty_equivalence"] = ce_rows
     # is the instability the first-harmonic truncation's? the same loop keeping more harmonics
     band = (pade - 1) / (2 * T.d)
     harm_rows = []
     for h in (1, 2, 3):
         kw = {"t": t_lin, "averaged": True, "pade_order": pade, "u": [0.0], "harmonics": h}
-        if h == 1 and pade in pade_orders:
+        if h == 1 and ev_pade is not None:
             ev = ev_pade
         else:
             start = op_ce if h == 1 else operating_point(ce, guess=operating_point(sf, **kw), **kw)
             ev = np.linalg.eigvals(linearize(ce, x=start.x, **kw).A)
-        unstable = _unstable_in_band(ev, band)
+        unstable = unstable_in_band(ev, band)
         harm_rows.append(
             {
                 "harmonics": h,
@@ -553,54 +516,40 @@ def run(ctx: StudyContext) -> None:
                 "largest two [1/s]": ", ".join(fmt_pole(p) for p in unstable[:2]),
             }
         )
-    ctx.headline["certainty_equivalence_harmonics"] = harm_rows
     margins = [
         {"loop": mode, **cut_margins(reference_loop(mode, cut=True), point, t_lin, pade, omega / 2)}
         for mode, point in (("state-feedback", op), ("sensorless", op_ce))
     ]
-    ctx.headline["margins"] = margins
-    ctx.write(
-        "## 4. Certainty equivalence (sensorless loop), averaged\n\n"
-        + table(ce_rows)
-        + "\nThe same loop keeping more harmonics (`harmonics=`"
-        "): the fast unstable pair is not a truncation effect.\n\n"
-        + table(harm_rows)
-        + "\nLoop gain at the controller output (loop cut between `ctrl.u` and the voltage sum):\n\n"
-        + table(margins)
-        + "\nWith open-loop unstable poles (the levitated ball itself), the margins alone do not decide "
-        "stability (Nyquist: encirclements must equal the unstable open-loop poles); the closed-loop poles "
-        "above do.\n"
-    )
+    return {"op": op_ce, "rows": rows, "harmonics": harm_rows, "margins": margins}
 
-    # 5. where the averaged certainty-equivalence loop is stable: a map over the gains
-    map_Kp = ctx.setting("map_Kp")
-    map_alpha = ctx.setting("map_alpha")
-    sweep_n = ctx.setting("sweep_n")
-    sweep_factors = ctx.setting("sweep_factors")
-    n_sim = ctx.setting("n_sim_points")
-    t_ce = ctx.setting("t_sim_ce")
-    Kp0, alpha0 = IDA_PBC_GAINS["Kp"], IDA_PBC_GAINS["alpha"]
 
-    def growth(tuning: ObserverTuning, params: dict, guesses) -> tuple[float, np.ndarray]:
-        """``ce_growth`` from the first of ``guesses`` (arrays, or callables giving one) that converges;
-        NaN and an empty orbit when none does."""
-        key = {"study": "linear", "ce_growth": params, "n": tuning.n, "pade": pade, "t_lin": t_lin}
+def growth(ctx: StudyContext, s: dict, tuning: ObserverTuning, params: dict, guesses) -> tuple[float, np.ndarray]:
+    """:func:`ce_growth` (cached) from the first of ``guesses`` (arrays, or callables giving one) that converges;
+    NaN and an empty orbit when none does."""
+    t_lin, pade = s["t_lin"], s["pade_order"]
+    key = {"study": "linear", "ce_growth": params, "n": tuning.n, "pade": pade, "t_lin": t_lin}
 
-        def compute():
-            for g in guesses:
-                try:
-                    g_re, x = ce_growth(t_lin, pade, g() if callable(g) else g, tuning, params)
-                    return {"max_re": g_re, "x": x}
-                except (ValueError, RuntimeError, np.linalg.LinAlgError):  # no orbit found from there
-                    continue
-            return {"max_re": math.nan, "x": np.zeros(0)}
+    def compute():
+        for g in guesses:
+            try:
+                g_re, x = ce_growth(t_lin, pade, g() if callable(g) else g, tuning, params)
+                return {"max_re": g_re, "x": x}
+            except (ValueError, RuntimeError, np.linalg.LinAlgError):  # no orbit found from there
+                continue
+        return {"max_re": math.nan, "x": np.zeros(0)}
 
-        r = ctx.cached(key, compute)
-        return float(r["max_re"]), r["x"]
+    r = ctx.cached(key, compute)
+    return float(r["max_re"]), r["x"]
 
-    g0, x0 = growth(T, {"ctrl.Kp": Kp0, "ctrl.alpha": alpha0}, [op.x])
-    # the map by continuation: from the published gains outwards, each orbit searched from the nearest
-    # orbit already found (then from the state-feedback one)
+
+def stability_map(ctx: StudyContext, s: dict, op) -> dict:
+    """Item 5: the averaged certainty-equivalence loop's largest real part over the map of gains and the sweeps.
+
+    The map by continuation: from the published gains outwards, each orbit searched from the nearest orbit
+    already found (then from the state-feedback one ``op``).
+    """
+    map_Kp, map_alpha, Kp0, alpha0 = s["map_Kp"], s["map_alpha"], s["Kp0"], s["alpha0"]
+    g0, x0 = growth(ctx, s, T, {"ctrl.Kp": Kp0, "ctrl.alpha": alpha0}, [op.x])
     grid = np.full((len(map_alpha), len(map_Kp)), math.nan)
     orbits = {(math.log(Kp0), math.log(alpha0)): x0} if x0.size else {}
     cells = sorted(
@@ -611,77 +560,280 @@ def run(ctx: StudyContext) -> None:
         here = (math.log(map_Kp[i]), math.log(map_alpha[j]))
         near = sorted(orbits, key=lambda c: math.hypot(c[0] - here[0], c[1] - here[1]))[:1]
         params = {"ctrl.Kp": float(map_Kp[i]), "ctrl.alpha": float(map_alpha[j])}
-        grid[j, i], x = growth(T, params, [orbits[c] for c in near] + [op.x])
+        grid[j, i], x = growth(ctx, s, T, params, [orbits[c] for c in near] + [op.x])
         if x.size:
             orbits[here] = x
+    sweeps = parameter_sweeps(ctx, s, op, x0)
+    finite = np.isfinite(grid)
+    jmin, imin = np.unravel_index(np.nanargmin(grid), grid.shape)
+    jmax, imax = np.unravel_index(np.nanargmax(grid), grid.shape)
+    return {
+        "grid": grid,
+        "finite": finite,
+        "g0": g0,
+        "sweeps": sweeps,
+        "least": (jmin, imin),
+        "most": (jmax, imax),
+        "n_stable": int(np.sum(grid[finite] < 0)) + sum(r["stable"] == "yes" for r in sweeps),
+        "fast": int(np.sum(grid[finite] > s["omega"] / 2)) + sum(r["max Re [1/s]"] > s["omega"] / 2 for r in sweeps),
+    }
+
+
+def parameter_sweeps(ctx: StudyContext, s: dict, op, x0: np.ndarray) -> list[dict]:
+    """Item 5, one at a time at the published gains: ``n`` (the observer rebuilt), ``gamma`` and ``gamma_p``
+    over ``sweep_factors`` (continuation away from the paper's value)."""
     sweeps = []
-    for n in sweep_n:
+    for n in s["sweep_n"]:
         tn = T.with_(n=int(n))
         guess_n = lambda tn=tn: operating_point(  # noqa: E731
-            reference_loop("state-feedback", tuning=tn), t=t_lin, averaged=True, pade_order=pade, u=[0.0]
+            reference_loop("state-feedback", tuning=tn),
+            t=s["t_lin"],
+            averaged=True,
+            pade_order=s["pade_order"],
+            u=[0.0],
         )
-        sweeps.append({"parameter": "n", "value": int(n), "max Re [1/s]": growth(tn, {}, [guess_n])[0]})
+        sweeps.append({"parameter": "n", "value": int(n), "max Re [1/s]": growth(ctx, s, tn, {}, [guess_n])[0]})
     for name, addr, base in (("gamma", "obs.theta2.gamma", T.gamma), ("gamma_p", "obs.momentum.gamma_p", T.gamma_p)):
-        up, down = sorted(f for f in sweep_factors if f >= 1), sorted((f for f in sweep_factors if f < 1), reverse=True)
-        for chain in (up, down):  # continuation away from the paper's value
+        factors = s["sweep_factors"]
+        up, down = sorted(f for f in factors if f >= 1), sorted((f for f in factors if f < 1), reverse=True)
+        for chain in (up, down):
             prev = x0
             for fac in chain:
-                g_re, x = growth(T, {addr: base * fac}, [prev, op.x] if prev.size else [op.x])
+                g_re, x = growth(ctx, s, T, {addr: base * fac}, [prev, op.x] if prev.size else [op.x])
                 sweeps.append({"parameter": name, "value": base * fac, "max Re [1/s]": g_re})
                 prev = x if x.size else prev
     sweeps.sort(key=lambda r: (r["parameter"], r["value"]))
     for r in sweeps:
         r["stable"] = "yes" if r["max Re [1/s]"] < 0 else ("no orbit" if math.isnan(r["max Re [1/s]"]) else "no")
-    finite = np.isfinite(grid)
-    n_stable = int(np.sum(grid[finite] < 0)) + sum(r["stable"] == "yes" for r in sweeps)
-    jmin, imin = np.unravel_index(np.nanargmin(grid), grid.shape)
-    jmax, imax = np.unravel_index(np.nanargmax(grid), grid.shape)
-    ctx.headline["stability_map"] = {
-        "Kp": map_Kp,
-        "alpha": map_alpha,
-        "max_re": grid,
-        "published_max_re": g0,
-        "least_unstable": {"Kp": map_Kp[imin], "alpha": map_alpha[jmin], "max_re": float(grid[jmin, imin])},
-        "most_unstable": {"Kp": map_Kp[imax], "alpha": map_alpha[jmax], "max_re": float(grid[jmax, imax])},
-        "no_orbit_points": int(np.sum(~finite)),
-    }
-    ctx.headline["stability_sweeps"] = sweeps
-    ctx.headline["stable_points"] = n_stable
-    fast = int(np.sum(grid[finite] > omega / 2)) + sum(r["max Re [1/s]"] > omega / 2 for r in sweeps)
-    ctx.headline["points_beyond_averaging"] = fast
+    return sweeps
 
-    # 6. the linear prediction against simulations of the nonlinear sensorless loop at points of the map
+
+def ce_point_cases(s: dict, smap: dict) -> list[dict]:
+    """Item 6's simulations: the published point, then ``n_sim_points`` points of the map from the least to the
+    most unstable (without repeating one)."""
+    grid, finite, n_sim = smap["grid"], smap["finite"], s["n_sim_points"]
     pts = sorted((grid[j, i], i, j) for j in range(grid.shape[0]) for i in range(grid.shape[1]) if finite[j, i])
     pick = sorted({round(k * (len(pts) - 1) / max(n_sim - 2, 1)) for k in range(max(n_sim - 1, 2))})
-    sample = [(Kp0, alpha0, g0)]
+    sample = [(s["Kp0"], s["alpha0"], smap["g0"])]
     for k in pick:
-        point = (float(map_Kp[pts[k][1]]), float(map_alpha[pts[k][2]]), float(pts[k][0]))
+        point = (float(s["map_Kp"][pts[k][1]]), float(s["map_alpha"][pts[k][2]]), float(pts[k][0]))
         if all(abs(math.log(point[0] / p[0])) + abs(math.log(point[1] / p[1])) > 1e-9 for p in sample):
             sample.append(point)
-    sim_rows = []
-    for kp, al, g in sample:
-        key = {"study": "linear", "ce_sim": [kp, al], "t": t_ce, "dt": dt}
-        r = ctx.cached(key, lambda kp=kp, al=al: ce_simulation(kp, al, T, t_ce, dt, engine))
-        ok = held(r)
-        sim_rows.append(
-            {
-                "Kp": kp,
-                "alpha": al,
-                "max Re [1/s]": g,
-                "predicted": "stable" if g < 0 else "unstable",
-                "simulated": outcome(r),
-                "t end [s]": float(r["t"][-1]),
-                "min q [mm]": float(np.min(r["q"])) * 1e3,
-                "max q [mm]": float(np.max(r["q"])) * 1e3,
-                "agree": "yes" if (g < 0) == ok else "no",
-            }
-        )
-    ctx.headline["prediction_vs_simulation"] = sim_rows
-    n_agree = sum(r["agree"] == "yes" for r in sim_rows)
-    ctx.headline["prediction_agreement"] = [n_agree, len(sim_rows)]
+    return [{"Kp": kp, "alpha": al, "max_re": g, "t": s["t_sim_ce"], "dt": s["dt"]} for kp, al, g in sample]
 
-    fig, (b1, b2) = plt.subplots(1, 2, figsize=(11, 4.2))
-    Kc, Ac = np.asarray(map_Kp, float), np.asarray(map_alpha, float)
+
+def run_ce_point(ctx: StudyContext, s: dict, case: dict) -> dict:
+    """One point of item 6: the nonlinear sensorless loop simulated (cached), and its table row."""
+    kp, al, g = case["Kp"], case["alpha"], case["max_re"]
+    key = {"study": "linear", "ce_sim": [kp, al], "t": case["t"], "dt": case["dt"]}
+    r = ctx.cached(key, lambda: ce_simulation(kp, al, T, case["t"], case["dt"], s["engine"]))
+    return {
+        "Kp": kp,
+        "alpha": al,
+        "max Re [1/s]": g,
+        "predicted": "stable" if g < 0 else "unstable",
+        "simulated": outcome(r),
+        "t end [s]": float(r["t"][-1]),
+        "min q [mm]": float(np.min(r["q"])) * 1e3,
+        "max q [mm]": float(np.max(r["q"])) * 1e3,
+        "agree": "yes" if (g < 0) == held(r) else "no",
+    }
+
+
+def headline(ctx: StudyContext, plain, avg, freq, ce, smap, sims) -> None:
+    """The numbers of ``summary.json``, item by item."""
+    h, s = ctx.headline, ctx.settings
+    h["state_feedback_poles"] = [[p.real, p.imag] for p in plain["poles"]]
+    h["state_feedback_damping"] = [damping(p) for p in plain["poles"]]
+    h["char_poly_rel_error"] = plain["rel_error"]
+    h["averaged_equilibrium"] = avg["biases"]
+    h["averaged_sf_slow_poles"] = [[p.real, p.imag, n] for p, n in avg["slow"] if p.imag >= 0]
+    h["q_hat_over_q"] = freq["rows"]
+    h["averaged_holds_up_to_hz"] = freq["upto"]
+    h["averaged_fails_at_hz"] = freq["failed"]
+    h["lock_in"] = {
+        "amplitude [m]": s["amplitude"],
+        "window [s]": s["t_sim"] - s["t_skip"],
+        "skipped [s]": s["t_skip"],
+        "dt [s]": T.eps / s["steps_per_period"],
+        "pade_order_freq": s["pade_order_freq"],
+        "pade band [Hz]": freq["f_pade"],
+    }
+    op_ce = ce["op"]
+    h["ce_equilibrium"] = {
+        "q [m]": op_ce["ball.q"],
+        "q_hat - q [m]": op_ce["obs.q_hat.y"] - op_ce["ball.q"],
+        "R_hat [Ohm]": op_ce["obs.R.theta"],
+    }
+    h["certainty_equivalence"] = ce["rows"]
+    h["certainty_equivalence_harmonics"] = ce["harmonics"]
+    h["margins"] = ce["margins"]
+    grid, (jmin, imin), (jmax, imax) = smap["grid"], smap["least"], smap["most"]
+    h["stability_map"] = {
+        "Kp": s["map_Kp"],
+        "alpha": s["map_alpha"],
+        "max_re": grid,
+        "published_max_re": smap["g0"],
+        "least_unstable": {"Kp": s["map_Kp"][imin], "alpha": s["map_alpha"][jmin], "max_re": float(grid[jmin, imin])},
+        "most_unstable": {"Kp": s["map_Kp"][imax], "alpha": s["map_alpha"][jmax], "max_re": float(grid[jmax, imax])},
+        "no_orbit_points": int(np.sum(~smap["finite"])),
+    }
+    h["stability_sweeps"] = smap["sweeps"]
+    h["stable_points"] = smap["n_stable"]
+    h["points_beyond_averaging"] = smap["fast"]
+    h["prediction_vs_simulation"] = sims
+    h["prediction_agreement"] = [sum(r["agree"] == "yes" for r in sims), len(sims)]
+
+
+# -- report and figures ---------------------------------------------------------------------------
+def report_plain(ctx: StudyContext, plain: dict) -> None:
+    ctx.write(
+        "## 1. State feedback (plain linearization)\n\n"
+        f"Characteristic polynomial of the plant block: {np.array2string(plain['coeff'], precision=6)}; by hand "
+        f"{np.array2string(plain['hand'], precision=6)} (largest relative difference {plain['rel_error']:.2g}).\n\n"
+        + table(pole_rows([(complex(p), "plant") for p in plain["poles"]]))
+    )
+
+
+def report_averaged(ctx: StudyContext, s: dict, avg: dict) -> None:
+    omega = s["omega"]
+    ctx.write(
+        "## 2. State feedback with the observer, averaged\n\n"
+        f"{avg['nstates']} states (mean, Re and Im of the first harmonic of each state); the slow poles "
+        f"(|Im| < omega/2 = {omega / 2:.0f} rad/s; the others are first-harmonic images near +-j omega), "
+        "each with the state of largest participation:\n\n"
+        + table(pole_rows(avg["slow"]))
+        + "\nThe Pade lines' own poles (each in the mean and both envelope channels; the approximants of "
+        f"exp(-s d) and exp(-2 s d)): {', '.join(f'{a:.4g} +- {b:.4g}j' if b else f'{a:.4g}' for a, b in avg['pade_poles'])}. "
+        "The WZOH's moving integral leaves one pole at 0 (conserved, uncontrollable), omitted.\n"
+        + "\nThe averaged equilibrium (the periodic orbit's mean):\n\n"
+        + table([dict(avg["biases"])], ".4g")
+    )
+
+
+def report_frequency(ctx: StudyContext, s: dict, freq: dict) -> None:
+    t_sim, t_skip, freqs, f_pade = s["t_sim"], s["t_skip"], s["freqs_hz"], freq["f_pade"]
+    held_f, failed, upto = freq["held"], freq["failed"], freq["upto"]
+    ctx.write(
+        "## 3. q_hat / q in frequency\n\n"
+        f"Reference `q_ref = {s['amplitude']:g} sin(2 pi f t)` m, simulated {t_sim:g} s at dt = "
+        f"eps/{s['steps_per_period']} (engine `{s['engine']}`); lock-in (Hann window) over the last "
+        f"{t_sim - t_skip:g} s, i.e. "
+        f"{(t_sim - t_skip) * min(freqs):g} to {(t_sim - t_skip) * max(freqs):g} periods of the tone. The averaged model "
+        f"uses Pade order {s['pade_order_freq']} for the delays (accurate band f < {f_pade:.3g} Hz). The errors are "
+        "simulation / averaged model; the averaged model **holds** where both q/q_ref and q_hat/q are within "
+        f"{s['holds_db']:g} dB and {s['holds_deg']:g} deg.\n\n"
+        + table(freq["rows"])
+        + f"\nThe averaged model holds at {', '.join(f'{f:g}' for f in held_f) or 'no tested frequency'} Hz"
+        + (f" and fails at {', '.join(f'{f:g}' for f in failed)} Hz" if failed else "")
+        + (f"; it holds for every tested tone up to {upto:g} Hz" if upto is not None else "")
+        + f". Above {f_pade:.3g} Hz the comparison also carries the Pade approximants' error, which the band "
+        "criterion no longer bounds; the measured errors include it.\n"
+    )
+
+
+def figure_frequency(ctx: StudyContext, s: dict, freq: dict) -> None:
+    fgrid = np.logspace(-1, math.log10(1.3 * max(s["freqs_hz"])), 300)
+    Gg = freq["io"](2j * math.pi * fgrid, squeeze=False)
+    ratio, sims = Gg[1, 0] / Gg[0, 0], freq["sims"]
+    fig, (a1, a2) = matplotlib_pyplot().subplots(2, 1, sharex=True, figsize=(6.5, 5))
+    a1.semilogx(fgrid, np.abs(ratio), label=f"averaged model (Pade {s['pade_order_freq']})")
+    a1.semilogx([x[0] for x in sims], [abs(x[1]) for x in sims], "o", label="simulation (lock-in)")
+    a1.axvline(freq["f_pade"], color="0.6", ls=":", label="Pade band")
+    a1.set_ylabel("|q_hat / q|")
+    a1.legend()
+    a2.semilogx(fgrid, np.degrees(np.angle(ratio)))
+    a2.semilogx([x[0] for x in sims], [np.degrees(np.angle(x[1])) for x in sims], "o")
+    a2.axvline(freq["f_pade"], color="0.6", ls=":")
+    a2.set_ylabel("phase of q_hat / q [deg]")
+    a2.set_xlabel("frequency [Hz]")
+    ctx.figure(fig, "q_hat_over_q", "Averaged q_hat/q of the state-feedback loop against simulated lock-in")
+
+
+def report_certainty_equivalence(ctx: StudyContext, ce: dict) -> None:
+    ctx.write(
+        "## 4. Certainty equivalence (sensorless loop), averaged\n\n"
+        + table(ce["rows"])
+        + "\nThe same loop keeping more harmonics (`harmonics=`"
+        "): the fast unstable pair is not a truncation effect.\n\n"
+        + table(ce["harmonics"])
+        + "\nLoop gain at the controller output (loop cut between `ctrl.u` and the voltage sum):\n\n"
+        + table(ce["margins"])
+        + "\nWith open-loop unstable poles (the levitated ball itself), the margins alone do not decide "
+        "stability (Nyquist: encirclements must equal the unstable open-loop poles); the closed-loop poles "
+        "above do.\n"
+    )
+
+
+def report_map_and_simulations(ctx: StudyContext, s: dict, smap: dict, sims: list[dict]) -> None:
+    grid, finite, g0, n_stable = smap["grid"], smap["finite"], smap["g0"], smap["n_stable"]
+    (jmin, imin), (jmax, imax), map_Kp, map_alpha = smap["least"], smap["most"], s["map_Kp"], s["map_alpha"]
+    n_points = int(np.sum(finite)) + len(smap["sweeps"])
+    map_rows = [
+        {"alpha \\ Kp": f"{al:g}", **{f"{kp:g}": float(grid[j, i]) for i, kp in enumerate(map_Kp)}}
+        for j, al in enumerate(map_alpha)
+    ]
+    stable_text = (
+        f"{n_stable} of the {n_points} linearized points are stable"
+        if n_stable
+        else f"no point of the map or of the sweeps is stable (all {n_points} have a pole with positive real part)"
+    )
+    n_agree = ctx.headline["prediction_agreement"][0]
+    ctx.write(
+        "## 5. Where the averaged certainty-equivalence loop is stable\n\n"
+        f"The sensorless loop linearized averaged about its orbit (Pade order {s['pade_order']}, at t = "
+        f"{s['t_lin']:g} s) for each "
+        "pair of controller gains (the paper's observer), and one gain at a time at the published Kp, alpha "
+        "(n rebuilds the observer with d = n eps; gamma is the virtual-output estimator's, gamma_p the KKL "
+        "momentum observer's). Largest real part of the poles in the Pade band (the WZOH's conserved mode at 0 "
+        f"omitted) [1/s]; the published point (Kp = {s['Kp0']:g}, alpha = {s['alpha0']:g}) has {g0:.4g}:\n\n"
+        + table(map_rows)
+        + "\n"
+        + table(smap["sweeps"])
+        + f"\nOf the map and the sweeps, {stable_text}. The least unstable map point is Kp = {map_Kp[imin]:g}, "
+        f"alpha = {map_alpha[jmin]:g} ({grid[jmin, imin]:.4g} /s), the most unstable Kp = {map_Kp[imax]:g}, "
+        f"alpha = {map_alpha[jmax]:g} ({grid[jmax, imax]:.4g} /s). {int(np.sum(~finite))} map points have no "
+        "orbit found (NaN: the damped Newton did not converge, from the nearest orbit nor from the state-feedback "
+        f"one). {smap['fast']} points grow faster than omega/2 = {s['omega'] / 2:.0f} /s: there the first-harmonic "
+        "averaging, which assumes dynamics slow against the carrier, is outside its validity, and only the sign is "
+        "meaningful (the simulations below confirm it where sampled).\n\n"
+        "## 6. Linear prediction against simulation\n\n"
+        f"The nonlinear sensorless loop (reference 0, the observer's initial estimates, no noise) simulated "
+        f"{s['t_sim_ce']:g} s at dt = eps/{s['steps_per_period']} (engine `{s['engine']}`) at points of the map; "
+        "held = the ball neither reaches the "
+        "magnet nor falls below q = -5 mm; agree = (predicted stable) == (held).\n\n"
+        + table(sims)
+        + f"\nPrediction and simulation agree at {n_agree} of {len(sims)} points.\n\n"
+        "**What this says about the paper's sensorless result.** "
+        + (
+            f"With the published gains the averaged certainty-equivalence loop is unstable (largest real part "
+            f"{g0:.4g} /s), "
+            if g0 > 0
+            else f"With the published gains the averaged certainty-equivalence loop is stable ({g0:.4g} /s), "
+        )
+        + (
+            "and no controller or observer gain tried makes it stable: the averaged analysis does not support "
+            "the paper's claim that the certainty-equivalence sensorless controller regulates the ball "
+            "(Section VI, claim 4). "
+            if not n_stable
+            else f"and {n_stable} of the gain sets tried are stable. "
+        )
+        + f"The simulations of the time-varying nonlinear loop agree with the prediction at {n_agree} of "
+        f"{len(sims)} points"
+        + (
+            "; the published point is lost in simulation."
+            if sims[0]["simulated"] != "held"
+            else "; the published point is held in simulation."
+        )
+        + " This is a statement about this implementation of the paper's equations and gains (Table I), "
+        "averaged to first order in eps; the paper's own figures are missing from its source.\n"
+    )
+
+
+def figure_map(ctx: StudyContext, s: dict, smap: dict, sims: list[dict]) -> None:
+    grid, finite, omega, sweeps = smap["grid"], smap["finite"], s["omega"], smap["sweeps"]
+    fig, (b1, b2) = matplotlib_pyplot().subplots(1, 2, figsize=(11, 4.2))
+    Kc, Ac = np.asarray(s["map_Kp"], float), np.asarray(s["map_alpha"], float)
     # colours clipped at omega / 2: beyond it the first-harmonic averaging does not apply
     vmin = min(0.0, float(np.nanmin(grid))) if finite.any() else 0.0
     mesh = b1.pcolormesh(Kc, Ac, grid, shading="nearest", cmap="viridis", vmin=vmin, vmax=omega / 2)
@@ -690,8 +842,8 @@ def run(ctx: StudyContext) -> None:
     cbar.set_label("max Re [1/s]")
     b1.set_xscale("log")
     b1.set_yscale("log")
-    b1.plot([Kp0], [alpha0], "r*", ms=12, label="published gains")
-    for r in sim_rows:
+    b1.plot([s["Kp0"]], [s["alpha0"]], "r*", ms=12, label="published gains")
+    for r in sims:
         b1.plot(r["Kp"], r["alpha"], "wo" if r["simulated"] == "held" else "wx", ms=7, mew=2)
     b1.set_xlabel("Kp [V/m]")
     b1.set_ylabel("alpha [Wb/m]")
@@ -710,62 +862,4 @@ def run(ctx: StudyContext) -> None:
     b2.set_title("one at a time, at the published Kp, alpha")
     b2.legend()
     fig.tight_layout()
-
-    map_rows = [
-        {"alpha \\ Kp": f"{al:g}", **{f"{kp:g}": float(grid[j, i]) for i, kp in enumerate(map_Kp)}}
-        for j, al in enumerate(map_alpha)
-    ]
-    stable_text = (
-        f"{n_stable} of the {int(np.sum(finite)) + len(sweeps)} linearized points are stable"
-        if n_stable
-        else f"no point of the map or of the sweeps is stable (all {int(np.sum(finite)) + len(sweeps)} have a "
-        "pole with positive real part)"
-    )
-    ctx.write(
-        "## 5. Where the averaged certainty-equivalence loop is stable\n\n"
-        f"The sensorless loop linearized averaged about its orbit (Pade order {pade}, at t = {t_lin:g} s) for each "
-        "pair of controller gains (the paper's observer), and one gain at a time at the published Kp, alpha "
-        "(n rebuilds the observer with d = n eps; gamma is the virtual-output estimator's, gamma_p the KKL "
-        "momentum observer's). Largest real part of the poles in the Pade band (the WZOH's conserved mode at 0 "
-        f"omitted) [1/s]; the published point (Kp = {Kp0:g}, alpha = {alpha0:g}) has {g0:.4g}:\n\n"
-        + table(map_rows)
-        + "\n"
-        + table(sweeps)
-        + f"\nOf the map and the sweeps, {stable_text}. The least unstable map point is Kp = {map_Kp[imin]:g}, "
-        f"alpha = {map_alpha[jmin]:g} ({grid[jmin, imin]:.4g} /s), the most unstable Kp = {map_Kp[imax]:g}, "
-        f"alpha = {map_alpha[jmax]:g} ({grid[jmax, imax]:.4g} /s). {int(np.sum(~finite))} map points have no "
-        "orbit found (NaN: the damped Newton did not converge, from the nearest orbit nor from the state-feedback "
-        f"one). {fast} points grow faster than omega/2 = {omega / 2:.0f} /s: there the first-harmonic averaging, "
-        "which assumes dynamics slow against the carrier, is outside its validity, and only the sign is "
-        "meaningful (the simulations below confirm it where sampled).\n\n"
-        "## 6. Linear prediction against simulation\n\n"
-        f"The nonlinear sensorless loop (reference 0, the observer's initial estimates, no noise) simulated "
-        f"{t_ce:g} s at dt = eps/{N} (engine `{engine}`) at points of the map; held = the ball neither reaches the "
-        "magnet nor falls below q = -5 mm; agree = (predicted stable) == (held).\n\n"
-        + table(sim_rows)
-        + f"\nPrediction and simulation agree at {n_agree} of {len(sim_rows)} points.\n\n"
-        "**What this says about the paper's sensorless result.** "
-        + (
-            f"With the published gains the averaged certainty-equivalence loop is unstable (largest real part "
-            f"{g0:.4g} /s), "
-            if g0 > 0
-            else f"With the published gains the averaged certainty-equivalence loop is stable ({g0:.4g} /s), "
-        )
-        + (
-            "and no controller or observer gain tried makes it stable: the averaged analysis does not support "
-            "the paper's claim that the certainty-equivalence sensorless controller regulates the ball "
-            "(Section VI, claim 4). "
-            if not n_stable
-            else f"and {n_stable} of the gain sets tried are stable. "
-        )
-        + f"The simulations of the time-varying nonlinear loop agree with the prediction at {n_agree} of "
-        f"{len(sim_rows)} points"
-        + (
-            "; the published point is lost in simulation."
-            if sim_rows[0]["simulated"] != "held"
-            else "; the published point is held in simulation."
-        )
-        + " This is a statement about this implementation of the paper's equations and gains (Table I), "
-        "averaged to first order in eps; the paper's own figures are missing from its source.\n"
-    )
     ctx.figure(fig, "ce_stability_map", "Largest real part of the averaged certainty-equivalence poles over the gains")
