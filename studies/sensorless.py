@@ -41,9 +41,8 @@ from systems.maglev.observer import SIMULATION_TUNING
 from systems.maglev.sensorless import SENSORLESS_TUNING
 from systems.maglev.sensorless_loop import POLES, integral_gains, sensorless_loop
 
-from .common import StudyContext, table
-from .paper_observer import error_stats, run_cached, steady_windows, window_mask
-from .paper_sensorless import loss
+from .common import StudyContext, matplotlib_pyplot, run_cached, table
+from .metrics import defined_max, defined_mean, error_stats, loss, rms, steady_windows, window_mask
 from .settings import ENGINE, Setting, SettingError, Settings, each, non_negative, nonempty, positive, whole_steps
 
 P = SIMULATION_PARAMS
@@ -148,9 +147,9 @@ def metrics(data: dict, windows, lost_below: float, R: float) -> dict:
         "held": t_loss is None,
         "how": how,
         "t_loss": t_loss,
-        "track_rms": 1e3 * float(np.sqrt(np.mean(e**2))),
+        "track_rms": 1e3 * rms(e),
         "track_max": 1e3 * float(np.max(np.abs(e))),
-        "uC_rms": float(np.sqrt(np.mean(data["u_C"] ** 2))),
+        "uC_rms": rms(data["u_C"]),
         "uC_peak": float(np.max(np.abs(data["u_C"]))),
         "R_end": float(np.mean(data["R_hat"][t >= t[-1] - 0.5])),
     }
@@ -164,153 +163,48 @@ def metrics(data: dict, windows, lost_below: float, R: float) -> dict:
     return out
 
 
-def _over(rows: list[dict], key: str, reduce) -> float:
-    """``reduce`` of ``key`` over the runs where it is defined (a lost run has no hold-phase numbers)."""
-    v = [r[key] for r in rows if not math.isnan(r[key])]
-    return float(reduce(v)) if v else math.nan
-
-
-def _mean(rows: list[dict], key: str) -> float:
-    return _over(rows, key, np.mean)
-
-
-def _worst(rows: list[dict], key: str) -> float:
-    return _over(rows, key, np.max)
-
-
 def summarize(label: str, rows: list[dict], extra: dict | None = None) -> dict:
-    """One table row over the seeds: held count, means (worst in brackets where it matters)."""
+    """One table row over the seeds: held count, means (worst in brackets where it matters).
+
+    A lost run has no hold-phase numbers (NaN): the means and maxima are over the runs that have them
+    (:func:`studies.metrics.defined_mean`).
+    """
     lost = [r for r in rows if not r["held"]]
     when = ", ".join(f"{r['t_loss']:.3g} s" for r in lost[:3]) + (" ..." if len(lost) > 3 else "")
+
+    def mean(key: str) -> float:
+        return defined_mean([r[key] for r in rows])
+
+    def worst(key: str) -> float:
+        return defined_max([r[key] for r in rows])
+
     return {
         "case": label,
         **(extra or {}),
         "held": f"{len(rows) - len(lost)}/{len(rows)}" + (f" (lost at {when}: {lost[0]['how']})" if lost else ""),
-        "track RMS [mm]": _mean(rows, "track_rms"),
-        "track RMS hold [mm]": _mean(rows, "track_rms_hold"),
-        "track max [mm]": _worst(rows, "track_max"),
-        "q_hat err RMS hold [mm]": _mean(rows, "q_err_rms_hold"),
-        "q_hat err max hold [mm]": _worst(rows, "q_err_max_hold"),
-        "R_hat end [Ohm]": _mean(rows, "R_end"),
-        "abs(R_hat - R) end [Ohm]": _mean(rows, "R_err"),
-        "u_C RMS [V]": _mean(rows, "uC_rms"),
-        "u_C peak [V]": _worst(rows, "uC_peak"),
+        "track RMS [mm]": mean("track_rms"),
+        "track RMS hold [mm]": mean("track_rms_hold"),
+        "track max [mm]": worst("track_max"),
+        "q_hat err RMS hold [mm]": mean("q_err_rms_hold"),
+        "q_hat err max hold [mm]": worst("q_err_max_hold"),
+        "R_hat end [Ohm]": mean("R_end"),
+        "abs(R_hat - R) end [Ohm]": mean("R_err"),
+        "u_C RMS [V]": mean("uC_rms"),
+        "u_C peak [V]": worst("uC_peak"),
     }
 
 
-def run(ctx: StudyContext) -> None:
-    """Run the study into ``ctx`` (see the module docstring)."""
-    import matplotlib
+# -- cases and runs ----------------------------------------------------------------------------------
+#: Section 1's designs: (label, what the spec sets).
+DESIGNS = {
+    "scheme (sensorless)": {"design": "scheme"},
+    "state feedback, same gains": {"design": "state-feedback"},
+    "paper's design (CE IDA-PBC on the adaptive observer)": {"design": "paper"},
+}
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    t_final = ctx.setting("t_final")
-    dt = ctx.setting("dt")
-    noise = ctx.setting("noise")
-    noise_period = ctx.setting("noise_period")
-    n_seeds = ctx.setting("seeds")
-    resistances = ctx.setting("resistances")
-    record_every = ctx.setting("record_every")
-    engine = ctx.setting("engine")
-    lost_below = ctx.setting("lost_below")
-    ss_window = ctx.setting("ss_window")
-    paper_steps = ctx.setting("paper_steps_per_period")
-    bridge = ctx.setting("linear_analysis")
-    pade = ctx.setting("pade_order")
-    t_lin = ctx.setting("t_lin")
-    seeds = list(range(n_seeds))
-    windows = steady_windows(t_final, 1.0, 4.0, ss_window)
-    dt_paper = SIMULATION_TUNING.eps / paper_steps
-    every_paper = max(1, round(record_every * dt / dt_paper))
-
-    def one(spec: dict) -> dict:
-        paper = spec["design"] == "paper"
-        step, every = (dt_paper, every_paper) if paper else (dt, record_every)
-        # the noise is held over whole steps: the paper's design draws it at the nearest multiple of its dt
-        spec = {"noise": noise, "noise_period": max(1, round(noise_period / step)) * step, **spec}
-        data = run_cached(
-            ctx, {"study": "sensorless", **spec}, lambda: build(spec), t_final, step, RECORD, every, engine
-        )
-        return {"data": data, **metrics(data, windows, lost_below, spec["R"])}
-
-    def sweep(base: dict, rs=None) -> dict[float, list[dict]]:
-        return {R: [one({**base, "R": R, "seed": s}) for s in seeds] for R in (rs or resistances)}
-
-    gains = integral_gains(P, POLES)
-    ctx.headline["gains"] = gains
-    ctx.write(
-        "Plant: Table I (simulation), `R` in "
-        + ", ".join(f"{R:g}" for R in resistances)
-        + f" Ohm. Reference: 0 / -1 mm pulse, period 4 s. {t_final:g} s runs at dt = {dt:g} s, current noise "
-        f"uniform +-{1e3 * noise:g} mA drawn every {1e3 * noise_period:g} ms, seeds {seeds}. Hold phases: the last "
-        f"{ss_window:g} s of each reference level after the first. A ball is lost when it reaches the magnet or falls "
-        f"below {1e3 * lost_below:g} mm.\n\n"
-        f"Scheme: A0 = {T.A0:g} V, eps = {T.eps:g} s, d = {T.d:g} s, gamma <S^2> = {T.rate:g} 1/s, L: {T.L0:g} -> "
-        f"{T.L1:g} (tau {T.tau:g} s), rho = L^2 / (4 i*^2) with i* = {T.i_star:g} A, gamma_p = {T.gamma_p:g}, "
-        f"p_f pole {T.a_pf:g} 1/s, R_hat(0) = {T.R0:g} Ohm, lam_hat(0) = lam_star.\n\n"
-        "Gains placing the averaged state-feedback poles at "
-        + ", ".join(f"{p:g}" for p in POLES)
-        + " (Ackermann on the averaged plant, `integral_gains`): "
-        + ", ".join(f"{k} = {v:.6g}" for k, v in gains.items())
-        + ".\n"
-    )
-
-    # 1. the scheme, state feedback with the same gains, the paper's design
-    designs = {
-        "scheme (sensorless)": {"design": "scheme"},
-        "state feedback, same gains": {"design": "state-feedback"},
-        "paper's design (CE IDA-PBC on the adaptive observer)": {"design": "paper"},
-    }
-    main = {label: sweep(base) for label, base in designs.items()}
-    rows = [summarize(label, runs, {"R [Ohm]": R}) for label, by_r in main.items() for R, runs in by_r.items()]
-    ctx.headline["main"] = rows
-    held_all = all(r["held"] for r in sum(main["scheme (sensorless)"].values(), []))
-    ctx.headline["scheme_held_every_run"] = held_all
-    ctx.write(
-        "## 1. The scheme, state feedback and the paper's design\n\n"
-        f"Means over {n_seeds} seeds (maxima for the `max` and `peak` columns). Tracking error `q - q_ref`; "
-        "`u_C` is the controller's voltage (the probing excluded). The paper's design runs with its own tuning "
-        f"(A0 = {SIMULATION_TUNING.A0:g} V, eps = 1/300 s) at dt = eps/{paper_steps}.\n\n" + table(rows)
-    )
-
-    fig, ax = plt.subplots(3, 1, figsize=(9, 9))
-    mid = 2.52 if 2.52 in resistances else resistances[0]
-    for label, style in zip(designs, ("C0-", "C2--", "C3-")):
-        d = main[label][mid][0]["data"]
-        for a in ax[:2]:
-            a.plot(d["t"], 1e3 * d["q"], style, lw=0.8, label=label)
-    d0 = main["scheme (sensorless)"][mid][0]["data"]
-    for a in ax[:2]:
-        a.plot(d0["t"], 1e3 * d0["q_ref"], "k:", lw=0.8, label="q_ref")
-        a.set_ylabel("q [mm]")
-    ax[0].set_ylim(-2.5, 5.5)
-    ax[0].legend(fontsize=7, loc="upper right")
-    ax[1].set_xlim(0.0, 0.5)
-    ax[1].set_ylim(-2.5, 5.5)
-    ax[1].set_title("first 0.5 s", fontsize=9)
-    for R in resistances:
-        d = main["scheme (sensorless)"][R][0]["data"]
-        ax[2].plot(d["t"], d["R_hat"], lw=0.8, label=f"R = {R:g} Ohm")
-        ax[2].axhline(R, color="0.6", lw=0.5)
-    ax[2].set_ylabel("R_hat [Ohm]")
-    ax[2].set_xlabel("t [s]")
-    ax[2].legend(fontsize=7)
-    ctx.figure(
-        fig,
-        "compare",
-        f"Position with the scheme, state feedback (same gains) and the paper's design, seed 0, R = {mid:g} Ohm "
-        "(the paper's design reaches the magnet within the first 0.2 s); below, R_hat of the scheme for each R.",
-    )
-
-    fig, ax = plt.subplots(figsize=(9, 3.5))
-    d = main["scheme (sensorless)"][mid][0]["data"]
-    ax.plot(d["t"], 1e3 * (d["q_hat"] - d["q"]), lw=0.6)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("q_hat - q [mm]")
-    ctx.figure(fig, "estimate", f"Position-estimate error of the scheme, seed 0, R = {mid:g} Ohm.")
-
-    # 2. robustness
+def robust_changes(noise: float) -> dict[str, dict]:
+    """Section 2's changes, each alone (module docstring), by label; ``noise``: the study's."""
     lam_cases = {
         f"lam_hat(0) = {f:g} lam_star" + (", 1 s warm-up" if w else ""): {
             "lam0_factor": f,
@@ -319,7 +213,7 @@ def run(ctx: StudyContext) -> None:
         for f in (0.8, 1.2)
         for w in (False, True)
     }
-    robust_cases = {
+    return {
         "nominal": {},
         "A0 = 2 V": {"tuning": {"A0": 2.0}},
         "noise doubled (6 mA)": {"noise": 2 * noise},
@@ -334,13 +228,158 @@ def run(ctx: StudyContext) -> None:
             for tau in ACTUATOR_DELAYS
         },
     }
-    robust = {label: sweep({"design": "scheme", **change}, rs=[mid])[mid] for label, change in robust_cases.items()}
-    rrows = [summarize(label, runs) for label, runs in robust.items()]
-    ctx.headline["robustness"] = rrows
-    ctx.write(f"## 2. Robustness (R = {mid:g} Ohm, {n_seeds} seeds, one change each)\n\n" + table(rrows))
 
-    fig, ax = plt.subplots(figsize=(9, 4))
-    for label in lam_cases:
+
+def study_settings(ctx: StudyContext) -> dict:
+    """The settings and what follows from them: the seeds, the hold windows, the paper's step, the middle R."""
+    s = dict(ctx.settings)
+    s["seed_list"] = list(range(s["seeds"]))
+    s["windows"] = steady_windows(s["t_final"], 1.0, 4.0, s["ss_window"])
+    s["dt_paper"] = SIMULATION_TUNING.eps / s["paper_steps_per_period"]
+    s["every_paper"] = max(1, round(s["record_every"] * s["dt"] / s["dt_paper"]))
+    s["mid"] = 2.52 if 2.52 in s["resistances"] else s["resistances"][0]
+    return s
+
+
+def cases(s: dict) -> list[dict]:
+    """Every run: ``section`` (1, 2 or 4), ``label`` (its table row) and ``spec`` (:func:`build`'s, complete).
+
+    Section 1 and the ablations at every resistance, the robustness at the middle one; every seed.
+    """
+
+    def sweep(section: int, label: str, base: dict, rs: list[float]) -> list[dict]:
+        out = []
+        for R in dict.fromkeys(rs):
+            for seed in s["seed_list"]:
+                spec = {**base, "R": R, "seed": seed}
+                # the noise is held over whole steps: the paper's design draws it at the nearest multiple of its dt
+                step = s["dt_paper"] if spec["design"] == "paper" else s["dt"]
+                spec = {"noise": s["noise"], "noise_period": max(1, round(s["noise_period"] / step)) * step, **spec}
+                out.append({"section": section, "label": label, "spec": spec})
+        return out
+
+    out = []
+    for label, base in DESIGNS.items():
+        out += sweep(1, label, base, s["resistances"])
+    for label, change in robust_changes(s["noise"]).items():
+        out += sweep(2, label, {"design": "scheme", **change}, [s["mid"]])
+    for label, change in ABLATIONS.items():
+        out += sweep(4, label, {"design": "scheme", **change}, s["resistances"])
+    return out
+
+
+def run_case(ctx: StudyContext, s: dict, case: dict) -> dict:
+    """One run (:func:`studies.common.run_cached`: once per spec) and its :func:`metrics`; the data under ``data``."""
+    spec = case["spec"]
+    step, every = (s["dt_paper"], s["every_paper"]) if spec["design"] == "paper" else (s["dt"], s["record_every"])
+    key = {"study": "sensorless", **spec}
+    data = run_cached(ctx, key, lambda: build(spec), s["t_final"], step, RECORD, every, s["engine"])
+    return {"data": data, **metrics(data, s["windows"], s["lost_below"], spec["R"])}
+
+
+def run(ctx: StudyContext) -> None:
+    """Run the study into ``ctx`` (see the module docstring)."""
+    s = study_settings(ctx)
+    todo = cases(s)
+    results = [run_case(ctx, s, c) for c in todo]
+    main, robust, ablations = {}, {}, {}  # label -> R -> the runs over the seeds (robust: label -> runs)
+    for case, r in zip(todo, results):
+        section = {1: main, 2: robust, 4: ablations}[case["section"]]
+        section.setdefault(case["label"], {}).setdefault(case["spec"]["R"], []).append(r)
+    robust = {label: by_r[s["mid"]] for label, by_r in robust.items()}
+    report_intro(ctx, s)
+    report_main(ctx, s, main)
+    figures_main(ctx, s, main)
+    report_robustness(ctx, s, robust)
+    figure_initial_flux(ctx, robust)
+    if s["linear_analysis"]:
+        from .sensorless_linear import linear_analysis
+
+        ctx.write(linear_analysis(ctx, t_lin=s["t_lin"], pade=s["pade_order"]))
+    report_ablations(ctx, s, ablations)
+
+
+# -- report and figures ------------------------------------------------------------------------------
+def report_intro(ctx: StudyContext, s: dict) -> None:
+    gains = integral_gains(P, POLES)
+    ctx.headline["gains"] = gains
+    ctx.write(
+        "Plant: Table I (simulation), `R` in "
+        + ", ".join(f"{R:g}" for R in s["resistances"])
+        + f" Ohm. Reference: 0 / -1 mm pulse, period 4 s. {s['t_final']:g} s runs at dt = {s['dt']:g} s, current "
+        f"noise uniform +-{1e3 * s['noise']:g} mA drawn every {1e3 * s['noise_period']:g} ms, seeds "
+        f"{s['seed_list']}. Hold phases: the last {s['ss_window']:g} s of each reference level after the first. "
+        f"A ball is lost when it reaches the magnet or falls below {1e3 * s['lost_below']:g} mm.\n\n"
+        f"Scheme: A0 = {T.A0:g} V, eps = {T.eps:g} s, d = {T.d:g} s, gamma <S^2> = {T.rate:g} 1/s, L: {T.L0:g} -> "
+        f"{T.L1:g} (tau {T.tau:g} s), rho = L^2 / (4 i*^2) with i* = {T.i_star:g} A, gamma_p = {T.gamma_p:g}, "
+        f"p_f pole {T.a_pf:g} 1/s, R_hat(0) = {T.R0:g} Ohm, lam_hat(0) = lam_star.\n\n"
+        "Gains placing the averaged state-feedback poles at "
+        + ", ".join(f"{p:g}" for p in POLES)
+        + " (Ackermann on the averaged plant, `integral_gains`): "
+        + ", ".join(f"{k} = {v:.6g}" for k, v in gains.items())
+        + ".\n"
+    )
+
+
+def report_main(ctx: StudyContext, s: dict, main: dict) -> None:
+    rows = [summarize(label, runs, {"R [Ohm]": R}) for label, by_r in main.items() for R, runs in by_r.items()]
+    ctx.headline["main"] = rows
+    ctx.headline["scheme_held_every_run"] = all(r["held"] for r in sum(main["scheme (sensorless)"].values(), []))
+    ctx.write(
+        "## 1. The scheme, state feedback and the paper's design\n\n"
+        f"Means over {s['seeds']} seeds (maxima for the `max` and `peak` columns). Tracking error `q - q_ref`; "
+        "`u_C` is the controller's voltage (the probing excluded). The paper's design runs with its own tuning "
+        f"(A0 = {SIMULATION_TUNING.A0:g} V, eps = 1/300 s) at dt = eps/{s['paper_steps_per_period']}.\n\n" + table(rows)
+    )
+
+
+def figures_main(ctx: StudyContext, s: dict, main: dict) -> None:
+    """The three designs' positions, the scheme's ``R_hat`` for each R, and its position-estimate error."""
+    plt, mid = matplotlib_pyplot(), s["mid"]
+    fig, ax = plt.subplots(3, 1, figsize=(9, 9))
+    for label, style in zip(DESIGNS, ("C0-", "C2--", "C3-")):
+        d = main[label][mid][0]["data"]
+        for a in ax[:2]:
+            a.plot(d["t"], 1e3 * d["q"], style, lw=0.8, label=label)
+    d0 = main["scheme (sensorless)"][mid][0]["data"]
+    for a in ax[:2]:
+        a.plot(d0["t"], 1e3 * d0["q_ref"], "k:", lw=0.8, label="q_ref")
+        a.set_ylabel("q [mm]")
+    ax[0].set_ylim(-2.5, 5.5)
+    ax[0].legend(fontsize=7, loc="upper right")
+    ax[1].set_xlim(0.0, 0.5)
+    ax[1].set_ylim(-2.5, 5.5)
+    ax[1].set_title("first 0.5 s", fontsize=9)
+    for R in s["resistances"]:
+        d = main["scheme (sensorless)"][R][0]["data"]
+        ax[2].plot(d["t"], d["R_hat"], lw=0.8, label=f"R = {R:g} Ohm")
+        ax[2].axhline(R, color="0.6", lw=0.5)
+    ax[2].set_ylabel("R_hat [Ohm]")
+    ax[2].set_xlabel("t [s]")
+    ax[2].legend(fontsize=7)
+    ctx.figure(
+        fig,
+        "compare",
+        f"Position with the scheme, state feedback (same gains) and the paper's design, seed 0, R = {mid:g} Ohm "
+        "(the paper's design reaches the magnet within the first 0.2 s); below, R_hat of the scheme for each R.",
+    )
+
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    ax.plot(d0["t"], 1e3 * (d0["q_hat"] - d0["q"]), lw=0.6)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("q_hat - q [mm]")
+    ctx.figure(fig, "estimate", f"Position-estimate error of the scheme, seed 0, R = {mid:g} Ohm.")
+
+
+def report_robustness(ctx: StudyContext, s: dict, robust: dict) -> None:
+    rows = [summarize(label, runs) for label, runs in robust.items()]
+    ctx.headline["robustness"] = rows
+    ctx.write(f"## 2. Robustness (R = {s['mid']:g} Ohm, {s['seeds']} seeds, one change each)\n\n" + table(rows))
+
+
+def figure_initial_flux(ctx: StudyContext, robust: dict) -> None:
+    fig, ax = matplotlib_pyplot().subplots(figsize=(9, 4))
+    for label in (label for label in robust if label.startswith("lam_hat(0)")):
         d = robust[label][0]["data"]
         ax.plot(d["t"], 1e3 * d["q"], lw=0.8, label=label)
     ax.plot(d["t"], 1e3 * d["q_ref"], "k:", lw=0.8, label="q_ref")
@@ -351,20 +390,14 @@ def run(ctx: StudyContext) -> None:
     ax.legend(fontsize=7)
     ctx.figure(fig, "initial_flux", "Initial flux errors with and without the 1 s state-feedback warm-up, seed 0.")
 
-    # 3. the linear analysis through the bridge
-    if bridge:
-        from .sensorless_linear import linear_analysis
 
-        ctx.write(linear_analysis(ctx, t_lin=t_lin, pade=pade))
-
-    # 4. ablations
-    abl = {label: sweep({"design": "scheme", **change}) for label, change in ABLATIONS.items()}
-    arows = [summarize(label, sum(by_r.values(), [])) for label, by_r in abl.items()]
-    ctx.headline["ablations"] = arows
+def report_ablations(ctx: StudyContext, s: dict, ablations: dict) -> None:
+    rows = [summarize(label, sum(by_r.values(), [])) for label, by_r in ablations.items()]
+    ctx.headline["ablations"] = rows
     ctx.write(
-        f"## 4. Ablations (each removes one ingredient; all R, {n_seeds} seeds each)\n\n"
+        f"## 4. Ablations (each removes one ingredient; all R, {s['seeds']} seeds each)\n\n"
         "Without integral action the gains place the three poles at -60 (ki = 0). Without the schedule the "
         "flux and resistance gains are constant at their final (or initial) values. Demodulating `y` feeds "
         "Prop. 1's virtual-output estimate (gamma <S^2> = 100 1/s) to the controller and the momentum "
-        "observer instead of `x2f`; the flux error still comes from `x2f`.\n\n" + table(arows)
+        "observer instead of `x2f`; the flux error still comes from `x2f`.\n\n" + table(rows)
     )

@@ -29,14 +29,16 @@ from systems.maglev.sensorless import SENSORLESS_TUNING
 from systems.maglev.sensorless_loop import POLES, sensorless_loop
 
 from .common import StudyContext, table
-from .linear import cut_margins, damping, error_db_deg, fmt_pole, lock_in, participation
+from .linear import cut_margins, damping, fmt_pole, participation
+from .metrics import error_db_deg, lock_in
 
 P, T = SIMULATION_PARAMS, SENSORLESS_TUNING
 #: Harmonics of the averaged models of this study, and the count they are checked against.
 HARMONICS, HARMONICS_CHECK = 2, 3
 
 
-def _slowest(lin, n: int, band: float) -> list[complex]:
+def slowest(lin, n: int, band: float) -> list[complex]:
+    """The ``n`` rightmost poles with ``0 <= Im < band``, without those at 0 (``|Re| <= 1e-6``)."""
     ev = np.linalg.eigvals(lin.A)
     ev = ev[(np.abs(ev.real) > 1e-6) & (ev.imag >= 0) & (ev.imag < band)]
     return sorted(ev, key=lambda p: -p.real)[:n]
@@ -190,7 +192,7 @@ def frequency_check(
     return rows
 
 
-def _margin_verdict(checks: list[dict]) -> str:
+def margin_verdict(checks: list[dict]) -> str:
     """Whether the simulations at 0.9 and 1.1 times each model delay margin bracket it, in a sentence."""
     verdicts = []
     for voltage in dict.fromkeys(c["observer fed"] for c in checks):
@@ -207,7 +209,7 @@ def _margin_verdict(checks: list[dict]) -> str:
     return "; ".join(verdicts).capitalize() + "."
 
 
-def _truncation_verdict(spread: dict, H: int, H_check: int) -> str:
+def truncation_verdict(spread: dict, H: int, H_check: int) -> str:
     """What the slow poles' moves between one, ``H`` and ``H_check`` harmonics say about the truncation."""
     one = max(v[0] for v in spread.values())
     more = max(v[1] for v in spread.values())
@@ -221,54 +223,55 @@ def _truncation_verdict(spread: dict, H: int, H_check: int) -> str:
     )
 
 
-def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> str:
-    """Poles of the averaged state-feedback and sensorless loops and margins; the report section."""
-    band = math.pi / T.eps  # half the probing frequency [rad/s]
-    ref = Constant(0.0)
-    H = HARMONICS
-    models = {}
+class AveragedModels:
+    """:func:`averaged_loop` once per (mode, harmonics, A0, Pade order) at ``t_lin``; the sensorless orbit
+    searched from the state-feedback one of the same model."""
 
-    def model(mode: str, h: int, A0: float = T.A0, order: int = pade):
-        """``averaged_loop`` once per (mode, harmonics, A0, Pade order); sensorless from the state-feedback orbit."""
-        key = (mode, h, A0, order)
-        if key not in models:
-            guess = model("state-feedback", h, A0, order)[0] if mode == "sensorless" else None
-            models[key] = averaged_loop(mode, t_lin, order, h, A0=A0, guess=guess)
-        return models[key]
+    def __init__(self, t_lin: float, pade: int):
+        self.t_lin, self.pade, self.models = t_lin, pade, {}
 
-    op_sf, lin_sf = model("state-feedback", H)
-    op_ce, lin_ce = model("sensorless", H)
-    sf_rows, ce_rows = slow_poles(lin_sf, band), slow_poles(lin_ce, band)
-    ev_ce = np.linalg.eigvals(lin_ce.A)
-    # the slow band, without the WZOH's conserved integral at 0
-    worst = max(ev_ce.real[(np.abs(ev_ce.real) > 1e-6) & (np.abs(ev_ce.imag) < band)])
-    images = []  # outside the band: the images of the slow modes at +- j h omega, against the Pade order
+    def __call__(self, mode: str, h: int, A0: float = T.A0, order: int | None = None):
+        key = (mode, h, A0, self.pade if order is None else order)
+        if key not in self.models:
+            guess = self("state-feedback", h, A0, key[3])[0] if mode == "sensorless" else None
+            self.models[key] = averaged_loop(mode, self.t_lin, key[3], h, A0=A0, guess=guess)
+        return self.models[key]
+
+
+def pade_images(models: AveragedModels, band: float) -> list[dict]:
+    """Outside the band: the images of the slow modes at ``+- j h omega``, against the Pade order."""
+    rows = []
     for order in (3, 5, 7, 9):
-        lin_o = model("sensorless", H, order=order)[1]
+        lin_o = models("sensorless", HARMONICS, order=order)[1]
         pw = [(p, who) for p, who in participation(lin_o.A, lin_o.state_labels) if abs(p.real) > 1e-6]
         inside = [p for p, _ in pw if abs(p.imag) < band]
         p_out, who = max(((p, w) for p, w in pw if abs(p.imag) >= band), key=lambda pw: pw[0].real)
-        images.append(
+        rows.append(
             {
                 "Pade order": order,
-                "slowest in the band": ", ".join(fmt_pole(p) for p in _slowest(lin_o, 2, band)),
+                "slowest in the band": ", ".join(fmt_pole(p) for p in slowest(lin_o, 2, band)),
                 "largest Re in the band": max(p.real for p in inside),
                 "largest Re outside": p_out.real,
                 "at Im [rad/s]": abs(p_out.imag),
                 "largest participation": who,
             }
         )
-    small = {}
-    for A0 in (1.0, 0.1):
-        ev = np.linalg.eigvals(model("state-feedback", H, A0)[1].A)
-        small[A0] = sorted((p for p in ev if -100 < p.real < -20 and 0 <= p.imag < 30), key=lambda p: p.real)
-    mrows, first = [], {}  # first: the first-harmonic model's delay margins, for comparison
+    return rows
+
+
+def margins(ctx: StudyContext, models: AveragedModels, band: float) -> tuple[list[dict], dict, list[dict]]:
+    """The margins of the loop cut at the controller, the first-harmonic model's delay margins, and the
+    delay margins checked by simulation at 0.9, 1.1 and 2 times the model's."""
+    t_lin, pade, H = models.t_lin, models.pade, HARMONICS
+    ref = Constant(0.0)
+    op_sf, op_ce = models("state-feedback", H)[0], models("sensorless", H)[0]
+    rows, first = [], {}
     for voltage in ("applied", "commanded"):
         cut = sensorless_loop("sensorless", reference=ref, cut=True, voltage=voltage)
-        mrows.append({"observer fed": voltage, **cut_margins(cut, op_ce, t_lin, pade, band, H)})
-        first[voltage] = cut_margins(cut, model("sensorless", 1)[0], t_lin, pade, band, 1)["delay margin [ms]"]
+        rows.append({"observer fed": voltage, **cut_margins(cut, op_ce, t_lin, pade, band, H)})
+        first[voltage] = cut_margins(cut, models("sensorless", 1)[0], t_lin, pade, band, 1)["delay margin [ms]"]
     checks = []
-    for row in mrows:
+    for row in rows:
         dm = row["delay margin [ms]"]
         for factor in (0.9, 1.1, 2.0):
             tau = round(factor * dm * 10) / 1e4  # whole steps of 0.1 ms
@@ -281,22 +284,26 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
                 }
             )
     cut_sf = sensorless_loop("state-feedback", reference=ref, cut=True)
-    mrows.append({"observer fed": "(state feedback)", **cut_margins(cut_sf, op_sf, t_lin, pade, band, H)})
-    # the slow modes with one, HARMONICS and HARMONICS_CHECK harmonics, against the simulation, at the
-    # study's probing and at a smaller one
-    A0_small = 2.0
-    decay = []
-    harmonic_spread = {}  # (loop, A0) -> the largest move of its slow poles: one to H harmonics, H to the check
+    rows.append({"observer fed": "(state feedback)", **cut_margins(cut_sf, op_sf, t_lin, pade, band, H)})
+    return rows, first, checks
+
+
+def harmonic_decay(ctx: StudyContext, models: AveragedModels, band: float) -> tuple[list[dict], dict]:
+    """The slow modes with one, ``HARMONICS`` and ``HARMONICS_CHECK`` harmonics against the simulated decay, at
+    the study's probing and at a smaller one; and per (loop, A0) the largest move of its slow poles (one to
+    ``HARMONICS`` harmonics, ``HARMONICS`` to the check)."""
+    H, A0_small = HARMONICS, 2.0
+    decay, spread = [], {}
     for mode, A0 in (("state-feedback", T.A0), ("sensorless", T.A0), ("sensorless", A0_small)):
         row = {"loop": mode, "A0 [V]": A0}
-        poles = {h: _slowest(model(mode, h, A0)[1], 2, band) for h in (1, H, HARMONICS_CHECK)}
+        poles = {h: slowest(models(mode, h, A0)[1], 2, band) for h in (1, H, HARMONICS_CHECK)}
         for h, ps in poles.items():
             row[f"{h}-harmonic model, slowest"] = ", ".join(fmt_pole(p) for p in ps)
-        harmonic_spread[(mode, A0)] = tuple(
+        spread[(mode, A0)] = tuple(
             max(abs(a - b) for a, b in zip(poles[lo], poles[hi])) for lo, hi in ((1, H), (H, HARMONICS_CHECK))
         )
-        slowest = _slowest(model(mode, H, A0)[1], 2, band)
-        pair = (slowest[0], slowest[0].conjugate()) if slowest[0].imag > 1e-9 else tuple(slowest)
+        first = slowest(models(mode, H, A0)[1], 2, band)
+        pair = (first[0], first[0].conjugate()) if first[0].imag > 1e-9 else tuple(first)
         fit = slow_decay(ctx, mode, A0)
         if "_fit" in fit:
             # the slow pair's characteristic polynomial s^2 - sum s + product, model against fit
@@ -304,45 +311,76 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
             row[f"{H}-harmonic sum / fit's"] = (pair[0] + pair[1]).real / (2 * f.real)
             row[f"{H}-harmonic product / fit's"] = (pair[0] * pair[1]).real / abs(f) ** 2
         decay.append({**row, **fit})
-    freq = frequency_check(ctx, t_lin, pade, {h: model("state-feedback", h)[0] for h in (1, H)})
-    worst_h, worst_1 = (
-        max(max(abs(r[f"{h}-harmonic model: error [dB]"]), abs(r[f"{h}-harmonic: [deg]"])) for r in freq)
+    return decay, spread
+
+
+def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> str:
+    """Poles of the averaged state-feedback and sensorless loops and margins; the report section.
+
+    Sets ``ctx.headline["linear"]``; the runs it simulates are cached (``ctx.cached``).
+    """
+    band = math.pi / T.eps  # half the probing frequency [rad/s]
+    H, models = HARMONICS, AveragedModels(t_lin, pade)
+    lin_sf, lin_ce = models("state-feedback", H)[1], models("sensorless", H)[1]
+    ev_ce = np.linalg.eigvals(lin_ce.A)
+    r = {"t_lin": t_lin, "pade": pade, "band": band}
+    r["sf_rows"], r["ce_rows"] = slow_poles(lin_sf, band), slow_poles(lin_ce, band)
+    # the slow band, without the WZOH's conserved integral at 0
+    r["worst"] = max(ev_ce.real[(np.abs(ev_ce.real) > 1e-6) & (np.abs(ev_ce.imag) < band)])
+    r["images"] = pade_images(models, band)
+    r["small"] = {}
+    for A0 in (1.0, 0.1):
+        ev = np.linalg.eigvals(models("state-feedback", H, A0)[1].A)
+        r["small"][A0] = sorted((p for p in ev if -100 < p.real < -20 and 0 <= p.imag < 30), key=lambda p: p.real)
+    r["mrows"], r["first"], r["checks"] = margins(ctx, models, band)
+    r["decay"], r["spread"] = harmonic_decay(ctx, models, band)
+    r["freq"] = frequency_check(ctx, t_lin, pade, {h: models("state-feedback", h)[0] for h in (1, H)})
+    r["worst_h"], r["worst_1"] = (
+        max(max(abs(row[f"{h}-harmonic model: error [dB]"]), abs(row[f"{h}-harmonic: [deg]"])) for row in r["freq"])
         for h in (H, 1)
     )
     ctx.headline["linear"] = {
         "harmonics": H,
-        "q_over_r": freq,
-        "slow_decay": decay,
-        "state_feedback_poles": sf_rows,
-        "sensorless_poles": ce_rows,
-        "sensorless_max_real": float(worst),
-        "images": images,
-        "margins": mrows,
-        "first_harmonic_delay_margins_ms": first,
-        "harmonic_spread": {f"{m} at {a:g} V": list(v) for (m, a), v in harmonic_spread.items()},
-        "delay_checks": checks,
+        "q_over_r": r["freq"],
+        "slow_decay": r["decay"],
+        "state_feedback_poles": r["sf_rows"],
+        "sensorless_poles": r["ce_rows"],
+        "sensorless_max_real": float(r["worst"]),
+        "images": r["images"],
+        "margins": r["mrows"],
+        "first_harmonic_delay_margins_ms": r["first"],
+        "harmonic_spread": {f"{m} at {a:g} V": list(v) for (m, a), v in r["spread"].items()},
+        "delay_checks": r["checks"],
     }
+    return report(r)
+
+
+def report(r: dict) -> str:
+    """The report section of :func:`linear_analysis`'s results ``r``."""
+    H, band, first = HARMONICS, r["band"], r["first"]
     return (
-        f"## 3. The averaged closed loop through the bridge (t = {t_lin:g} s, Pade order {pade})\n\n"
+        f"## 3. The averaged closed loop through the bridge (t = {r['t_lin']:g} s, Pade order {r['pade']})\n\n"
         f"Poles with 0 <= Im < {band:.0f} rad/s (half the probing frequency), the state of largest participation "
         "beside each. The designed state-feedback set is " + ", ".join(f"{p:g}" for p in POLES) + "; the "
         "observer's own: the flux/resistance pair at the double pole -L1/2 = "
         f"{-T.L1 / 2:g}, the flux-error estimator at -gamma <S^2> = {-T.rate:g}, the KKL at -gamma_p/m = "
         f"{-T.gamma_p / P.m:.4g}, the p_f filter at {-T.a_pf:g} 1/s.\n\n"
-        "**State feedback (observer watching):**\n\n" + table(sf_rows) + "\nThe designed triple pole at -60 is split "
+        "**State feedback (observer watching):**\n\n"
+        + table(r["sf_rows"])
+        + "\nThe designed triple pole at -60 is split "
         "by the probing: the averaged plant couples to the first harmonic (the mean force and the flux ripple "
         "depend on each other), an O(A0^2) change, and a triple root moves as its cube root. With A0 = 1 V the "
         "controller poles are "
-        + ", ".join(fmt_pole(p) for p in small[1.0])
+        + ", ".join(fmt_pole(p) for p in r["small"][1.0])
         + ", with A0 = 0.1 V "
-        + ", ".join(fmt_pole(p) for p in small[0.1])
+        + ", ".join(fmt_pole(p) for p in r["small"][0.1])
         + ": the design is recovered as A0 -> 0.\n\n**Sensorless:**\n\n"
-        + table(ce_rows)
-        + f"\nAll poles of the band in the left half-plane (largest real part {worst:.3g} 1/s; the WZOH's conserved "
+        + table(r["ce_rows"])
+        + f"\nAll poles of the band in the left half-plane (largest real part {r['worst']:.3g} 1/s; the WZOH's conserved "
         "integral at 0 excluded). Outside the band sit the images of the slow modes at +- j h omega, h up to "
         f"{H}: in an exact model each Floquet exponent appears at every image, in a truncated one the images "
         "carry the truncation and the delay approximants' error. Against the Pade order of the delay lines:"
-        "\n\n" + table(images) + "\nThe slow poles do not move with the order. The largest real part outside "
+        "\n\n" + table(r["images"]) + "\nThe slow poles do not move with the order. The largest real part outside "
         "the band changes sign with it. It sits near 2 omega, in the second-harmonic coordinates of the "
         "flux/resistance estimator and the WZOH (participation labels are indicative). That pair is not a "
         "mode of the loop: a second harmonic growing at that rate would show in `x2f` within seconds, and "
@@ -354,8 +392,8 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         "therefore measured, against the simulated decay. Noise-free runs from `R_hat(0) = 2`, reference 0, "
         "30 s; `R_hat` after 3 s fitted by a damped pair; the harmonics of `x2f` over the last second by "
         "lock-in:\n\n"
-        + table(decay)
-        + f"\n{_truncation_verdict(harmonic_spread, H, HARMONICS_CHECK)} What remains between the models and the "
+        + table(r["decay"])
+        + f"\n{truncation_verdict(r['spread'], H, HARMONICS_CHECK)} What remains between the models and the "
         "fits (two real poles against a lightly damped pair) is, in the coefficients of the pair's "
         "characteristic polynomial, of the same size in the sensorless loop as under state feedback (the sum "
         "and product columns), where nothing is demodulated: the error the averaged model makes anyway, not "
@@ -363,19 +401,19 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         "**The reference response, `q / r`, against simulation.** The loop takes its reference as an input "
         "(`reference=Gain(1.0)`); a tone of 0.1 mm on it, noise-free, 16 s, lock-in over the whole periods of "
         "the last 6 s, against both models:\n\n"
-        + table(freq, ".4g")
-        + f"\nThe {H}-harmonic model is within {worst_h:.2g} (dB or deg) of the simulation at every tone, the "
-        f"first-harmonic model within {worst_1:.2g}. The controller poles of the sensorless table above are the "
+        + table(r["freq"], ".4g")
+        + f"\nThe {H}-harmonic model is within {r['worst_h']:.2g} (dB or deg) of the simulation at every tone, the "
+        f"first-harmonic model within {r['worst_1']:.2g}. The controller poles of the sensorless table above are the "
         "model's, and this is their check.\n\n"
         "**Margins, loop cut at the controller output** (the voltage `u_C` the controller would drive; the "
         "observer fed the applied voltage `u_C_in + s` or the one it commanded, `u_C + s`):\n\n"
-        + table(mrows)
+        + table(r["mrows"])
         + "\nGain margins: the factors on the loop gain at which the loop loses stability, below and above 1 "
         "(the plant is open-loop unstable, so a gain too low destabilizes too); the phase margin at the "
         "gain crossover of least phase margin; the delay margin is that phase over its crossover frequency. "
         "Participation labels are indicative: the Pade states of the delay lines share most modes.\n\n"
         "**The delay margins checked by simulation:** the cut closed through `Delay(tau)` (noise-free, "
-        "reference 0, from the usual start):\n\n" + table(checks) + "\n" + _margin_verdict(checks) + " The "
+        "reference 0, from the usual start):\n\n" + table(r["checks"]) + "\n" + margin_verdict(r["checks"]) + " The "
         "first-harmonic model gives "
         f"{first['applied']:.3g} ms (applied) and {first['commanded']:.3g} ms (commanded). An actuator that delays "
         "the probing too is worse than either: it shifts the ripple against the observer's `S(t)` "

@@ -96,12 +96,12 @@ def test_short_study_writes_every_section(short_study):
 
 
 def test_margin_verdict_reads_the_bracketing_runs():
-    from studies.sensorless_linear import _margin_verdict
+    from studies.sensorless_linear import margin_verdict
 
     def rows(voltage, below, above):
         return [{"observer fed": voltage, "simulation": s} for s in (below, above, "lost at 0.1 s")]
 
-    ok = _margin_verdict(rows("applied", "held (8 s)", "lost at 1 s"))
+    ok = margin_verdict(rows("applied", "held (8 s)", "lost at 1 s"))
     assert "confirms" in ok and "applied" in ok
-    assert "does not bracket" in _margin_verdict(rows("commanded", "held (8 s)", "held (8 s)"))
-    assert "does not bracket" in _margin_verdict(rows("commanded", "lost at 2 s", "lost at 1 s"))
+    assert "does not bracket" in margin_verdict(rows("commanded", "held (8 s)", "held (8 s)"))
+    assert "does not bracket" in margin_verdict(rows("commanded", "lost at 2 s", "lost at 1 s"))
