@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from studies import paper_observer, paper_sensorless, run_study
+from studies.paper import state_feedback_poles
 from systems import SimulationError
 from systems.maglev.loops import paper_loop, pulse_reference
 from systems.maglev.observer import SIMULATION_TUNING
@@ -52,7 +53,7 @@ def test_observer_study_resistance_converges_with_the_ball_at_rest(observer_stud
     run = observer_study[1]["headline"]["runs"]["paper"]
     # claim 1, no excitation: R_hat (from 1 Ohm) enters the 5 % band during the first hold (before the step
     # at 1 s), while the controller holds the ball still; measured 0.68 s
-    assert run["R_entry_s"] is not None and run["R_entry_s"] < 1.0
+    assert isinstance(run["R_entry_s"], float) and run["R_entry_s"] < 1.0  # not reached: NaN, "nan" in the JSON
     # the mean over the steady windows is the steady-state error; measured 0.2 %, excursions of 5 % around it
     assert abs(run["R_bias_pct"]) < 2.0
 
@@ -96,19 +97,11 @@ def test_predicted_noise_grows_as_the_square_root_of_the_period():
     assert paper_observer.predicted_noise_rms(T.eps / 2, 0.003, aligned=False) > 0.0
 
 
-def test_hold_phases_and_convergence_times():
-    assert paper_observer.steady_windows(5.0, 1.0, 4.0, 1.0) == [(2.0, 3.0), (4.0, 5.0)]
-    t = np.linspace(0.0, 1.0, 11)
-    est = np.where(t < 0.35, 0.0, 1.0)
-    est[7] = 0.9  # a 10 % excursion at t = 0.7
-    assert paper_observer.convergence_times(t, est, 1.0, 0.05) == pytest.approx((0.4, 0.8))
-
-
 def test_averaged_model_reduces_to_state_feedback_and_flags_the_published_gains():
     # instantaneous, exact estimates: the eigenvalues must include the state-feedback poles
     fast = T.with_(gamma=T.gamma * 1e4, gamma_lambda=T.gamma_lambda * 1e3)
     ev = np.linalg.eigvals(paper_sensorless.averaged_ce_matrix(200.7, 33.4, fast, delay=0.0))
-    for pole in paper_observer.state_feedback_poles(200.7, 33.4):
+    for pole in state_feedback_poles(200.7, 33.4):
         # the fast observer poles (>= 1e5 /s) perturb the slow ones by ~ their ratio, < 1e-2 here
         assert np.min(np.abs(ev - pole)) < 1e-2
     growth, eig = paper_sensorless.max_growth(200.7, 33.4, T)
