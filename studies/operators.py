@@ -23,7 +23,8 @@ import numpy as np
 from blocks import WZOH, Delay, HighPass, LowPass, Sine, Sum
 from systems import Diagram, simulate
 
-from .common import StudyContext, table
+from .common import StudyContext, matplotlib_pyplot, table
+from .metrics import sine_amplitude
 from .settings import Setting, SettingError, Settings, each, nonempty, positive, whole_steps
 
 
@@ -78,6 +79,11 @@ SETTINGS = Settings(
 
 
 def build(eps: float, A0: float, slow_amp: float, slow_freq: float, ws: list[float], d: float, a: float) -> Diagram:
+    """The probed signal ``r``, and each operator twice: on ``r`` (``name``) and on the slow part (``name_slow``).
+
+    ``ws``: the WZOH windows (blocks ``wzoh0``, ``wzoh1``, ...) [s]; ``d``: the delay [s]; ``a``: the
+    filters' corner [rad/s].
+    """
     dg = Diagram()
     dg.add("slow", Sine(slow_amp, slow_freq, offset=0.5))
     dg.add("probe", Sine(A0, 1.0 / eps))
@@ -95,73 +101,107 @@ def build(eps: float, A0: float, slow_amp: float, slow_freq: float, ws: list[flo
     return dg
 
 
+def study_settings(ctx: StudyContext) -> dict:
+    """The settings and what follows from them: ``dt``, the delay ``d``, the windows ``ws`` [s]."""
+    s = dict(ctx.settings)
+    s["dt"] = s["eps"] / s["steps_per_period"]
+    s["d"] = s["n"] * s["eps"]
+    s["ws"] = [r * s["eps"] for r in s["w_over_eps"]]
+    return s
+
+
 def run(ctx: StudyContext) -> None:
-    eps = ctx.setting("eps")
-    A0 = ctx.setting("A0")
-    n = ctx.setting("n")
-    a = ctx.setting("a")
-    steps_per_period = ctx.setting("steps_per_period")
-    t_final = ctx.setting("t_final")
-    slow_amp, slow_freq = ctx.setting("slow_amplitude"), ctx.setting("slow_frequency")
-    ratios = ctx.setting("w_over_eps")
-    dt = eps / steps_per_period
-    d = n * eps
-    ws = [r * eps for r in ratios]
-    dg = build(eps, A0, slow_amp, slow_freq, ws, d, a)
-    res = simulate(dg, t_final, dt)
-    t = res.t
-    settle = t >= max(ws + [d]) + 10.0 / a  # after every window has filled and the filters settled
-    # amplitude of a sinusoidal residual: sqrt(2) x its RMS over whole probing periods (not the sampled peak,
-    # which misses the crest by up to 1 - cos(pi / steps_per_period))
-    whole_periods = (np.count_nonzero(settle) // steps_per_period) * steps_per_period
-    tail = slice(t.size - whole_periods, t.size)
+    """Run the study into ``ctx`` (see the module docstring)."""
+    s = study_settings(ctx)
+    res = run_operators(ctx, s)
+    rows = wzoh_rows(s, res)
+    filt = filter_rows(s, res)
+    headline(ctx, s, res, rows, filt)
+    figures(ctx, s, res, rows)
+    report(ctx, s, rows, filt)
 
-    def amplitude(x):
-        return math.sqrt(2.0 * np.mean(x[tail] ** 2))
 
-    omega, Omega = 2 * math.pi / eps, 2 * math.pi * slow_freq
+def run_operators(ctx: StudyContext, s: dict) -> dict:
+    """The one run: every signal of :func:`build`'s diagram and ``t`` (cached)."""
 
+    def compute() -> dict:
+        dg = build(s["eps"], s["A0"], s["slow_amplitude"], s["slow_frequency"], s["ws"], s["d"], s["a"])
+        res = simulate(dg, s["t_final"], s["dt"])
+        return {"t": res.t, **{name: res[name] for name in res.signals}}
+
+    key = {"study": "operators", **{k: v for k, v in s.items() if k in SETTINGS}}
+    return ctx.cached(key, compute)
+
+
+def _tail(s: dict, res: dict) -> slice:
+    """The samples measured: whole probing periods after every window has filled and the filters settled.
+
+    The amplitude of a sinusoidal residual is sqrt(2) x its RMS over them (not the sampled peak, which
+    misses the crest by up to 1 - cos(pi / steps_per_period)).
+    """
+    t, N = res["t"], s["steps_per_period"]
+    whole_periods = (np.count_nonzero(_settled(s, t)) // N) * N
+    return slice(t.size - whole_periods, t.size)
+
+
+def _settled(s: dict, t: np.ndarray) -> np.ndarray:
+    return t >= max(s["ws"] + [s["d"]]) + 10.0 / s["a"]
+
+
+def wzoh_rows(s: dict, res: dict) -> list[dict]:
+    """Per window: the residual probing amplitude against |sinc|, and the slow sine against its delayed copy."""
+    t, tail, A0 = res["t"], _tail(s, res), s["A0"]
+    settle = _settled(s, t)
+    Omega, slow_amp = 2 * math.pi * s["slow_frequency"], s["slow_amplitude"]
     rows = []
-    for j, (r, w) in enumerate(zip(ratios, ws)):
+    for j, (r, w) in enumerate(zip(s["w_over_eps"], s["ws"])):
         resid = res[f"wzoh{j}.y"] - res[f"wzoh{j}_slow.y"]
-        measured = amplitude(resid) / A0
         x = math.pi * r
-        theory = abs(math.sin(x) / x)
         ideal = slow_amp * np.sin(Omega * (t - w / 2)) * math.sin(Omega * w / 2) / (Omega * w / 2) + 0.5
-        lag_err = np.max(np.abs(res[f"wzoh{j}_slow.y"][settle] - ideal[settle]))
         rows.append(
             {
                 "w / eps": r,
-                "residual probing (measured)": measured,
-                "abs sinc (theory)": theory,
-                "max err Z_w[slow] vs theory": lag_err,
+                "residual probing (measured)": sine_amplitude(resid[tail]) / A0,
+                "abs sinc (theory)": abs(math.sin(x) / x),
+                "max err Z_w[slow] vs theory": np.max(np.abs(res[f"wzoh{j}_slow.y"][settle] - ideal[settle])),
                 "1 - sinc(Omega w/2) (O(w^2) bias)": 1 - math.sin(Omega * w / 2) / (Omega * w / 2),
             }
         )
-    whole = [row for row in rows if float(row["w / eps"]).is_integer()]
-    ctx.headline["max_residual_whole_periods"] = max(r["residual probing (measured)"] for r in whole)
-    ctx.headline["max_residual_deviation_from_sinc"] = max(
-        abs(r["residual probing (measured)"] - r["abs sinc (theory)"]) for r in rows
-    )
-    ctx.headline["max_wzoh_slow_error"] = max(r["max err Z_w[slow] vs theory"] for r in rows)
+    return rows
 
-    filt = []
+
+def filter_rows(s: dict, res: dict) -> list[dict]:
+    """The LowPass, HighPass and Delay gains on the probing against theory."""
+    tail, a, omega = _tail(s, res), s["a"], 2 * math.pi / s["eps"]
+    out = []
     for name, theory in (
         ("lowpass", a / math.hypot(a, omega)),
         ("highpass", a * omega / math.hypot(a, omega)),
         ("delay", 1.0),
     ):
         resid = res[f"{name}.y"] - res[f"{name}_slow.y"]
-        filt.append({"operator": name, "probing gain (measured)": amplitude(resid) / A0, "theory": theory})
+        out.append(
+            {"operator": name, "probing gain (measured)": sine_amplitude(resid[tail]) / s["A0"], "theory": theory}
+        )
+    return out
+
+
+def headline(ctx: StudyContext, s: dict, res: dict, rows: list[dict], filt: list[dict]) -> None:
+    t, d = res["t"], s["d"]
+    whole = [row for row in rows if float(row["w / eps"]).is_integer()]
+    ctx.headline["max_residual_whole_periods"] = max(r["residual probing (measured)"] for r in whole)
+    ctx.headline["max_residual_deviation_from_sinc"] = max(
+        abs(r["residual probing (measured)"] - r["abs sinc (theory)"]) for r in rows
+    )
+    ctx.headline["max_wzoh_slow_error"] = max(r["max err Z_w[slow] vs theory"] for r in rows)
     shift = np.max(np.abs(res["delay.y"][t >= d] - np.interp(t[t >= d] - d, t, res["r.y"])))
     ctx.headline["delay_shift_error"] = shift
     ctx.headline["filter_gains"] = {r["operator"]: r["probing gain (measured)"] for r in filt}
 
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def figures(ctx: StudyContext, s: dict, res: dict, rows: list[dict]) -> None:
+    """The WZOH's notch against the window, and the operators' traces over five probing periods."""
+    plt, t, eps, ratios, n = matplotlib_pyplot(), res["t"], s["eps"], s["w_over_eps"], s["n"]
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     grid = np.linspace(0.3, 4.2, 400)
     floor = 1e-16  # log axis: zeros of the theory and rounding-level residuals are drawn at this floor
@@ -191,30 +231,34 @@ def run(ctx: StudyContext) -> None:
     axes[0].set_ylabel("signal [-]")
     axes[0].legend(loc="upper right", fontsize=8)
     axes[1].plot(t[win], res[f"wzoh{j2}.y"][win], label=f"WZOH w = {ratios[j2]:g} eps")
-    axes[1].plot(t[win], res["lowpass.y"][win], label=f"LowPass a = {a:g}")
+    axes[1].plot(t[win], res["lowpass.y"][win], label=f"LowPass a = {s['a']:g}")
     axes[1].plot(t[win], res["slow.y"][win], "--", label="slow")
     axes[1].set_xlabel("time t [s]")
     axes[1].set_ylabel("signal [-]")
     axes[1].legend(loc="upper right", fontsize=8)
     ctx.figure(fig, "traces", "Operators on the probed signal (five probing periods)")
 
+
+def report(ctx: StudyContext, s: dict, rows: list[dict], filt: list[dict]) -> None:
+    h = ctx.headline
     ctx.write(
-        f"Input `r = 0.5 + {slow_amp:g} sin(2 pi {slow_freq:g} t) + {A0:g} sin(2 pi t / eps)`, eps = {eps:.6g} s, "
-        f"simulated {t_final:g} s with RK4 at dt = eps/{steps_per_period} = {dt:.4g} s. Each operator also ran on the "
+        f"Input `r = 0.5 + {s['slow_amplitude']:g} sin(2 pi {s['slow_frequency']:g} t) + {s['A0']:g} sin(2 pi t / eps)`, "
+        f"eps = {s['eps']:.6g} s, simulated {s['t_final']:g} s with RK4 at dt = eps/{s['steps_per_period']} = "
+        f"{s['dt']:.4g} s. Each operator also ran on the "
         "slow part alone; the difference is its response to the probing sine (the operators are linear)."
     )
     ctx.write("## Weighted zero-order hold\n\n" + table(rows))
     ctx.write(
         f"Over a whole number of probing periods the WZOH leaves a probing residual of at most "
-        f"{ctx.headline['max_residual_whole_periods']:.2e} (relative to A0): the window integral of a full "
+        f"{h['max_residual_whole_periods']:.2e} (relative to A0): the window integral of a full "
         "period of a sine vanishes, which is what lets `Y = H_d[y] - Z_2d[y]` of Lemma 1 isolate the probing "
         "term of `y`. Elsewhere the residual follows |sinc| to "
-        f"{ctx.headline['max_residual_deviation_from_sinc']:.1e}. On the slow signal the WZOH is the sine delayed "
+        f"{h['max_residual_deviation_from_sinc']:.1e}. On the slow signal the WZOH is the sine delayed "
         "by w/2 and scaled by sinc(Omega w / 2) (the O(w^2) term of the proof), to "
-        f"{ctx.headline['max_wzoh_slow_error']:.1e}."
+        f"{h['max_wzoh_slow_error']:.1e}."
     )
     ctx.write("## Filters and delay\n\n" + table(filt))
     ctx.write(
-        f"The delay reproduces its input shifted by d = {d:.6g} s to {shift:.1e} (a whole number of steps: exact "
-        "to the linear interpolation used for the comparison)."
+        f"The delay reproduces its input shifted by d = {s['d']:.6g} s to {h['delay_shift_error']:.1e} (a whole "
+        "number of steps: exact to the linear interpolation used for the comparison)."
     )
