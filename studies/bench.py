@@ -6,7 +6,7 @@
   RK4, per step (target <= 2x), on the paper's state-feedback loop with the
   observer and the 3 mA noise (plant, probing, sensor, composed
   ``AdaptiveObserver``, IDA-PBC) over ``paper_t`` seconds at ``dt = eps / 300``;
-  the fused loop is ``studies._fused_paper`` and agrees with the engine bit for
+  the fused loop is ``studies.fused_paper`` and agrees with the engine bit for
   bit (checked here on the run and in tests/studies/test_fused_paper.py).
   The same ratio on a generic ten-block chain written out in this file is kept
   as a secondary row;
@@ -21,7 +21,7 @@
 * the interpreted engine's cost per rk4 step on the paper's loop (target
   <= 40 us) and on a 25-block generic diagram, with what bounds it: its kernel
   calls per step, their cost each, the step cost with every kernel a no-op,
-  and the floor of that many calls of the cheapest kernel (``_interpreted_bound``);
+  and the floor of that many calls of the cheapest kernel (:func:`interpreted_bound`);
 * a cold compile and a warm start of the paper's loop, each in a fresh
   process (targets <= 15 s and <= 1 s),
 
@@ -68,7 +68,7 @@ from systems.simulate import simulate
 
 from .settings import Setting, Settings, positive, whole_steps
 
-__all__ = ["chain", "generic25", "run"]
+__all__ = ["chain", "generic25", "interpreted_bound", "measure", "run"]
 
 
 def check_settings(s: dict) -> None:
@@ -199,7 +199,7 @@ def generic25() -> Diagram:
     return d
 
 
-def _interpreted_bound(d: Diagram, steps: int, dt: float, repeats: int) -> dict:
+def interpreted_bound(d: Diagram, steps: int, dt: float, repeats: int) -> dict:
     """What bounds the interpreted rk4 engine on ``d``: its kernel calls, their cost, and two floors.
 
     * ``calls_per_step``: Python kernel calls per step, counted;
@@ -353,53 +353,72 @@ def measure(out_dir: str | Path, **settings) -> dict:
 
     ``settings``: those of :data:`SETTINGS` (``python -m studies show bench``), checked there.
     """
+    from systems.maglev.loops import paper_loop
+
     cfg = SETTINGS.resolve(settings, study="bench")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    R = int(cfg["repeats"])
     res: dict = {"settings": cfg}
-
-    # 1. compiled against hand-fused, per step: the paper's loop (the target), then the chain
-    from systems.maglev.loops import paper_loop
-
-    from ._fused_paper import run_fused
-
-    eps = float(cfg["eps"])
-    dtp = eps / 300
     loop = paper_loop("state-feedback", noise=0.003)
     cl = compiler.compile_diagram(loop)
-    Tf, ev = float(cfg["paper_t"]), PAPER_RECORD_EVERY
+    res.update(fused_paper_ratio(cfg, loop, cl))
+    res.update(fused_chain_ratio(cfg))
+    res.update(control_speedup(cfg))
+    res.update(paper_loop_costs(cfg, loop, cl))
+    res.update(interpreted_costs(cfg))
+    res.update(compile_times())
+    targets = target_rows(res)
+    print_summary(res, targets)
+    (out / "bench.json").write_text(json.dumps(res, indent=2, default=str))
+    res["targets"] = [{"what": label, "measured": value, "target": target} for label, value, target in targets]
+    return res
+
+
+def fused_paper_ratio(cfg: dict, loop, cl) -> dict:
+    """1. Compiled against the hand-fused loop (:mod:`studies.fused_paper`), per step, on the paper's loop."""
+    from .fused_paper import run_fused
+
+    R, dtp, ev = int(cfg["repeats"]), float(cfg["eps"]) / 300, PAPER_RECORD_EVERY
+    Tf = float(cfg["paper_t"])
     n_f = round(Tf / dtp)
     run_fused(loop, 100 * dtp, dtp, ev)  # compile the fused loop
     cl.simulate(100 * dtp, dtp, record=["q", "q_hat"], record_every=ev)
     t_pf, t_pc, (_, qf, qhf), rp = _best_pair(
         lambda: run_fused(loop, Tf, dtp, ev), lambda: cl.simulate(Tf, dtp, record=["q", "q_hat"], record_every=ev), R
     )
-    res["paper_fused_steps"] = n_f
-    res["paper_fused_us_per_step"] = t_pf / n_f * 1e6
-    res["paper_compiled_vs_fused_us_per_step"] = t_pc / n_f * 1e6
-    res["paper_compiled_over_fused"] = t_pc / t_pf
-    res["paper_fused_bitwise"] = bool(np.array_equal(qf, rp["q"]) and np.array_equal(qhf, rp["q_hat"]))
-    res["paper_fused_max_abs_diff"] = float(max(np.max(np.abs(qf - rp["q"])), np.max(np.abs(qhf - rp["q_hat"]))))
+    return {
+        "paper_fused_steps": n_f,
+        "paper_fused_us_per_step": t_pf / n_f * 1e6,
+        "paper_compiled_vs_fused_us_per_step": t_pc / n_f * 1e6,
+        "paper_compiled_over_fused": t_pc / t_pf,
+        "paper_fused_bitwise": bool(np.array_equal(qf, rp["q"]) and np.array_equal(qhf, rp["q_hat"])),
+        "paper_fused_max_abs_diff": float(max(np.max(np.abs(qf - rp["q"])), np.max(np.abs(qhf - rp["q_hat"])))),
+    }
 
-    d = chain()
-    cd = compiler.compile_diagram(d)
-    T, dt = float(cfg["chain_t"]), float(cfg["chain_dt"])
+
+def fused_chain_ratio(cfg: dict) -> dict:
+    """1. The same ratio on the ten-block :func:`chain` (a secondary row)."""
+    R, T, dt = int(cfg["repeats"]), float(cfg["chain_t"]), float(cfg["chain_dt"])
+    cd = compiler.compile_diagram(chain())
     n = round(T / dt)
     fused = _fused()
     buf = np.zeros(n + 1)
     fused(10, dt, 0.05, buf)
     t_fused, t_comp, _, rc = _best_pair(lambda: fused(n, dt, 0.05, buf), lambda: cd.simulate(T, dt, record=["ig.y"]), R)
-    res["chain_fused_us_per_step"] = t_fused / n * 1e6
-    res["chain_compiled_us_per_step"] = t_comp / n * 1e6
-    res["compiled_over_fused"] = t_comp / t_fused
-    res["chain_fused_max_rel_diff"] = float(np.max(np.abs(rc["ig.y"] - buf) / np.maximum(np.abs(buf), 1e-12)))
+    return {
+        "chain_fused_us_per_step": t_fused / n * 1e6,
+        "chain_compiled_us_per_step": t_comp / n * 1e6,
+        "compiled_over_fused": t_comp / t_fused,
+        "chain_fused_max_rel_diff": float(np.max(np.abs(rc["ig.y"] - buf) / np.maximum(np.abs(buf), 1e-12))),
+    }
 
-    # 2. python-control per simulated second, noise-free chain
+
+def control_speedup(cfg: dict) -> dict:
+    """2. Compiled against python-control per simulated second, on the noise-free chain."""
     import control
 
-    quiet = chain(noise=0.0)
-    cq = compiler.compile_diagram(quiet)
+    R, T, dt = int(cfg["repeats"]), float(cfg["chain_t"]), float(cfg["chain_dt"])
+    cq = compiler.compile_diagram(chain(noise=0.0))
     sys_ = _control_chain()
     Tc = 0.2
     t_ctl = _best(lambda: control.input_output_response(sys_, np.arange(0.0, Tc + dt / 2, dt), X0=np.zeros(4)), 1)
@@ -407,56 +426,71 @@ def measure(out_dir: str | Path, **settings) -> dict:
     blocks_sys = _control_blocks()
     Tb = 0.05
     t_blk = _best(lambda: control.input_output_response(blocks_sys, np.arange(0.0, Tb + dt / 2, dt), X0=np.zeros(4)), 1)
-    res["control_one_system_s_per_sim_s"] = t_ctl / Tc
-    res["control_interconnect_s_per_sim_s"] = t_blk / Tb
-    res["compiled_s_per_sim_s"] = t_cq / T
-    res["compiled_over_control_speedup"] = (t_blk / Tb) / (t_cq / T)
-    res["compiled_over_control_one_system_speedup"] = (t_ctl / Tc) / (t_cq / T)
+    return {
+        "control_one_system_s_per_sim_s": t_ctl / Tc,
+        "control_interconnect_s_per_sim_s": t_blk / Tb,
+        "compiled_s_per_sim_s": t_cq / T,
+        "compiled_over_control_speedup": (t_blk / Tb) / (t_cq / T),
+        "compiled_over_control_one_system_speedup": (t_ctl / Tc) / (t_cq / T),
+    }
 
-    # 3. the paper's loop
+
+def paper_loop_costs(cfg: dict, loop, cl) -> dict:
+    """3. The paper's loop: the compiled step, compiled against interpreted, the interpreted bound, a batch."""
     from systems.batch import simulate_batch
 
+    R, dtp = int(cfg["repeats"]), float(cfg["eps"]) / 300
     Tp = 0.5
     n_p = round(Tp / dtp)
-    t_loop = _best(lambda: cl.simulate(Tp, dtp, record=["q", "q_hat"]), R)
-    res["paper_compiled_us_per_step"] = t_loop / n_p * 1e6
+    out = {"paper_compiled_us_per_step": _best(lambda: cl.simulate(Tp, dtp, record=["q", "q_hat"]), R) / n_p * 1e6}
     short = 0.01
-    ri = simulate(loop, short, dtp, engine="interpreted")
-    rcl = cl.simulate(short, dtp)
+    ri, rcl = simulate(loop, short, dtp, engine="interpreted"), cl.simulate(short, dtp)
     worst = 0.0
     for name in ri.signals:
         a, b = ri[name], rcl[name]
         if not np.array_equal(a, b):
             worst = max(worst, float(np.max(np.abs(a - b) / np.maximum(np.abs(a), 1e-300))))
-    res["paper_compiled_vs_interpreted_max_rel"] = worst
-    for key, value in _interpreted_bound(loop, 300, dtp, R).items():
-        res[f"paper_interpreted_{key}"] = value
+    out["paper_compiled_vs_interpreted_max_rel"] = worst
+    for key, value in interpreted_bound(loop, 300, dtp, R).items():
+        out[f"paper_interpreted_{key}"] = value
     runs, tb = int(cfg["batch_runs"]), float(cfg["batch_t"])
     t0 = time.perf_counter()
     simulate_batch(loop, tb, dtp, seeds=range(runs), record=["q", "q_hat"], record_every=30, on_error="keep")
     t_batch = time.perf_counter() - t0
-    res["batch_runs"], res["batch_t"], res["batch_s"] = runs, tb, t_batch
-    res["batch_256x4s_s_extrapolated"] = t_batch * (256 / runs) * (4.0 / tb)
-    res["batch_threads"] = compiler._cpu_count()
+    out.update(batch_runs=runs, batch_t=tb, batch_s=t_batch)
+    out["batch_256x4s_s_extrapolated"] = t_batch * (256 / runs) * (4.0 / tb)
+    out["batch_threads"] = compiler._cpu_count()
+    return out
 
-    # 4. the interpreted engine on 25 blocks
-    g25 = generic25()
-    steps = 300
+
+def interpreted_costs(cfg: dict) -> dict:
+    """4. The interpreted engine on the 25 generic blocks: euler, heun, and rk4 with its bound."""
+    R, g25, steps, out = int(cfg["repeats"]), generic25(), 300, {}
     for method in ("euler", "heun"):  # rk4: in the bound below
         t = _best(lambda m=method: simulate(g25, steps * 1e-4, 1e-4, method=m, engine="interpreted", record=[]), R)
-        res[f"interpreted25_{method}_us_per_step"] = t / steps * 1e6
+        out[f"interpreted25_{method}_us_per_step"] = t / steps * 1e6
+    for key, value in interpreted_bound(g25, steps, 1e-4, R).items():
+        out[f"interpreted25_rk4_{key}"] = value
+    return out
 
-    for key, value in _interpreted_bound(g25, steps, 1e-4, R).items():
-        res[f"interpreted25_rk4_{key}"] = value
 
-    # 5. cold compile and warm start of the paper's loop in fresh processes
+def compile_times() -> dict:
+    """5. A cold compile and a warm start of the paper's loop, each in a fresh process."""
     with tempfile.TemporaryDirectory() as cache:
         cold = _compile_in_child(cache)
         warm = _compile_in_child(cache)
-    res["cold_compile_s"], res["cold_state"] = cold["compile_s"], cold["state"]
-    res["warm_start_s"], res["warm_state"], res["import_s"] = warm["compile_s"], warm["state"], warm["import_s"]
+    return {
+        "cold_compile_s": cold["compile_s"],
+        "cold_state": cold["state"],
+        "warm_start_s": warm["compile_s"],
+        "warm_state": warm["state"],
+        "import_s": warm["import_s"],
+    }
 
-    targets = [
+
+def target_rows(res: dict) -> list[tuple[str, float, str]]:
+    """``(what, measured, target)`` of each headline number (target ``"-"``: none)."""
+    return [
         ("compiled / hand-fused per step, paper loop", res["paper_compiled_over_fused"], "<= 2"),
         ("  ... on the 10-block chain", res["compiled_over_fused"], "-"),
         ("speed-up over python-control, block for block", res["compiled_over_control_speedup"], ">= 1000"),
@@ -473,6 +507,9 @@ def measure(out_dir: str | Path, **settings) -> dict:
         ("cold compile of the paper loop [s]", res["cold_compile_s"], "<= 15"),
         ("warm start of the paper loop [s]", res["warm_start_s"], "<= 1"),
     ]
+
+
+def print_summary(res: dict, targets: list[tuple[str, float, str]]) -> None:
     for label, value, target in targets:
         print(f"{label:48s} {value:12.4g}   target {target}")
     for label, pre in (("paper loop", "paper_interpreted"), ("25 blocks", "interpreted25_rk4")):
@@ -482,18 +519,20 @@ def measure(out_dir: str | Path, **settings) -> dict:
     print(f"{'paper loop: hand-fused [us/step]':48s} {res['paper_fused_us_per_step']:12.4g}")
     print(f"{'paper loop: compiled [us/step]':48s} {res['paper_compiled_vs_fused_us_per_step']:12.4g}")
     print(f"{'paper loop: fused equals compiled bit for bit':48s} {str(res['paper_fused_bitwise']):>12s}")
-    print(f"{'paper loop: compiled vs interpreted, max rel':48s} {worst:12.4g}")
-    (out / "bench.json").write_text(json.dumps(res, indent=2, default=str))
-    res["targets"] = [{"what": label, "measured": value, "target": target} for label, value, target in targets]
-    return res
+    print(f"{'paper loop: compiled vs interpreted, max rel':48s} {res['paper_compiled_vs_interpreted_max_rel']:12.4g}")
 
 
 def run(ctx) -> None:
     """The ``bench`` study: :func:`measure` with the context's settings, tabulated in the report."""
     res = measure(ctx.out, **{s.name: ctx.setting(s.name) for s in SETTINGS})
+    ctx.headline.update({k: v for k, v in res.items() if k not in ("settings", "targets")})
+    report(ctx, res)
+
+
+def report(ctx, res: dict) -> None:
+    """``report.md``: the targets, which were met, and what bounds the two engines."""
     from .common import table
 
-    ctx.headline.update({k: v for k, v in res.items() if k not in ("settings", "targets")})
     ctx.write(
         "All timings in one process on this machine; ratios are against reference runs in the same process "
         "(a hand-fused numba loop of the same equations and integration method, python-control's "

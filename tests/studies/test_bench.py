@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from blocks import LowPass, Sine
-from studies.bench import _interpreted_bound
+from studies.bench import interpreted_bound
 from systems import Diagram, simulate
 
 
@@ -22,7 +22,7 @@ def test_bound_counts_the_calls_of_the_step_semantics_and_restores_the_kernels()
     d = _diagram()
     before = simulate(d, 0.01, 1e-3, engine="interpreted")
     steps = 5
-    res = _interpreted_bound(d, steps, 1e-3, 1)
+    res = interpreted_bound(d, steps, 1e-3, 1)
     # per rk4 step: the sine at 4 stages (the filter reads it), the filter's output at stage 0 only
     # (nobody reads it), its derivative at 4 stages; the final instant k = n runs stage 0 outputs only
     assert res["calls_per_step"] == pytest.approx((steps * (4 + 1 + 4) + 2) / (steps + 1), rel=1e-12)

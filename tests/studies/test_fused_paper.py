@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from studies._fused_paper import fused_params, run_fused
+from studies.fused_paper import fused_params, run_fused
 from systems import compiler
 from systems.maglev.loops import paper_loop, pulse_reference
 
