@@ -4,7 +4,7 @@ The reference the compiled engine is held to in the ``bench`` study: the
 diagram ``systems.maglev.loops.paper_loop("state-feedback", noise=...)`` (plant,
 probing, current sensor, the composed :class:`systems.maglev.observer.AdaptiveObserver`,
 IDA-PBC, pulse reference) written out equation by equation, with the engine's
-step semantics (``systems.simulate._run``, ``docs/architecture.md``):
+step semantics (``systems.interpreted``, ``docs/architecture.md``):
 
 * classical RK4, the stage state ``x_k + (dt a_s,s-1) k_{s-1}`` and the new
   state ``x_k + (dt b_0) k_0 + ... + (dt b_3) k_3`` summed in stage order;

@@ -49,6 +49,7 @@ def study(tmp_path_factory):
     return out, json.loads((out / "summary.json").read_text())
 
 
+@pytest.mark.slow
 def test_every_headline_number_exists(study):
     out, summary = study
     met = summary["headline"]["metrics"]
@@ -68,6 +69,7 @@ def test_every_headline_number_exists(study):
         assert key in summary["settings"]
 
 
+@pytest.mark.slow
 def test_noise_free_errors_are_smaller_than_noisy_ones(study):
     met = study[1]["headline"]["metrics"]
     clean, noisy = met["none"], met["per step (6000 Hz)"]
@@ -90,12 +92,14 @@ def test_noise_free_errors_are_smaller_than_noisy_ones(study):
             assert n["rms"] > 1.2 * c["rms"], (name, x)
 
 
+@pytest.mark.slow
 def test_the_sliding_window_position_does_not_depend_on_R(study):
     met = study[1]["headline"]["metrics"]
     for case in met.values():
         assert case["sliding"]["q"] == case["sliding_R0"]["q"]  # bitwise: yv_hat never sees R
 
 
+@pytest.mark.slow
 def test_the_sliding_window_flux_bias_has_the_predicted_sign_and_size(study):
     b = study[1]["headline"]["sliding_R_bias"]
     assert b["R_assumed"] < b["R_true"]
@@ -109,6 +113,7 @@ def test_the_sliding_window_flux_bias_has_the_predicted_sign_and_size(study):
         assert measured == pytest.approx(predicted, rel=0.05)
 
 
+@pytest.mark.slow
 def test_the_comparison_headlines_obey_their_measured_bounds(study):
     head = study[1]["headline"]
     ratio = head["noise_rms_ratio_sliding_over_adaptive"]["per step (6000 Hz)"]
@@ -123,6 +128,7 @@ def test_the_comparison_headlines_obey_their_measured_bounds(study):
         assert r["q"] > 10.0 and r["lam"] > 10.0 and r["p"] > 10.0
 
 
+@pytest.mark.slow
 def test_costs_are_measured_for_every_estimator_on_the_engines_asked(study):
     costs = study[1]["headline"]["cost"]
     assert {(c["estimator"], c["engine"]) for c in costs} == {(e, "interpreted") for e in ESTIMATORS}

@@ -51,6 +51,7 @@ def test_cached_runs_survive_an_interruption(tmp_path):
     assert calls == [1, 1]
 
 
+@pytest.mark.slow
 def test_operators_study_removes_probing_over_whole_periods(tmp_path):
     out = run_study("operators", tmp_path, {"t_final": 0.2, "w_over_eps": [0.5, 1.0, 2.0]})
     summary = json.loads((out / "summary.json").read_text())

@@ -25,6 +25,7 @@ def _both(loop, t_final, dt, every):
     return (t, q, q_hat), res
 
 
+@pytest.mark.slow
 def test_fused_equals_compiled_at_the_bench_step():
     loop = paper_loop("state-feedback", noise=0.003)
     dt = loop.tuning.eps / 300
@@ -37,6 +38,7 @@ def test_fused_equals_compiled_at_the_bench_step():
     assert np.ptp(q_hat[t > 2 * loop.tuning.d]) > 0.0
 
 
+@pytest.mark.slow
 def test_fused_equals_compiled_with_reference_steps_and_another_seed():
     ref = pulse_reference(period=0.1, delay=0.05)
     loop = paper_loop("state-feedback", noise=0.003, seed=7, reference=ref)

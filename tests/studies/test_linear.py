@@ -54,6 +54,7 @@ def study(tmp_path_factory):
     return out, json.loads((out / "summary.json").read_text())["headline"]
 
 
+@pytest.mark.slow
 def test_state_feedback_poles_and_damping(study):
     _, h = study
     # the plant block of the linearization against the hand polynomial: rounding only
@@ -64,6 +65,7 @@ def test_state_feedback_poles_and_damping(study):
     assert min(h["state_feedback_damping"]) == pytest.approx(1.00933 / math.hypot(1.00933, 97.8859), rel=1e-4)
 
 
+@pytest.mark.slow
 def test_averaged_loop_has_the_estimators_rates(study):
     _, h = study
     slow = [complex(re, im) for re, im, _ in h["averaged_sf_slow_poles"]]
@@ -79,6 +81,7 @@ def test_averaged_loop_has_the_estimators_rates(study):
     assert row["mean q_hat - q sim [m]"] == pytest.approx(eq["q_hat - q [m]"], rel=0.05)
 
 
+@pytest.mark.slow
 def test_frequency_response_against_simulation(study):
     out, h = study
     row = _row(h, 4.0)
@@ -90,6 +93,7 @@ def test_frequency_response_against_simulation(study):
     assert "Certainty equivalence" in (out / "report.md").read_text()
 
 
+@pytest.mark.slow
 def test_averaged_model_holds_at_low_frequencies(study):
     _, h = study
     # at 1 Hz only 1.5 periods of the tone are in the window and the 1 /s mode's transient leaks: measured
@@ -104,6 +108,7 @@ def test_averaged_model_holds_at_low_frequencies(study):
     assert lock["window [s]"] == 1.5 and lock["amplitude [m]"] == 1e-4 and lock["pade_order_freq"] == 12
 
 
+@pytest.mark.slow
 def test_verdict_column_follows_the_thresholds(study):
     _, h = study
     for r in h["q_hat_over_q"]:
@@ -117,6 +122,7 @@ def test_verdict_column_follows_the_thresholds(study):
         )
 
 
+@pytest.mark.slow
 def test_stability_map_and_published_point(study):
     out, h = study
     m = h["stability_map"]
@@ -137,6 +143,7 @@ def test_stability_map_and_published_point(study):
     assert (out / "ce_stability_map.png").exists()
 
 
+@pytest.mark.slow
 def test_prediction_against_simulation(study):
     out, h = study
     rows = h["prediction_vs_simulation"]
@@ -153,6 +160,7 @@ def test_prediction_against_simulation(study):
     assert "does not support the paper's claim" in report
 
 
+@pytest.mark.slow
 def test_certainty_equivalence_is_unstable_when_averaged(study):
     _, h = study
     ce = h["certainty_equivalence"][0]

@@ -40,6 +40,7 @@ def observer_study(tmp_path_factory):
     return out, json.loads((out / "summary.json").read_text())
 
 
+@pytest.mark.slow
 def test_observer_study_records_its_settings_and_figures(observer_study):
     out, summary = observer_study
     assert summary["settings"]["steps_per_period"] == 20 and summary["settings"]["noise"] == 0.003
@@ -49,6 +50,7 @@ def test_observer_study_records_its_settings_and_figures(observer_study):
     assert "## Summary" in (out / "report.md").read_text()
 
 
+@pytest.mark.slow
 def test_observer_study_resistance_converges_with_the_ball_at_rest(observer_study):
     run = observer_study[1]["headline"]["runs"]["paper"]
     # claim 1, no excitation: R_hat (from 1 Ohm) enters the 5 % band during the first hold (before the step
@@ -58,6 +60,7 @@ def test_observer_study_resistance_converges_with_the_ball_at_rest(observer_stud
     assert abs(run["R_bias_pct"]) < 2.0
 
 
+@pytest.mark.slow
 def test_observer_study_position_error_is_mostly_ripple(observer_study):
     run = observer_study[1]["headline"]["runs"]["paper"]
     # 0.25-0.5 s after a step the 15.6 Hz mode (damped at 1 /s) has decayed to ~70 %: measured 0.55 mm raw,
@@ -67,6 +70,7 @@ def test_observer_study_position_error_is_mostly_ripple(observer_study):
     assert run["q_rms_avg_mm"] < 0.3 * run["q_rms_mm"]
 
 
+@pytest.mark.slow
 def test_observer_study_kkl_momentum_is_worse_than_luenberger(observer_study):
     head = observer_study[1]["headline"]
     run = head["runs"]["paper"]
@@ -75,6 +79,7 @@ def test_observer_study_kkl_momentum_is_worse_than_luenberger(observer_study):
     assert 3.0 < run["kkl_over_luenberger_p_rms"] < 8.0
 
 
+@pytest.mark.slow
 def test_observer_study_noise_sample_period_matters(observer_study):
     head = observer_study[1]["headline"]
     per_step, held = head["noise_period"]["0.000166667"], head["noise_period"]["0.1"]
@@ -149,6 +154,7 @@ def sensorless_study(tmp_path_factory):
     return out, json.loads((out / "summary.json").read_text())
 
 
+@pytest.mark.slow
 def test_sensorless_study_published_case_hits_the_magnet(sensorless_study):
     out, summary = sensorless_study
     head = summary["headline"]
@@ -159,6 +165,7 @@ def test_sensorless_study_published_case_hits_the_magnet(sensorless_study):
     assert (out / "paper_run.png").exists()
 
 
+@pytest.mark.slow
 def test_sensorless_study_variations_fail_and_state_feedback_holds(sensorless_study):
     head = sensorless_study[1]["headline"]
     runs = head["runs"]

@@ -54,6 +54,7 @@ def _race(out: str, barrier, queue) -> None:
         queue.put(("error", f"{type(err).__name__}: {err}"))
 
 
+@pytest.mark.slow
 def test_two_processes_writing_one_run_both_finish(tmp_path):
     ctx = multiprocessing.get_context("fork")
     expected = float(np.sum(_big_run()["y"]))

@@ -79,6 +79,7 @@ def short_study(tmp_path_factory):
     return out, json.loads((out / "summary.json").read_text())
 
 
+@pytest.mark.slow
 def test_short_study_writes_every_section(short_study):
     out, summary = short_study
     report = (out / "report.md").read_text()
