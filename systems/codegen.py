@@ -30,10 +30,7 @@ from .runtime import DIVERGED, GUARD, OK
 from .schedule import Leaf, Schedule
 
 __all__ = [
-    "DIVERGED",
     "GENERATOR_VERSION",
-    "GUARD",
-    "OK",
     "SHAPE",
     "STEP_OPTIONS",
     "NoAliasCompiler",

@@ -455,12 +455,12 @@ def test_division_by_zero_in_an_unread_output_diverges_alike():
 
 def test_step_refuses_arrays_of_the_wrong_size(rich):
     from systems import codegen
-    from systems.runtime import Plan
+    from systems.runtime import OK, Plan
 
     d, cd = rich
     plan = Plan(cd.sched, DT, "rk4", None, 1)
     data, arrays = cd.step_arguments(plan, cd.sched.initial_params(), 10)
-    assert cd.step(0, 11, 0, data, arrays)[0] == codegen.OK
+    assert cd.step(0, 11, 0, data, arrays)[0] == OK
     data, arrays = cd.step_arguments(plan, cd.sched.initial_params(), 10)
     arrays = arrays._replace(sig=np.zeros(cd.sched.n_signals + 1))  # the views would no longer cover it
     assert cd.step(0, 11, 0, data, arrays)[0] == codegen.SHAPE
