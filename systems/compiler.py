@@ -39,7 +39,20 @@ from . import codegen
 from .diagram import Diagram
 from .errors import DiagramError, SimulationError
 from .result import Result
-from .runtime import Plan, Progress, drive, record_buffer, run_outcome, set_up
+from .runtime import (
+    GUARD,
+    OK,
+    EngineState,
+    Plan,
+    Progress,
+    divergence_error,
+    drive,
+    guard_error,
+    make_result,
+    record_buffer,
+    run_outcome,
+    set_up,
+)
 from .schedule import Schedule
 
 __all__ = [
@@ -707,6 +720,26 @@ class CompiledDiagram:
             return out
 
         return drive(plan, data.P, n_steps, steps, arrays, arrays.rec, "compiled", progress)
+
+    def advance(self, plan: Plan, P: np.ndarray, state: EngineState, n: int) -> EngineState:
+        """The engine state ``n`` steps after ``state`` (``interpreted.advance``, compiled: the same bits)."""
+        self.ensure_compiled()
+        rec = np.zeros((n // plan.record_every + 2, plan.record_index.size))
+        data, arrays = self.step_arguments(plan, P, state.k + n + 1, rec)
+        arrays.xc[:], arrays.xd[:], arrays.sig[:], arrays.xn[:] = state.xc, state.xd, state.sig, state.xn
+        for off, N, past in zip(data.delay_offset, data.delay_steps, state.past):
+            ring = arrays.delay_buf[off : off + past.size].reshape(past.shape)
+            ring[EngineState.slots(state.k, int(N))] = past
+        status, k, _n_rec, leaf, code = self.step(state.k, state.k + n, 0, data, arrays)
+        if status == GUARD:
+            raise guard_error(plan, leaf, code, k, make_result(plan, rec, 0, plan.info(n, "compiled")))
+        if status != OK:
+            raise divergence_error(plan, data.P, k, arrays, make_result(plan, rec, 0, plan.info(n, "compiled")))
+        past = []
+        for off, N, old in zip(data.delay_offset, data.delay_steps, state.past):
+            ring = arrays.delay_buf[off : off + old.size].reshape(old.shape)
+            past.append(ring[EngineState.slots(state.k + n, int(N))])
+        return EngineState(state.k + n, arrays.xc.copy(), arrays.xd.copy(), arrays.sig.copy(), arrays.xn.copy(), past)
 
     def run_batch(
         self,

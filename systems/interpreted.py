@@ -28,10 +28,21 @@ import numpy as np
 from blocks.base import no_derivative, no_output
 
 from .result import Result
-from .runtime import DIVERGED, GUARD, OK, Plan, drive, record_buffer
+from .runtime import (
+    DIVERGED,
+    GUARD,
+    OK,
+    EngineState,
+    Plan,
+    divergence_error,
+    drive,
+    guard_error,
+    make_result,
+    record_buffer,
+)
 from .schedule import Leaf, Schedule
 
-__all__ = ["run"]
+__all__ = ["advance", "run"]
 
 
 def run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool = False, rec: np.ndarray | None = None) -> Result:
@@ -96,6 +107,36 @@ def _late_gathers(sched: Schedule, skipped: list) -> list:
 _mul, _add = np.multiply, np.add
 
 
+def advance(plan: Plan, P: np.ndarray, state: EngineState, n: int) -> EngineState:
+    """The engine state ``n`` steps after ``state``, interpreted, recording nothing.
+
+    ``state.k`` and the result's ``k`` are absolute steps: time, sample hits
+    and delay lines continue where ``state`` left them. A stop raises its
+    ``SimulationError`` as a run does.
+
+    Examples
+    --------
+    >>> from blocks import Constant, Integrator
+    >>> from systems import Diagram
+    >>> d = Diagram()
+    >>> _ = d.add("c", Constant(2.0)); _ = d.add("i", Integrator())
+    >>> d.connect("c.y", "i.u")
+    >>> plan = Plan(Schedule.build(d), 0.25, "rk4", [], 1)
+    >>> later = advance(plan, plan.sched.initial_params(), EngineState.initial(plan), 4)
+    >>> later.k, later.xc.tolist()
+    (4, [2.0])
+    """
+    rec = np.zeros((n // plan.record_every + 2, plan.record_index.size))
+    bound = _BoundRun(plan, P, state.k + n + 1, rec)  # no step of the span is the run's last
+    bound.load(state)
+    status, k, n_rec, leaf, code = bound.steps(state.k, state.k + n, 0)
+    if status == GUARD:
+        raise guard_error(plan, leaf, code, k, make_result(plan, rec, 0, plan.info(n, "interpreted")))
+    if status == DIVERGED:
+        raise divergence_error(plan, P, k, bound, make_result(plan, rec, 0, plan.info(n, "interpreted")))
+    return bound.state(state.k + n)
+
+
 class _BoundRun:
     """One run's work arrays, and every kernel call of a step bound once to views of them.
 
@@ -126,6 +167,17 @@ class _BoundRun:
         self.weights = [(dt * m.b[s], kst[s]) for s in range(m.stages)]
         self.rec, self.record_every, self.record_index = rec, plan.record_every, plan.record_index
         self.record_all = np.array_equal(plan.record_index, np.arange(sched.n_signals))
+
+    def load(self, state: EngineState) -> None:
+        """Continue from ``state``: its states, signals and the delay lines' past, in their ring slots."""
+        self.xc[:], self.xd[:], self.sig[:], self.xn[:] = state.xc, state.xd, state.sig, state.xn
+        for (_src, _dst, N, buf, _init), past in zip(self.lines, state.past):
+            buf[EngineState.slots(state.k, N)] = past
+
+    def state(self, k: int) -> EngineState:
+        """The engine state at the start of step ``k`` (a copy)."""
+        past = [buf[EngineState.slots(k, N)] for _src, _dst, N, buf, _init in self.lines]
+        return EngineState(k, self.xc.copy(), self.xd.copy(), self.sig.copy(), self.xn.copy(), past)
 
     def _allocate(self, sched: Schedule, S: int) -> None:
         NS, NC = sched.n_signals, sched.n_cont

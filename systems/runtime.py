@@ -13,6 +13,7 @@ engines raise, built here and only here (``guard_error``,
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -30,6 +31,7 @@ __all__ = [
     "DIVERGED",
     "GUARD",
     "OK",
+    "EngineState",
     "Plan",
     "Progress",
     "available_memory",
@@ -62,6 +64,48 @@ def describe(leaf: Leaf) -> str:
     "block 'block' (Gain)"
     """
     return f"block {leaf.name!r} ({leaf.block.kind})"
+
+
+# -- what a run carries from step to step -----------------------------------------------------
+
+
+@dataclass
+class EngineState:
+    """Everything a run carries from one step to the next, at the start of step ``k`` (after step ``k - 1``).
+
+    Both engines start from one (``interpreted.advance``,
+    ``CompiledDiagram.advance``) and return the next: the continuous and
+    discrete states, the signals (a held output keeps its value between its
+    hits), the states a discrete block without held output has computed but
+    not shown yet (``xn``), and each delay line's past inputs, newest first:
+    ``past[j][a]`` is line ``j``'s input at every stage of step ``k - 1 - a``.
+    The ring buffers the engines keep are these rotated by ``k``.
+    """
+
+    k: int
+    xc: np.ndarray
+    xd: np.ndarray
+    sig: np.ndarray
+    xn: np.ndarray
+    past: list[np.ndarray] = field(default_factory=list)
+
+    @classmethod
+    def initial(cls, plan: Plan) -> EngineState:
+        """The state a run of ``plan`` starts from (step 0): the blocks' ``x0``, nothing in the past."""
+        sched, S = plan.sched, plan.method.stages
+        xc, xd = sched.initial_states()
+        past = [np.zeros((N, S, line.src.size)) for line, N in zip(sched.delays, plan.delay_steps)]
+        return cls(0, xc, xd, np.zeros(sched.n_signals), xd.copy(), past)
+
+    def copy(self) -> EngineState:
+        return EngineState(
+            self.k, self.xc.copy(), self.xd.copy(), self.sig.copy(), self.xn.copy(), [a.copy() for a in self.past]
+        )
+
+    @staticmethod
+    def slots(k: int, N: int) -> np.ndarray:
+        """The ring-buffer slot of each past step, newest first: step ``k - 1 - a`` lives in slot ``(k - 1 - a) % N``."""
+        return (k - 1 - np.arange(N)) % N
 
 
 # -- the plan: step counts and recording ----------------------------------------------------

@@ -124,3 +124,19 @@ def test_averaged_models_have_the_simulated_reference_response():
     # the study's 16 s runs agree to 2e-4 dB; 6 s leave a little of the start's slow transient
     for h in (1, 2):
         assert abs(errors[h][0]) < 0.05 and abs(errors[h][1]) < 0.5
+
+
+@pytest.mark.slow
+def test_floquet_exponents_of_the_orbit_confirm_the_averaged_slow_modes():
+    # the exact stability of the periodic orbit (the monodromy of the discretized loop, 100 steps a period)
+    from systems.floquet import floquet
+
+    loop = sensorless_loop("sensorless", reference=Constant(0.0))
+    f = floquet(loop, period=SENSORLESS_TUNING.eps, dt=1e-4, settle=T_LIN, n=8)
+    ex = f.exponents[np.abs(f.exponents) > 1e-3]  # not the two conserved combinations at 1
+    slow = np.sort(ex[np.abs(ex) < 1.0].real)
+    assert slow.size == 2 and np.all(slow < 0)
+    for h, tol in ((1, 5e-3), (2, 1e-3)):
+        model = np.sort(_slow_ce_poles(5.0, h).real)
+        # measured: 0.0016 / 0.0031 off with one harmonic, 1e-4 with two
+        np.testing.assert_allclose(slow, model, atol=tol)
