@@ -51,6 +51,7 @@ from blocks import Constant, CurrentSensor, ProbingSignal, Sine, Sum
 from blocks.maglev import IDAPBC, SIMULATION_PARAMS, LevitatedBall
 from systems import Diagram, SimulationError, simulate
 from systems.bridge import linearize, operating_point
+from systems.floquet import NEUTRAL, floquet
 from systems.maglev.loops import IDA_PBC_GAINS
 from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
 
@@ -105,6 +106,12 @@ SETTINGS = Settings(
     Setting("t_sim", 6.0, "simulated time of each tone [s]", check=positive),
     Setting("t_skip", 2.0, "the lock-in skips this start of each tone's run [s]", check=non_negative),
     Setting("steps_per_period", 20, "RK4 steps per probing period eps (dt = eps / steps_per_period)", check=positive),
+    Setting(
+        "floquet_settle",
+        10.0,
+        "item 2's Floquet multipliers: seconds simulated to the periodic orbit first (whole probing periods) [s]",
+        check=positive,
+    ),
     Setting("engine", "auto", "the simulation engine", type=ENGINE),
     Setting(
         "map_Kp",
@@ -336,6 +343,7 @@ def run(ctx: StudyContext) -> None:
     sf = reference_loop("state-feedback")
     plain = plain_analysis(s, sf)
     avg = averaged_analysis(s, sf)
+    avg["floquet"] = floquet_analysis(ctx, s, avg)
     tones = [run_tone(ctx, s, case) for case in tone_cases(s)]
     freq = frequency_analysis(s, sf, avg["op"], tones)
     ce = certainty_equivalence(s, sf, avg["op"])
@@ -390,6 +398,50 @@ def averaged_analysis(s: dict, sf: Diagram) -> dict:
         "slow": [(p, n) for p, n in slow_all if "_pade" not in n],  # the Pade lines' own poles, listed apart
         "pade_poles": sorted({(round(p.real, 6), round(abs(p.imag), 6)) for p, n in slow_all if "_pade" in n}),
         "biases": biases,
+    }
+
+
+def floquet_analysis(ctx: StudyContext, s: dict, avg: dict) -> dict:
+    """Item 2's exact reference: the Floquet exponents of the state-feedback loop's periodic orbit.
+
+    The monodromy of the discretized loop over one probing period (``systems.floquet``), at the
+    study's ``dt``; each slow averaged pole is matched with the nearest exponent.
+    """
+
+    def compute() -> dict:
+        top = Diagram()
+        top.add("ref", Constant(0.0))
+        top.add("loop", reference_loop("state-feedback"))
+        top.connect("ref.y", "loop.q_ref")
+        f = floquet(top, T.eps, s["dt"], settle=s["floquet_settle"], n=40, engine=s["engine"])
+        return {"exponents": f.exponents, "multipliers": f.multipliers, "closure": f.closure}
+
+    key = {"study": "linear", "floquet": "state-feedback", "dt": s["dt"], "settle": s["floquet_settle"], "n": 40}
+    r = ctx.cached(key, compute)
+    moving = np.abs(np.abs(r["multipliers"]) - 1.0) >= NEUTRAL  # not the WZOH's conserved integral
+    ex = r["exponents"][moving]
+    reach = -min(ex.real)  # the 40 multipliers of largest modulus reach no faster
+    rows = []
+    for p, name in avg["slow"]:
+        if p.imag < 0 or -p.real > reach:
+            continue
+        near = ex[np.argmin(np.abs(ex - p))]
+        rows.append(
+            {
+                "averaged pole": fmt_pole(p),
+                "Floquet exponent": fmt_pole(near),
+                "difference": abs(near - p),
+                "state": name,
+            }
+        )
+    mu = np.abs(r["multipliers"][moving])
+    return {
+        "rows": rows,
+        "largest_mu": float(mu.max()),
+        "neutral": int(np.sum(~moving)),
+        "reach": float(reach),
+        "closure": float(r["closure"]),
+        "stable": bool(mu.max() < 1),
     }
 
 
@@ -648,6 +700,7 @@ def headline(ctx: StudyContext, plain, avg, freq, ce, smap, sims) -> None:
     h["char_poly_rel_error"] = plain["rel_error"]
     h["averaged_equilibrium"] = avg["biases"]
     h["averaged_sf_slow_poles"] = [[p.real, p.imag, n] for p, n in avg["slow"] if p.imag >= 0]
+    h["floquet_state_feedback"] = {k: v for k, v in avg["floquet"].items()}
     h["q_hat_over_q"] = freq["rows"]
     h["averaged_holds_up_to_hz"] = freq["upto"]
     h["averaged_fails_at_hz"] = freq["failed"]
@@ -708,6 +761,22 @@ def report_averaged(ctx: StudyContext, s: dict, avg: dict) -> None:
         "The WZOH's moving integral leaves one pole at 0 (conserved, uncontrollable), omitted.\n"
         + "\nThe averaged equilibrium (the periodic orbit's mean):\n\n"
         + table([dict(avg["biases"])], ".4g")
+        + report_floquet(avg["floquet"], s)
+    )
+
+
+def report_floquet(fl: dict, s: dict) -> str:
+    verdict = "stable" if fl["stable"] else "**unstable**"
+    return (
+        "\n**The exact reference: Floquet exponents.** The monodromy of the discretized loop over one probing "
+        f"period (every state, held output and delay-line sample; `systems.floquet`, dt = eps/{s['steps_per_period']}, "
+        f"the orbit reached after {s['floquet_settle']:g} s, closed to {fl['closure']:.2g}); each averaged slow "
+        "pole beside the nearest exponent `log(mu) / eps`:\n\n"
+        + table(fl["rows"], ".4g")
+        + f"\nThe 40 multipliers of largest modulus reach rates of {fl['reach']:.4g} 1/s; faster averaged poles are not "
+        f"listed. By its Floquet multipliers the orbit is {verdict} (largest |mu| = {fl['largest_mu']:.6f} per period, "
+        f"{fl['neutral']} neutral at 1: the WZOH's conserved integral and the like); this is the stability verdict, "
+        "the averaged poles its approximation.\n"
     )
 
 

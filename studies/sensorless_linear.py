@@ -25,6 +25,7 @@ from blocks import Constant, Delay, Gain, Sine
 from blocks.maglev import SIMULATION_PARAMS
 from systems import Diagram, SimulationError, simulate
 from systems.bridge import linearize, operating_point
+from systems.floquet import NEUTRAL, floquet
 from systems.maglev.sensorless import SENSORLESS_TUNING
 from systems.maglev.sensorless_loop import POLES, sensorless_loop
 
@@ -57,12 +58,46 @@ def _damped(t, a, b, c, s, w):
     return a + np.exp(-s * t) * (b * np.cos(w * t) + c * np.sin(w * t))
 
 
+def _two_real(t, a, b, c, s1, s2):
+    return a + b * np.exp(-s1 * t) + c * np.exp(-s2 * t)
+
+
+def _fit_slow_pair(t: np.ndarray, R: np.ndarray) -> tuple[tuple[complex, complex], float] | None:
+    """The slow pair that fits ``R`` best: a damped oscillation, or two real decays; and the residual RMS.
+
+    The observer's pair is placed at a double pole: either form may be the one (a fit of one form to
+    the other's data gives a third, wrong pair).
+    """
+    best = None
+    starts = [(_damped, (R[-1], R[0] - R[-1], 0.0, 0.4, w0)) for w0 in (0.05, 0.15, 0.3)]
+    starts += [
+        (_two_real, (R[-1], (R[0] - R[-1]) / 2, (R[0] - R[-1]) / 2, s1, s2)) for s1, s2 in ((0.4, 0.6), (0.3, 0.8))
+    ]
+    for form, p0 in starts:
+        try:
+            p, _ = scipy.optimize.curve_fit(form, t, R, p0=p0, maxfev=50000)
+        except RuntimeError:
+            continue
+        resid = float(np.sqrt(np.mean((form(t, *p) - R) ** 2)))
+        if form is _damped:
+            pair = (complex(-p[3], abs(p[4])), complex(-p[3], -abs(p[4])))
+        else:
+            pair = tuple(sorted((complex(-p[3]), complex(-p[4])), key=lambda z: -z.real))
+        if best is None or resid < best[1]:
+            best = (pair, resid)
+    return best
+
+
 def slow_decay(
-    ctx: StudyContext, mode: str, A0: float = T.A0, t_end: float = 30.0, t_from: float = 3.0, dt: float = 1e-4
+    ctx: StudyContext, mode: str, A0: float = T.A0, t_end: float = 30.0, t_from: float = 8.0, dt: float = 1e-4
 ) -> dict:
     """The simulated decay of ``R_hat`` (noise-free, reference 0, ``R_hat(0) = 2``) after ``t_from``, fitted
-    by ``a + exp(-s t) (b cos w t + c sin w t)``: the slow observer pair seen in the nonlinear loop; and the
-    first and second harmonics of ``x2f`` in the last second (lock-in)."""
+    by a damped pair or two real decays, whichever fits: the slow observer pair seen in the nonlinear loop;
+    and the first and second harmonics of ``x2f`` in the last second (lock-in).
+
+    ``t_from = 8 s``: the gains' schedule (``tau = 0.5 s``) is then within 2e-6 of its final value. A fit
+    from 3 s, where the flux gain is still 5 % above it, saw a time-varying pair and missed the model's by
+    7-12 %."""
 
     def compute():
         res = sensorless_loop(mode, reference=Constant(0.0), tuning=T.with_(A0=A0)).run(
@@ -73,28 +108,42 @@ def slow_decay(
     data = ctx.cached({"study": "sensorless", "slow_decay": mode, "A0": A0, "t_end": t_end, "dt": dt}, compute)
     t, R = data["t"], data["R_hat"]
     m = t >= t_from
-    best = None
-    for w0 in (0.05, 0.15, 0.3):  # a few starts: the fit of a slow pair is not convex in w
-        try:
-            p, _ = scipy.optimize.curve_fit(
-                _damped, t[m] - t_from, R[m], p0=(R[-1], R[m][0] - R[-1], 0.0, 0.4, w0), maxfev=20000
-            )
-        except RuntimeError:
-            continue
-        resid = float(np.sqrt(np.mean((_damped(t[m] - t_from, *p) - R[m]) ** 2)))
-        if best is None or resid < best[1]:
-            best = (p, resid)
     last = t >= t_end - 1.0
     h = [abs(lock_in(t[last], data["x2f"][last], k / T.eps)) for k in (1, 2)]
     out = {"x2f first harmonic [m]": h[0], "x2f second harmonic [m]": h[1]}
+    best = _fit_slow_pair(t[m] - t_from, R[m])
     if best is None:
-        return {**out, "fitted pole [1/s]": "fit failed"}
-    p, resid = best
+        return {**out, "fitted pair [1/s]": "fit failed"}
+    pair, resid = best
     return {
         **out,
-        "fitted pole [1/s]": fmt_pole(complex(-p[3], abs(p[4]))),
-        "_fit": complex(-p[3], abs(p[4])),
-        "fit residual / initial error": resid / abs(R[m][0] - p[0]),
+        "fitted pair [1/s]": ", ".join(fmt_pole(p) for p in pair if p.imag >= 0),
+        "_fit": pair,
+        "fit residual / initial error": resid / abs(R[m][0] - R[-1]),
+    }
+
+
+def floquet_slow(ctx: StudyContext, mode: str, A0: float, settle: float, dt: float = 1e-4) -> dict:
+    """The loop's periodic orbit by its Floquet multipliers (``systems.floquet``), the exact reference.
+
+    ``pair``: the slow pair of exponents; ``largest``: the largest multiplier's modulus but for the
+    conserved combinations at 1 (the WZOH's integral, the noise counter); ``closure`` of the orbit."""
+
+    def compute() -> dict:
+        loop = sensorless_loop(mode, reference=Constant(0.0), tuning=T.with_(A0=A0))
+        f = floquet(loop, T.eps, dt, settle=settle, n=8)
+        return {"exponents": f.exponents, "multipliers": f.multipliers, "closure": f.closure}
+
+    r = ctx.cached({"study": "sensorless", "floquet": mode, "A0": A0, "settle": settle, "dt": dt}, compute)
+    moving = np.abs(np.abs(r["multipliers"]) - 1.0) >= NEUTRAL  # not the conserved combinations at 1
+    ex = r["exponents"][moving]
+    slow = sorted(ex[np.abs(ex) < 5.0], key=lambda z: (-z.real, -z.imag))[:2]
+    largest = float(np.abs(r["multipliers"][moving]).max())
+    return {
+        "pair": tuple(complex(z) for z in slow),
+        "largest": largest,
+        "neutral": int(np.sum(~moving)),
+        "closure": float(r["closure"]),
     }
 
 
@@ -288,12 +337,12 @@ def margins(ctx: StudyContext, models: AveragedModels, band: float) -> tuple[lis
     return rows, first, checks
 
 
-def harmonic_decay(ctx: StudyContext, models: AveragedModels, band: float) -> tuple[list[dict], dict]:
+def harmonic_decay(ctx: StudyContext, models: AveragedModels, band: float) -> tuple[list[dict], dict, dict]:
     """The slow modes with one, ``HARMONICS`` and ``HARMONICS_CHECK`` harmonics against the simulated decay, at
     the study's probing and at a smaller one; and per (loop, A0) the largest move of its slow poles (one to
     ``HARMONICS`` harmonics, ``HARMONICS`` to the check)."""
     H, A0_small = HARMONICS, 2.0
-    decay, spread = [], {}
+    decay, spread, exact_rows = [], {}, {}
     for mode, A0 in (("state-feedback", T.A0), ("sensorless", T.A0), ("sensorless", A0_small)):
         row = {"loop": mode, "A0 [V]": A0}
         poles = {h: slowest(models(mode, h, A0)[1], 2, band) for h in (1, H, HARMONICS_CHECK)}
@@ -304,14 +353,40 @@ def harmonic_decay(ctx: StudyContext, models: AveragedModels, band: float) -> tu
         )
         first = slowest(models(mode, H, A0)[1], 2, band)
         pair = (first[0], first[0].conjugate()) if first[0].imag > 1e-9 else tuple(first)
+        fl = floquet_slow(ctx, mode, A0, models.t_lin)
+        exact = fl["pair"]
+        row["Floquet, slowest"] = ", ".join(fmt_pole(p) for p in exact if p.imag >= 0)
+        fl["off"] = max(abs(a - b) for a, b in zip(sorted(pair, key=_order), sorted(exact, key=_order)))
+        exact_rows[(mode, A0)] = fl
         fit = slow_decay(ctx, mode, A0)
         if "_fit" in fit:
             # the slow pair's characteristic polynomial s^2 - sum s + product, model against fit
             f = fit.pop("_fit")
-            row[f"{H}-harmonic sum / fit's"] = (pair[0] + pair[1]).real / (2 * f.real)
-            row[f"{H}-harmonic product / fit's"] = (pair[0] * pair[1]).real / abs(f) ** 2
+            row[f"{H}-harmonic sum / fit's"] = (pair[0] + pair[1]).real / (f[0] + f[1]).real
+            row[f"{H}-harmonic product / fit's"] = (pair[0] * pair[1]).real / (f[0] * f[1]).real
         decay.append({**row, **fit})
-    return decay, spread
+    return decay, spread, exact_rows
+
+
+def floquet_verdict(exact: dict, H: int) -> str:
+    """What the Floquet multipliers say: the loops' stability, and how far the averaged slow poles are."""
+    parts = []
+    for (mode, A0), fl in exact.items():
+        state = "stable" if fl["largest"] < 1 else "**unstable**"
+        parts.append(
+            f"{mode} at {A0:g} V: {state}, largest |mu| = {fl['largest']:.6f} per period ({fl['neutral']} neutral, "
+            "conserved combinations at 1)"
+        )
+    off = max(fl["off"] for fl in exact.values())
+    return (
+        "By their Floquet multipliers (the monodromy of the discretized loop over one probing period, "
+        "`systems.floquet`, the exact stability of the orbit): " + "; ".join(parts) + f". The {H}-harmonic "
+        f"model's slow pair is within {off:.2g} 1/s of the Floquet exponents in every row."
+    )
+
+
+def _order(z: complex) -> tuple[float, float]:
+    return (-z.real, -z.imag)
 
 
 def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> str:
@@ -333,7 +408,7 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         ev = np.linalg.eigvals(models("state-feedback", H, A0)[1].A)
         r["small"][A0] = sorted((p for p in ev if -100 < p.real < -20 and 0 <= p.imag < 30), key=lambda p: p.real)
     r["mrows"], r["first"], r["checks"] = margins(ctx, models, band)
-    r["decay"], r["spread"] = harmonic_decay(ctx, models, band)
+    r["decay"], r["spread"], r["exact"] = harmonic_decay(ctx, models, band)
     r["freq"] = frequency_check(ctx, t_lin, pade, {h: models("state-feedback", h)[0] for h in (1, H)})
     r["worst_h"], r["worst_1"] = (
         max(max(abs(row[f"{h}-harmonic model: error [dB]"]), abs(row[f"{h}-harmonic: [deg]"])) for row in r["freq"])
@@ -350,6 +425,10 @@ def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> st
         "margins": r["mrows"],
         "first_harmonic_delay_margins_ms": r["first"],
         "harmonic_spread": {f"{m} at {a:g} V": list(v) for (m, a), v in r["spread"].items()},
+        "floquet": {
+            f"{m} at {a:g} V": {**fl, "pair": [[z.real, z.imag] for z in fl["pair"]]}
+            for (m, a), fl in r["exact"].items()
+        },
         "delay_checks": r["checks"],
     }
     return report(r)
@@ -377,7 +456,7 @@ def report(r: dict) -> str:
         + ": the design is recovered as A0 -> 0.\n\n**Sensorless:**\n\n"
         + table(r["ce_rows"])
         + f"\nAll poles of the band in the left half-plane (largest real part {r['worst']:.3g} 1/s; the WZOH's conserved "
-        "integral at 0 excluded). Outside the band sit the images of the slow modes at +- j h omega, h up to "
+        "integral at 0 excluded); the stability verdict is the Floquet multipliers' (below). Outside the band sit the images of the slow modes at +- j h omega, h up to "
         f"{H}: in an exact model each Floquet exponent appears at every image, in a truncated one the images "
         "carry the truncation and the delay approximants' error. Against the Pade order of the delay lines:"
         "\n\n" + table(r["images"]) + "\nThe slow poles do not move with the order. The largest real part outside "
@@ -389,15 +468,14 @@ def report(r: dict) -> str:
         "estimate `x2f = y / lam_hat + eps S db / lam_a` and the flux-error estimate multiply first harmonics: the "
         "products have second harmonics, which the next product with a first harmonic brings back to the mean, "
         "at the order of the terms the scheme is built on. Whether the first-harmonic truncation is enough is "
-        "therefore measured, against the simulated decay. Noise-free runs from `R_hat(0) = 2`, reference 0, "
-        "30 s; `R_hat` after 3 s fitted by a damped pair; the harmonics of `x2f` over the last second by "
-        "lock-in:\n\n"
+        "therefore measured, against the orbit's Floquet exponents and the simulated decay. Noise-free runs "
+        "from `R_hat(0) = 2`, reference 0, 30 s; `R_hat` after 8 s (the gain schedule then within 2e-6 of its "
+        "final value) fitted by a damped pair or two real decays, whichever fits; the harmonics of `x2f` over "
+        "the last second by lock-in:\n\n"
         + table(r["decay"])
-        + f"\n{truncation_verdict(r['spread'], H, HARMONICS_CHECK)} What remains between the models and the "
-        "fits (two real poles against a lightly damped pair) is, in the coefficients of the pair's "
-        "characteristic polynomial, of the same size in the sensorless loop as under state feedback (the sum "
-        "and product columns), where nothing is demodulated: the error the averaged model makes anyway, not "
-        "the truncation's.\n\n"
+        + f"\n{truncation_verdict(r['spread'], H, HARMONICS_CHECK)} {floquet_verdict(r['exact'], H)} The sum and "
+        "product columns compare the model's slow pair with the fit's through the pair's characteristic "
+        "polynomial.\n\n"
         "**The reference response, `q / r`, against simulation.** The loop takes its reference as an input "
         "(`reference=Gain(1.0)`); a tone of 0.1 mm on it, noise-free, 16 s, lock-in over the whole periods of "
         "the last 6 s, against both models:\n\n"

@@ -28,8 +28,11 @@ from .methods import whole_steps
 from .runtime import EngineState, Plan, parameters
 from .schedule import Schedule
 
-__all__ = ["DENSE", "Floquet", "floquet"]
+__all__ = ["DENSE", "NEUTRAL", "Floquet", "floquet"]
 
+#: A multiplier this close to the unit circle is neutral (a conserved combination): a mode slower than
+#: 1e-6 / period [1/s] cannot be told from one.
+NEUTRAL = 1e-6
 #: Orbit maps up to this many states are formed whole (a column per product); larger ones go to ARPACK.
 DENSE = 200
 #: ARPACK's Krylov basis at least: multipliers cluster near 1 (slow modes, conserved combinations)
@@ -44,8 +47,8 @@ class Floquet:
     ----------
     multipliers : ndarray of complex
         The ``n`` of largest modulus, largest first; the orbit is stable when
-        all are inside the unit circle (a multiplier at 1 is a conserved
-        combination, such as a moving integral's, or a phase).
+        all are inside the unit circle but the neutral ones (a multiplier at 1
+        is a conserved combination, such as a moving integral's, or a phase).
     exponents : ndarray of complex
         ``log(mu) / period`` [1/s], the continuous-time rates.
     dominant : list of str
@@ -67,8 +70,25 @@ class Floquet:
     state: EngineState = field(repr=False)
 
     @property
+    def neutral(self) -> np.ndarray:
+        """Which multipliers sit on the unit circle within ``NEUTRAL``: conserved combinations, phases.
+
+        A moving integral (a WZOH's) keeps its value whatever the loop does, a
+        counter advances by one a period: their multipliers are 1 up to the
+        products' rounding, neither stable nor unstable.
+        """
+        return np.abs(np.abs(self.multipliers) - 1.0) < NEUTRAL
+
+    @property
     def stable(self) -> bool:
-        return bool(np.all(np.abs(self.multipliers) < 1.0))
+        """Every multiplier but the neutral ones strictly inside the unit circle."""
+        return bool(np.all(np.abs(self.multipliers[~self.neutral]) < 1.0))
+
+    @property
+    def largest(self) -> float:
+        """The largest modulus of a multiplier that is not neutral (``nan`` if all are)."""
+        moving = np.abs(self.multipliers[~self.neutral])
+        return float(moving.max()) if moving.size else float("nan")
 
 
 class _Layout:

@@ -112,7 +112,9 @@ def test_sampled_loop_margins_and_poles_equal_the_independent_discretization(cas
     assert m.closed_loop_stable == (gm > 1) and m.unstable_poles == 0
     closed = linearize(motor(ctrl, delay), x="initial")
     assert closed.dt == TS
-    ref_poles = control.feedback(control.ss(L_ref), 1).poles()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # scipy's note on the reference's transfer-function coefficients
+        ref_poles = control.feedback(control.ss(L_ref), 1).poles()
     ours, ref = np.sort_complex(closed.poles()), np.sort_complex(ref_poles)
     keep = np.abs(ref) > 1e-12  # a pure delay's poles at 0 against a minimal reference's
     np.testing.assert_allclose(ours[np.abs(ours) > 1e-12], ref[keep], atol=1e-9)

@@ -210,6 +210,7 @@ def _rms(v):
     return float(np.sqrt(np.mean(v**2)))
 
 
+@pytest.mark.slow  # a 10 s fixture: the observer watching the paper loop for whole pulses
 @pytest.mark.parametrize("level", HOLDS)
 def test_noise_free_observer_converges_in_the_hold_phases(watched_loop, level):
     e = _errors(watched_loop, "obs", HOLDS[level])
@@ -231,6 +232,7 @@ def test_noise_free_observer_converges_in_the_hold_phases(watched_loop, level):
     assert _rms(e["p"]) > 10 * _rms(e["p_true"])
 
 
+@pytest.mark.slow  # a 10 s fixture: the observer watching the paper loop for whole pulses
 def test_noise_drawn_every_step_swamps_the_virtual_output(watched_loop):
     # The paper's 3 mA drawn at every step of dt = 1/6000 s. Linearized estimator error
     # e' = -gamma S^2 e + gamma S n, n white of variance sigma^2 = (k 3 mA)^2 / 3 per step: its stationary
@@ -246,6 +248,7 @@ def test_noise_drawn_every_step_swamps_the_virtual_output(watched_loop):
     assert R.std() > 0.5 * P.R
 
 
+@pytest.mark.slow  # a 10 s fixture: the observer watching the paper loop for whole pulses
 @pytest.mark.parametrize("level", HOLDS)
 def test_noise_held_as_simulinks_default_leaves_the_estimates_usable(watched_loop, level):
     # 3 mA held 0.1 s is nearly constant over the 2d window: Y removes it except at the jumps.

@@ -90,6 +90,7 @@ def _slow_ce_poles(A0: float, harmonics: int) -> np.ndarray:
     return ev[np.argsort(-ev.real)]
 
 
+@pytest.mark.slow
 def test_slow_sensorless_modes_are_settled_by_the_first_harmonic():
     # the simulated loop at A0 = 2 V holds the ball with R_hat decaying at about -0.47 1/s
     # (studies/sensorless_linear.py fits it); more harmonics move the slow pair by < 0.01
@@ -101,6 +102,7 @@ def test_slow_sensorless_modes_are_settled_by_the_first_harmonic():
         assert np.allclose(two, three, atol=1e-3)
 
 
+@pytest.mark.slow
 def test_averaged_models_have_the_simulated_reference_response():
     import math
 
