@@ -6,17 +6,21 @@ are in :mod:`systems.maglev`.
 
 from .batch import run_seed, seed_params, simulate_batch
 from .bridge import (
+    ApproximationWarning,
     LinearizationError,
     OperatingPointWarning,
     TimePeriodicWarning,
     initial_state,
     linearize,
+    loop_transfer,
+    margins,
     operating_point,
     to_control,
 )
 from .compiler import CompiledDiagram, NotCompilableError, compile_diagram
 from .diagram import Diagram
 from .errors import DiagramError, SimulationError
+from .floquet import Floquet, floquet
 from .result import Result
 from .schedule import Schedule
 from .simulate import EngineFallbackWarning, simulate
@@ -37,6 +41,11 @@ __all__ = [
     "NotCompilableError",
     "to_control",
     "linearize",
+    "loop_transfer",
+    "margins",
+    "floquet",
+    "Floquet",
+    "ApproximationWarning",
     "operating_point",
     "initial_state",
     "LinearizationError",
