@@ -1,4 +1,4 @@
-"""Batch runs: many parameter sets or noise seeds of one diagram in one call, in parallel.
+"""Batch runs: many parameter sets, noise seeds or initial states of one diagram in one call, in parallel.
 
 Every run has its own states, buffers and noise streams and goes through the
 same compiled step loop a single run does, so run ``r`` of a batch equals
@@ -21,9 +21,9 @@ from . import interpreted
 from .diagram import Diagram
 from .errors import SimulationError
 from .result import Result
-from .runtime import Plan, make_result, parameters, plan_run, record_buffer, run_outcome
+from .runtime import Plan, make_result, parameters, plan_run, record_buffer, run_outcome, start_state
 from .schedule import Schedule
-from .simulate import check_engine, choose_engine
+from .simulate import check_engine, choose_engine, feed_inputs
 
 __all__ = ["run_seed", "seed_params", "simulate_batch"]
 
@@ -79,42 +79,53 @@ def _seed_slots(sched: Schedule) -> list[tuple[str, int]]:
     return slots
 
 
-def _runs(sched: Schedule, params, seeds) -> np.ndarray:
-    """The parameter matrix, one row per run."""
-    if isinstance(params, Mapping):
-        sizes = {len(v) for v in params.values()} if params else set()
+def _rows(what: str, spec) -> list[Mapping] | None:
+    """The per-run mappings of ``params=`` or ``x0=``: a list of mappings, or a mapping of per-run sequences."""
+    if spec is None:
+        return None
+    if isinstance(spec, Mapping):
+        sizes = {len(v) if isinstance(v, Sequence | np.ndarray) and not isinstance(v, str) else -1
+                 for v in spec.values()}  # fmt: skip
+        if -1 in sizes:
+            bad = next(k for k, v in spec.items() if not isinstance(v, Sequence | np.ndarray) or isinstance(v, str))
+            raise TypeError(f"{what}: {bad!r} must list one value per run, got {spec[bad]!r}")
         if len(sizes) > 1:
-            raise ValueError(f"params: every value must list one entry per run, got lengths {sorted(sizes)}")
+            raise ValueError(f"{what}: every value must list one entry per run, got lengths {sorted(sizes)}")
         n = sizes.pop() if sizes else None
-        rows = None if n is None else [{k: v[r] for k, v in params.items()} for r in range(n)]
-    elif params is None:
-        rows = None
-    elif isinstance(params, Sequence) and not isinstance(params, str):
-        rows = list(params)
-    else:
-        raise TypeError(
-            f"params must be a list of mappings or a mapping of per-run sequences, got {type(params).__name__}"
-        )
+        return None if n is None else [{k: v[r] for k, v in spec.items()} for r in range(n)]
+    if isinstance(spec, Sequence) and not isinstance(spec, str):
+        return list(spec)
+    raise TypeError(f"{what} must be a list of mappings or a mapping of per-run sequences, got {type(spec).__name__}")
+
+
+def _runs(sched: Schedule, params, seeds, x0=None) -> tuple[np.ndarray, list | None]:
+    """The parameter matrix, one row per run, and each run's start states (``runtime.start_state``) or None."""
+    rows, starts = _rows("params", params), _rows("x0", x0)
     if seeds is not None:
         seeds = [_SEED64("simulate_batch", f"seeds[{r}]", s) for r, s in enumerate(seeds)]
-    if rows is None and seeds is None:
-        raise ValueError("simulate_batch needs params=[...] or seeds=[...] to define the runs")
-    if rows is not None and seeds is not None and len(rows) != len(seeds):
-        raise ValueError(f"{len(rows)} parameter sets for {len(seeds)} seeds; give one of each per run")
-    R = len(rows) if rows is not None else len(seeds)
+    counts = {k: len(v) for k, v in (("parameter sets", rows), ("seeds", seeds), ("x0 sets", starts)) if v is not None}
+    if not counts:
+        raise ValueError("simulate_batch needs params=[...], seeds=[...] or x0=[...] to define the runs")
+    if len(set(counts.values())) > 1:
+        listing = ", ".join(f"{n} {k}" for k, n in counts.items())
+        raise ValueError(f"{listing}: give one of each per run")
+    R = next(iter(counts.values()))
     if R < 1:
         raise ValueError("simulate_batch needs at least one run")
     Ps = np.empty((R, sched.n_params))
     slots = _seed_slots(sched)
+    X0s = None if starts is None else []
     for r in range(R):
         try:
             Ps[r] = parameters(sched, rows[r] if rows is not None else None)
+            if X0s is not None:
+                X0s.append(start_state(sched, starts[r]))
         except (TypeError, ValueError) as err:  # DiagramError too: the same error, naming the run
             raise type(err)(f"run {r}: {err}") from None
         if seeds is not None:
             for _addr, i in slots:
                 Ps[r, i] = float(run_seed(seeds[r], int(Ps[r, i])))
-    return Ps
+    return Ps, X0s
 
 
 def _stack(plan: Plan, rec: np.ndarray, results: list[Result], errors: dict[int, str], seeds) -> Result:
@@ -139,6 +150,9 @@ def simulate_batch(
     *,
     params: Sequence[Mapping[str, object]] | Mapping[str, Sequence] | None = None,
     seeds: Sequence[int] | None = None,
+    x0: Sequence[Mapping[str, object]] | Mapping[str, Sequence] | None = None,
+    inputs: Mapping[str, object] | None = None,
+    interpolate: bool | Mapping[str, bool] = True,
     method: str = "rk4",
     record: Sequence[str] | None = None,
     record_every: int = 1,
@@ -148,7 +162,7 @@ def simulate_batch(
     engine: str = "compiled",
     threads: int | None = None,
 ) -> list[Result] | Result:
-    """Run ``diagram`` once per parameter set or seed, in parallel, each with its own state and noise.
+    """Run ``diagram`` once per parameter set, seed or initial state, in parallel, each with its own state and noise.
 
     Parameters
     ----------
@@ -161,6 +175,11 @@ def simulate_batch(
     seeds : list of int, optional
         Per-run seeds: every parameter named ``seed`` becomes
         ``run_seed(seeds[r], own seed)``. With ``params`` too, one seed per set.
+    x0 : list of mappings, or mapping of sequences, optional
+        Per-run initial states, as ``params``: ``{"i.x": [0.0, 1.0, 2.0]}``
+        (see ``simulate``); with ``params`` or ``seeds`` too, one per run.
+    inputs, interpolate
+        As in ``simulate``; the same input signals for every run.
     progress : bool
         A tqdm bar over runs.
     stack : bool
@@ -192,16 +211,20 @@ def simulate_batch(
     check_engine(engine)
     if on_error not in ("raise", "keep"):
         raise ValueError(f"on_error must be 'raise' or 'keep', got {on_error!r}")
+    if inputs is not None:
+        diagram = feed_inputs(diagram, inputs, t_final, dt, method, interpolate)
     plan = plan_run(diagram, t_final, dt, method, record, record_every)
     n_steps = plan.n_steps
-    Ps = _runs(plan.sched, params, seeds)
+    Ps, X0s = _runs(plan.sched, params, seeds, x0)
     rec = record_buffer(plan, n_steps, Ps.shape[0])  # every run's record, checked before any run
     compiled = choose_engine(plan.sched, n_steps * plan.method.stages * Ps.shape[0], engine)
     if compiled is not None:
-        outcomes = compiled.run_batch(plan, Ps, n_steps, progress, threads, rec)
+        outcomes = compiled.run_batch(plan, Ps, n_steps, progress, threads, rec, X0s)
     else:
+        starts = X0s or [None] * len(Ps)
         outcomes = [
-            run_outcome(lambda r=r: interpreted.run(plan, Ps[r], n_steps, False, rec[r]), r) for r in range(len(Ps))
+            run_outcome(lambda r=r: interpreted.run(plan, Ps[r], n_steps, False, rec[r], starts[r]), r)
+            for r in range(len(Ps))
         ]
     results, errors, first = [], {}, None
     for r, out in enumerate(outcomes):

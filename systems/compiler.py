@@ -628,13 +628,19 @@ class CompiledDiagram:
 
     # -- argument assembly -------------------------------------------------
     def step_arguments(
-        self, plan: Plan, P: np.ndarray, n_steps: int, rec: np.ndarray | None = None
+        self,
+        plan: Plan,
+        P: np.ndarray,
+        n_steps: int,
+        rec: np.ndarray | None = None,
+        x0: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[codegen.RunData, codegen.RunArrays]:
         """The step loop's ``data`` and ``arrays`` for a run of ``plan``: every array its own allocation.
 
         The loop's arrays are ``noalias`` (``codegen.NoAliasCompiler``), so no
         two of them may share memory; ``rec`` (``runtime.record_buffer``) is
-        allocated here if None.
+        allocated here if None; ``x0`` (``runtime.start_state``) is copied, the
+        blocks' ``x0`` if None.
         """
         sched, m = self.sched, plan.method
         sizes = [line.src.size for line in sched.delays]
@@ -654,7 +660,7 @@ class CompiledDiagram:
             rec_index=_int_array(plan.record_index),
             rec_every=plan.record_every,
         )
-        xc, xd = sched.initial_states()
+        xc, xd = sched.initial_states() if x0 is None else (np.array(a, dtype=float) for a in x0)
         arrays = codegen.RunArrays(
             xc=xc,
             xd=xd,
@@ -702,16 +708,23 @@ class CompiledDiagram:
 
     # -- runs --------------------------------------------------------------
     def run(
-        self, plan: Plan, P: np.ndarray, n_steps: int, progress: bool = False, rec: np.ndarray | None = None
+        self,
+        plan: Plan,
+        P: np.ndarray,
+        n_steps: int,
+        progress: bool = False,
+        rec: np.ndarray | None = None,
+        x0: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> Result:
         """Run ``n_steps`` of ``plan`` with parameter vector ``P``; the engine behind ``simulate``.
 
-        ``rec`` is the record to write (``runtime.record_buffer``), allocated here if None.
+        ``rec`` is the record to write (``runtime.record_buffer``), allocated
+        here if None; ``x0`` the states to start from (``runtime.start_state``).
         """
         if plan.sched is not self.sched and codegen.generate(plan.sched).text != self.src.text:
             raise ValueError("the plan was built for a diagram of another structure; compile that diagram")
         self.ensure_compiled()
-        data, arrays = self.step_arguments(plan, P, n_steps, rec)
+        data, arrays = self.step_arguments(plan, P, n_steps, rec, x0)
 
         def steps(k0: int, k1: int, n_rec: int) -> tuple:
             out = self.step(k0, k1, n_rec, data, arrays)
@@ -749,12 +762,14 @@ class CompiledDiagram:
         progress: bool = False,
         threads: int | None = None,
         rec: np.ndarray | None = None,
+        x0s: Sequence[tuple[np.ndarray, np.ndarray]] | None = None,
     ) -> list[Result | SimulationError]:
         """Run every row of ``Ps``, in parallel threads; a Result per run, or the SimulationError it stopped with.
 
         The step loop releases the GIL (``nogil=True``), so a thread pool runs
         as many runs at once as there are threads, each with its own arrays.
-        Run ``r`` records into ``rec[r]`` (``runtime.record_buffer(plan, n_steps, runs)``).
+        Run ``r`` records into ``rec[r]`` (``runtime.record_buffer(plan, n_steps, runs)``)
+        and starts from ``x0s[r]`` (``runtime.start_state``; the blocks' ``x0`` if None).
         """
         self.ensure_compiled()
         Ps = np.atleast_2d(np.asarray(Ps, dtype=float))
@@ -764,7 +779,8 @@ class CompiledDiagram:
             rec = record_buffer(plan, n_steps, R)
 
         def one(r: int) -> Result | SimulationError:
-            return run_outcome(lambda: self.run(plan, Ps[r], n_steps, rec=rec[r]), r)
+            x0 = None if x0s is None else x0s[r]
+            return run_outcome(lambda: self.run(plan, Ps[r], n_steps, rec=rec[r], x0=x0), r)
 
         with Progress(R, progress, unit="run") as bar:
             if threads == 1:
@@ -791,8 +807,12 @@ class CompiledDiagram:
         record_every: int = 1,
         progress: bool = False,
         params: Mapping[str, object] | None = None,
+        x0: Mapping[str, object] | None = None,
     ) -> Result:
         """``systems.simulate`` with this compiled loop; same arguments and result.
+
+        Data ``inputs=`` change the diagram's structure: pass them to
+        ``systems.simulate(..., engine="compiled")``, which compiles the fed diagram.
 
         Examples
         --------
@@ -803,8 +823,10 @@ class CompiledDiagram:
         >>> float(compile_diagram(d).simulate(1.0, 0.25, record=["i.y"])["i.y"][-1])
         1.0
         """
+        from .runtime import start_state
+
         plan, P, rec = set_up(self.sched, t_final, dt, method, record, record_every, params)
-        return self.run(plan, P, plan.n_steps, progress, rec)
+        return self.run(plan, P, plan.n_steps, progress, rec, start_state(plan.sched, x0))
 
     def __repr__(self) -> str:
         return f"<CompiledDiagram {self.key[:12]}: {len(self.sched.leaves)} leaves, {len(self.src.kernels)} kernels>"

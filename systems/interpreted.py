@@ -45,12 +45,21 @@ from .schedule import Leaf, Schedule
 __all__ = ["advance", "run"]
 
 
-def run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool = False, rec: np.ndarray | None = None) -> Result:
+def run(
+    plan: Plan,
+    P: np.ndarray,
+    n_steps: int,
+    progress: bool = False,
+    rec: np.ndarray | None = None,
+    x0: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Result:
     """Run ``n_steps`` of ``plan`` with parameter vector ``P``, interpreted; the reference semantics.
 
     ``rec`` is the record to write (``runtime.record_buffer``), allocated here
-    if None. numpy's floating-point warnings are not printed: a divergence
-    error says what happened, and a run that stays finite warns once at its end.
+    if None; ``x0`` the continuous and discrete states to start from
+    (``runtime.start_state``), the blocks' ``x0`` if None. numpy's
+    floating-point warnings are not printed: a divergence error says what
+    happened, and a run that stays finite warns once at its end.
 
     Examples
     --------
@@ -61,7 +70,7 @@ def run(plan: Plan, P: np.ndarray, n_steps: int, progress: bool = False, rec: np
     """
     if rec is None:
         rec = record_buffer(plan, n_steps)
-    bound = _BoundRun(plan, P, n_steps, rec)
+    bound = _BoundRun(plan, P, n_steps, rec, x0)
     events = _FloatingPointEvents()
     with np.errstate(over="call", divide="call", invalid="call", call=events):
         res = drive(plan, P, n_steps, bound.steps, bound, rec, "interpreted", progress)
@@ -151,11 +160,11 @@ class _BoundRun:
     kernel and its argument views.
     """
 
-    def __init__(self, plan: Plan, P: np.ndarray, n_steps: int, rec: np.ndarray) -> None:
+    def __init__(self, plan: Plan, P: np.ndarray, n_steps: int, rec: np.ndarray, x0=None) -> None:
         sched, m = plan.sched, plan.method
         self.n_steps, self.dt, self.stages = n_steps, plan.dt, m.stages
         self.offsets = [m.c[s] * plan.dt for s in range(m.stages)]  # c_s dt: each stage's t_k + c_s dt is one addition
-        self._allocate(sched, m.stages)
+        self._allocate(sched, m.stages, sched.initial_states() if x0 is None else x0)
         self._bind(plan, P)
         self.lines = [
             (_index(line.src, False), _index(line.dst, False), N, np.zeros((N, m.stages, line.src.size)), line.initial)
@@ -179,13 +188,13 @@ class _BoundRun:
         past = [buf[EngineState.slots(k, N)] for _src, _dst, N, buf, _init in self.lines]
         return EngineState(k, self.xc.copy(), self.xd.copy(), self.sig.copy(), self.xn.copy(), past)
 
-    def _allocate(self, sched: Schedule, S: int) -> None:
+    def _allocate(self, sched: Schedule, S: int, x0: tuple[np.ndarray, np.ndarray]) -> None:
         NS, NC = sched.n_signals, sched.n_cont
         # sig, xc and xd are views of one buffer: the finite check is then one sum (its order does
         # not matter: a sum is finite unless a term is not or it overflows, which the exact search clears)
         self.checked = np.zeros(NS + NC + sched.n_disc)
         self.sig, self.xc, self.xd = self.checked[:NS], self.checked[NS : NS + NC], self.checked[NS + NC :]
-        self.xc[:], self.xd[:] = sched.initial_states()
+        self.xc[:], self.xd[:] = x0
         self.ub = np.zeros(sched.n_inputs)  # every leaf's kernel inputs
         self.xs = self.xc.copy()  # the stage state
         self.xn = self.xd.copy()  # the discrete states after the update

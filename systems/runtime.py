@@ -21,7 +21,7 @@ from blocks import Block
 from blocks.base import no_output
 
 from .diagram import Diagram
-from .errors import DiagramError, SimulationError
+from .errors import DiagramError, SimulationError, suggest
 from .methods import method as get_method
 from .methods import seconds, step_count, step_size, whole_steps
 from .result import Result
@@ -48,6 +48,7 @@ __all__ = [
     "run_outcome",
     "set_up",
     "spans",
+    "start_state",
 ]
 
 #: How a span of steps ended (the compiled loop returns one of these; ``systems.codegen`` adds ``SHAPE``).
@@ -90,10 +91,10 @@ class EngineState:
     past: list[np.ndarray] = field(default_factory=list)
 
     @classmethod
-    def initial(cls, plan: Plan) -> EngineState:
-        """The state a run of ``plan`` starts from (step 0): the blocks' ``x0``, nothing in the past."""
+    def initial(cls, plan: Plan, x0: tuple[np.ndarray, np.ndarray] | None = None) -> EngineState:
+        """The state a run of ``plan`` starts from (step 0): ``x0`` (``start_state``) or the blocks' ``x0``, no past."""
         sched, S = plan.sched, plan.method.stages
-        xc, xd = sched.initial_states()
+        xc, xd = (a.copy() for a in x0) if x0 is not None else sched.initial_states()
         past = [np.zeros((N, S, line.src.size)) for line, N in zip(sched.delays, plan.delay_steps)]
         return cls(0, xc, xd, np.zeros(sched.n_signals), xd.copy(), past)
 
@@ -261,6 +262,67 @@ def check_not_structural(sched: Schedule, addr: str) -> None:
         raise DiagramError(
             f"parameter {addr!r} of block {head!r} ({blk.kind}) sets {what}; build the block with the new value instead"
         )
+
+
+def start_state(sched: Schedule, x0: Mapping | None) -> tuple[np.ndarray, np.ndarray]:
+    """The continuous and discrete state vectors a run starts from: the blocks' ``x0`` with ``x0`` applied.
+
+    ``x0`` maps ``"block.state"`` (a state by its name, ``Block.state_names``)
+    or ``"block"`` (the block's whole state vector) to values; ``block`` is
+    the leaf's path (``"loop.plant"``). Each value must be finite and of the
+    state's size.
+
+    Examples
+    --------
+    >>> from blocks import Integrator
+    >>> start_state(Schedule.build(Integrator([0.0, 0.0])), {"block.x1": 3.0})
+    (array([0., 3.]), array([], dtype=float64))
+    >>> start_state(Schedule.build(Integrator(0.0)), {"block.y": 1.0})
+    Traceback (most recent call last):
+    ...
+    systems.errors.DiagramError: x0: block 'block' (Integrator) has no state 'y' (its states: 'x')
+    """
+    xc, xd = sched.initial_states()
+    if x0 is None:
+        return xc, xd
+    if not isinstance(x0, Mapping):
+        raise TypeError(f"x0 must be a mapping {{'block.state': value}}, got {type(x0).__name__}")
+    for addr, value in x0.items():
+        leaf, s = _state_slice(sched, addr)
+        try:
+            v = np.asarray(value, dtype=float).ravel() if not isinstance(value, (str, bytes)) else None
+        except (TypeError, ValueError):
+            v = None
+        if v is None or v.size != s.stop - s.start or not np.all(np.isfinite(v)):
+            raise ValueError(f"x0[{addr!r}] takes {s.stop - s.start} finite value(s), got {value!r}")
+        (xc if leaf.state_kind == "continuous" else xd)[s] = v
+    return xc, xd
+
+
+def _state_slice(sched: Schedule, addr) -> tuple[Leaf, slice]:
+    """The leaf of initial-state address ``addr`` and the slice of its state vector it names."""
+    if not isinstance(addr, str) or not addr:
+        raise DiagramError(f"x0: a state is named 'block.state' or 'block' (all its states), got {addr!r}")
+    names = {lf.name: lf for lf in sched.leaves}
+    head, _, state = addr.rpartition(".")
+    if addr in names:
+        leaf, state = names[addr], None
+    elif head in names:
+        leaf = names[head]
+    else:
+        with_state = [lf.name for lf in sched.leaves if lf.block.n_states]
+        raise DiagramError(f"x0: unknown block {(head or addr)!r} in {addr!r}{suggest(head or addr, with_state)}")
+    blk, base = leaf.block, leaf.x.start
+    if not blk.n_states:
+        raise DiagramError(f"x0: {describe(leaf)} has no state")
+    if state is None:
+        return leaf, leaf.x
+    if state not in blk.state_names:
+        hint = f"; {state!r} is a parameter: pass it in params=" if state in blk.param_slices else ""
+        known = ", ".join(map(repr, blk.state_names))
+        raise DiagramError(f"x0: {describe(leaf)} has no state {state!r} (its states: {known}){hint}")
+    i = base + blk.state_names.index(state)
+    return leaf, slice(i, i + 1)
 
 
 # -- the set-up of a run, the same for every entry point ------------------------------------

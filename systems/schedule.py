@@ -347,8 +347,16 @@ class Schedule:
         head, _, name = addr.rpartition(".")
         leaf = self.leaf(head)
         if name not in leaf.block.param_slices:
+            blk = leaf.block
+            hint = ""
+            if blk.n_states and (name == "x0" or name in blk.state_names):
+                state = name if name in blk.state_names else blk.state_names[0]
+                hint = (
+                    f"; initial states are not parameters: pass simulate(..., x0={{'{head}.{state}': value}}) "
+                    f"(its states: {', '.join(map(repr, blk.state_names))}), or x0={{'{head}': [...]}} for all"
+                )
             raise DiagramError(
-                f"block {head!r} ({leaf.block.kind}) has no parameter {name!r}{suggest(name, leaf.block.param_names)}"
+                f"block {head!r} ({blk.kind}) has no parameter {name!r}{suggest(name, blk.param_names)}{hint}"
             )
         s = leaf.block.param_slices[name]
         return slice(leaf.p.start + s.start, leaf.p.start + s.stop)

@@ -10,14 +10,20 @@ generated from the schedule. ``engine="auto"`` picks by the run's length.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+
+from blocks import Block, Playback
+from blocks.timing import reached
 
 from . import compiler, interpreted
 from .compiler import CompiledDiagram
 from .diagram import Diagram
-from .errors import DiagramError, SimulationError
+from .errors import DiagramError, SimulationError, suggest
+from .methods import method as get_method
 from .result import Result
-from .runtime import n_steps_for, set_up
+from .runtime import n_steps_for, set_up, start_state
 from .schedule import Schedule
 
 ENGINES = ("auto", "compiled", "interpreted")
@@ -47,6 +53,9 @@ def simulate(
     record_every: int = 1,
     progress: bool = False,
     params: Mapping[str, object] | None = None,
+    x0: Mapping[str, object] | None = None,
+    inputs: Mapping[str, object] | None = None,
+    interpolate: bool | Mapping[str, bool] = True,
     engine: str = "auto",
 ) -> Result:
     """Simulate ``diagram`` from ``t = 0`` to ``t_final`` with a fixed step ``dt``.
@@ -71,6 +80,21 @@ def simulate(
         Show a tqdm progress bar.
     params : mapping, optional
         Parameter overrides ``{"block.param": value}``.
+    x0 : mapping, optional
+        Initial states ``{"block.state": value}`` (a state by its name,
+        ``Block.state_names``) or ``{"block": [...]}`` (all its states); the
+        blocks' own ``x0`` otherwise.
+    inputs : mapping, optional
+        Signals for the diagram's exposed inputs, ``{"r": (t, values)}`` with
+        ``values`` of shape ``(len(t),)`` or ``(len(t), size)`` on a time grid
+        covering ``[0, t_final]``, or ``{"r": f}`` with ``f(t)`` a scalar or
+        an array of the input's size (see ``feed_inputs``). The Result records
+        each as ``"r"`` too.
+    interpolate : bool or mapping of str to bool
+        How an input moves between its samples: True, linearly, evaluated at
+        every Runge-Kutta stage (python-control's ``input_output_response``);
+        False, held over each step from its value at the step's start. One
+        value for every input, or one per input name.
     engine : {"auto", "compiled", "interpreted"}
         ``"compiled"`` runs one numba step loop (``systems.compiler``), with
         the same results; ``"auto"`` does so when the run is long enough to
@@ -107,11 +131,14 @@ def simulate(
     2.0
     """
     check_engine(engine)
+    if inputs is not None:
+        diagram = feed_inputs(diagram, inputs, t_final, dt, method, interpolate)
     plan, P, rec = set_up(diagram, t_final, dt, method, record, record_every, params)
+    X0 = start_state(plan.sched, x0)
     compiled = choose_engine(plan.sched, plan.n_steps * plan.method.stages, engine)
     if compiled is not None:
-        return compiled.run(plan, P, plan.n_steps, progress, rec)
-    return interpreted.run(plan, P, plan.n_steps, progress, rec)
+        return compiled.run(plan, P, plan.n_steps, progress, rec, X0)
+    return interpreted.run(plan, P, plan.n_steps, progress, rec, X0)
 
 
 def check_engine(engine, valid: Sequence[str] = ENGINES) -> None:
@@ -158,8 +185,205 @@ __all__ = [
     "simulate",
     "check_engine",
     "choose_engine",
+    "feed_inputs",
     "n_steps_for",
     "DiagramError",
     "EngineFallbackWarning",
     "SimulationError",
 ]
+
+
+# -- inputs from data: the diagram fed by Playback blocks ---------------------------------------
+
+#: The name of the sub-diagram of Playback blocks ``feed_inputs`` adds (``"inputs_1"``, ... if taken).
+INPUTS_BLOCK = "inputs"
+
+
+def feed_inputs(
+    diagram: Diagram | Block,
+    inputs: Mapping[str, object],
+    t_final: float,
+    dt: float,
+    method: str = "rk4",
+    interpolate: bool | Mapping[str, bool] = True,
+) -> Diagram:
+    """``diagram`` with exposed inputs fed from data: a new diagram, the same blocks, names and wiring.
+
+    Each input ``"r"`` of ``inputs`` is played by a ``blocks.Playback`` named
+    ``"inputs.r"`` (in a sub-diagram ``INPUTS_BLOCK``) feeding the input's
+    targets, and exposed as output ``"r"`` (unless the diagram exposes an
+    output of that name), so ``simulate`` runs the result with either engine
+    and the compiler as any diagram. Inputs not in ``inputs`` stay exposed.
+    A bare Block's input ports are its exposed inputs (it is named ``"block"``).
+
+    ``(t, values)`` is played as given: held, each value from its time on;
+    interpolated, linearly between the samples. A callable ``f(t)`` is
+    sampled where the run reads it: at every step (held) or at every stage
+    time ``t_k + c_s dt`` of ``method`` (interpolated, so exact there up to
+    the rounding of time); it is called once with the array of those times
+    when that gives the same values as single calls at both ends.
+
+    Raises
+    ------
+    DiagramError
+        An input name the diagram does not expose.
+    ValueError
+        A time grid not covering ``[0, t_final]`` or not increasing, values of
+        the wrong shape, non-finite values; the message names the input.
+
+    Examples
+    --------
+    >>> from blocks import Integrator
+    >>> d = Diagram(); _ = d.add("i", Integrator()); d.expose_input("r", "i.u")
+    >>> res = simulate(d, 1.0, 0.25, inputs={"r": ([0.0, 1.0], [0.0, 2.0])}, engine="interpreted")
+    >>> round(float(res["i.y"][-1]), 12), res["r"].tolist()  # the integral of 2 t
+    (1.0, [0.0, 0.5, 1.0, 1.5, 2.0])
+    """
+    d = _as_diagram(diagram)
+    if not isinstance(inputs, Mapping):
+        raise TypeError(f"inputs must be a mapping {{'input name': (t, values) or f(t)}}, got {type(inputs).__name__}")
+    held = _held(inputs, interpolate)
+    players = Diagram()
+    for name, signal in inputs.items():
+        if name not in d.exposed_inputs:
+            exposed = list(d.exposed_inputs)
+            raise DiagramError(
+                f"inputs: the diagram exposes no input {name!r}"
+                + (suggest(str(name), exposed) if exposed else "; it exposes none (expose_input(name, 'block.port'))")
+            )
+        size = d.input_port(name).size
+        t, values = _input_table(name, signal, size, t_final, dt, method, held[name])
+        players.add(name, Playback(t, values, hold=held[name]))
+        players.expose_output(name, f"{name}.y")
+    return _fed_twin(d, players)
+
+
+def _as_diagram(diagram: Diagram | Block) -> Diagram:
+    """A Diagram as it is; a Block as the one-block diagram ``"block"`` exposing its ports by their names."""
+    if isinstance(diagram, Diagram):
+        return diagram
+    if not isinstance(diagram, Block):
+        raise DiagramError(f"expected a Diagram or a Block, got {type(diagram).__name__}")
+    d = Diagram()
+    d.add("block", diagram)
+    for p in diagram.inputs:
+        d.expose_input(p.name, f"block.{p.name}")
+    for p in diagram.outputs:
+        d.expose_output(p.name, f"block.{p.name}")
+    return d
+
+
+def _held(inputs: Mapping, interpolate) -> dict[str, bool]:
+    """Per input, whether it is held (``interpolate`` False for it)."""
+    if isinstance(interpolate, (bool, np.bool_)):
+        return {name: not interpolate for name in inputs}
+    if not isinstance(interpolate, Mapping):
+        raise TypeError(f"interpolate must be True, False or a mapping of input names to them, got {interpolate!r}")
+    unknown = [n for n in interpolate if n not in inputs]
+    if unknown:
+        raise ValueError(f"interpolate names {unknown}, which are not in inputs ({list(inputs)})")
+    for n, v in interpolate.items():
+        if not isinstance(v, (bool, np.bool_)):
+            raise TypeError(f"interpolate[{n!r}] must be True or False, got {v!r}")
+    return {name: not interpolate.get(name, True) for name in inputs}
+
+
+def _input_table(name: str, signal, size: int, t_final: float, dt: float, method: str, held: bool):
+    """The Playback table ``(t, values (n, size))`` of input ``name``, checked."""
+    who = f"inputs[{name!r}]"
+    if callable(signal):
+        t = _sample_times(t_final, dt, method, held)
+        values = _sample(who, signal, t, size)
+    elif isinstance(signal, (tuple, list)) and len(signal) == 2:
+        t = np.asarray(signal[0], dtype=float)
+        values = np.asarray(signal[1], dtype=float)
+        if t.ndim != 1 or t.size < 1:
+            raise ValueError(f"{who}: the times must be a 1-D array of at least one sample, got shape {t.shape}")
+        if not np.all(np.isfinite(t)) or (t.size > 1 and not np.all(np.diff(t) > 0)):
+            raise ValueError(f"{who}: the times must be finite and strictly increasing")
+        if not (reached(0.0, t[0]) and reached(t[-1], float(t_final))):
+            raise ValueError(
+                f"{who}: the time grid covers [{t[0]:g}, {t[-1]:g}] s, which does not cover the run "
+                f"[0, {float(t_final):g}] s; give samples from t <= 0 to t >= t_final"
+            )
+        values = _shaped(who, values, t.size, size)
+    else:
+        raise TypeError(f"{who} must be (t, values) or a callable f(t), got {type(signal).__name__}")
+    bad = ~np.all(np.isfinite(values), axis=1)
+    if bad.any():
+        j = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"{who}: non-finite value {values[j].tolist()} at t = {t[j]:g} s (sample {j})")
+    return t, values
+
+
+def _shaped(who: str, values: np.ndarray, n: int, size: int) -> np.ndarray:
+    """``values`` as ``(n, size)``, or a ValueError saying which shapes are valid."""
+    if values.shape in ((n,), (n, 1)) and size == 1:
+        return values.reshape(n, 1)
+    if values.shape == (n, size):
+        return values
+    hint = "; transpose it (.T): one row per sample" if values.shape == (size, n) else ""
+    valid = f"({n},) or ({n}, 1)" if size == 1 else f"({n}, {size})"
+    raise ValueError(f"{who}: values of shape {values.shape} for {n} samples of an input of size {size}: "
+                     f"expected {valid}{hint}")  # fmt: skip
+
+
+def _sample_times(t_final: float, dt: float, method: str, held: bool) -> np.ndarray:
+    """Where a run reads a callable input: every step ``k dt`` (held), or every stage time too."""
+    n = n_steps_for(t_final, dt)
+    k = np.arange(n + 1, dtype=float)
+    if held:
+        return k * dt
+    fractions = sorted({float(c) for c in get_method(method).c if 0.0 < c < 1.0})
+    grid = np.concatenate([k * dt] + [k[:-1] * dt + c * dt for c in fractions])  # as the engines add them
+    return np.sort(grid)
+
+
+def _sample(who: str, f: Callable, t: np.ndarray, size: int) -> np.ndarray:
+    """``f`` at the times ``t``, ``(len(t), size)``: one call on the array when it agrees with single calls."""
+
+    def one(ti: float) -> np.ndarray:
+        try:
+            v = np.asarray(f(ti), dtype=float)
+        except Exception as err:
+            raise ValueError(f"{who}: f({ti:g}) raised {type(err).__name__}: {err}") from err
+        if v.size != size:
+            raise ValueError(f"{who}: f({ti:g}) gave {v.size} value(s); the input has size {size}")
+        return v.ravel()
+
+    ends = np.array([one(t[0]), one(t[-1])])
+    try:
+        with np.errstate(all="ignore"):
+            v = np.asarray(f(t), dtype=float)
+        v = v.reshape(t.size, size) if v.shape in ((t.size,), (t.size, size)) else None
+    except Exception:  # a function of a scalar only: called once per time below
+        v = None
+    if v is not None and np.allclose(v[[0, -1]], ends, rtol=1e-12, atol=0.0, equal_nan=True):
+        return v
+    return np.array([one(ti) for ti in t]).reshape(t.size, size)
+
+
+def _fed_twin(d: Diagram, players: Diagram) -> Diagram:
+    """``d``'s blocks, wiring and exposed ports, its inputs named in ``players`` fed from there."""
+    w = Diagram()
+    for name, blk in d.blocks.items():
+        w.add(name, blk)
+    for src, dst in d.connections:
+        w.connect(src, dst)
+    host = INPUTS_BLOCK
+    n = 0
+    while host in d.blocks:
+        n += 1
+        host = f"{INPUTS_BLOCK}_{n}"
+    w.add(host, players)
+    for name, targets in d.exposed_inputs.items():
+        if name in players.exposed_outputs:
+            w.connect(f"{host}.{name}", *targets)
+        else:
+            w.expose_input(name, *targets)
+    for name, src in d.exposed_outputs.items():
+        w.expose_output(name, src)
+    for name in players.exposed_outputs:
+        if name not in w.exposed_outputs:
+            w.expose_output(name, f"{host}.{name}")
+    return w

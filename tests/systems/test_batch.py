@@ -119,9 +119,9 @@ def test_run_seed():
 
 
 def test_bad_requests(diagram):
-    with pytest.raises(ValueError, match="params=.*seeds="):
+    with pytest.raises(ValueError, match="params=.*seeds=.*x0="):
         simulate_batch(diagram, T, DT)
-    with pytest.raises(ValueError, match="2 parameter sets for 3 seeds"):
+    with pytest.raises(ValueError, match="2 parameter sets, 3 seeds: give one of each per run"):
         simulate_batch(diagram, T, DT, params=[{}, {}], seeds=[1, 2, 3])
     with pytest.raises(ValueError, match="one entry per run"):
         simulate_batch(diagram, T, DT, params={"k.k": [1.0, 2.0], "lp.a": [1.0]})
