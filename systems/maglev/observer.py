@@ -19,7 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from blocks import WZOH, Delay, Function, Gain, GradientEstimator, LowPass, ProbingSignal, Sum, param_index
+from blocks import WZOH, Constant, Delay, Function, Gain, GradientEstimator, LowPass, ProbingSignal, Sum, param_index
 from blocks.maglev import (
     AlgebraicFlux,
     BallParams,
@@ -40,12 +40,17 @@ __all__ = [
     "EXPERIMENT_TUNING",
     "AdaptiveObserver",
     "MIN_STEPS_PER_PERIOD",
+    "HISTORIES",
     "initial_estimates",
     "add_regressand",
     "add_lemma1",
     "add_virtual_output",
     "position_estimate",
 ]
+
+
+#: What the delay lines of ``Y`` hold before ``t = 0`` (:attr:`ObserverTuning.history`).
+HISTORIES = ("zero", "rest")
 
 
 @dataclass(frozen=True)
@@ -79,6 +84,17 @@ class ObserverTuning(ProbingTuning):
     start : float, optional
         Time [s] the virtual-output adaptation starts; by default ``2d``, when
         the delay lines of ``Y`` are full.
+    history : {"zero", "rest"}
+        What the delay lines of ``Y = H_d[y] - Z_2d[y]`` hold before ``t = 0``
+        (their ``initial``): zeros, or ``"rest"``, the constant history
+        ``y0 = lam0 min(q0 - c, l)``, the output of a plant resting at the
+        initial estimates. With ``"rest"`` ``Y`` is as small from ``t = 0`` as
+        once the lines are full, but until ``d`` it lacks the probing's
+        ``S(t - d) theta2`` (a constant history has none) and so reads
+        ``theta2 = 0``: adapting from ``t = 0`` still throws ``theta2_hat`` off,
+        while ``start = d`` is then as good as the default ``2d``
+        (docs/paper.md, "Start of the adaptation"). ``start`` keeps its
+        default ``2d`` either way.
     momentum : {"kkl", "luenberger"}
         The momentum observer: Prop. 4 or the Remark after it.
     c1, c2 : float, optional
@@ -111,6 +127,7 @@ class ObserverTuning(ProbingTuning):
     momentum: str = "kkl"
     c1: float | None = field(default=None)
     c2: float | None = field(default=None)
+    history: str = "zero"
 
     FIELDS: ClassVar = {
         **ProbingTuning.FIELDS,
@@ -129,6 +146,8 @@ class ObserverTuning(ProbingTuning):
         super().__post_init__()
         if self.momentum not in ("kkl", "luenberger"):
             raise ValueError(f"ObserverTuning: momentum must be 'kkl' or 'luenberger', got {self.momentum!r}")
+        if self.history not in HISTORIES:
+            raise ValueError(f"ObserverTuning: history must be 'zero' or 'rest', got {self.history!r}")
 
     def luenberger_gains(self, m: float) -> tuple[float, float]:
         """``(c1, c2)``, the given ones or the KKL-matched defaults for mass ``m``."""
@@ -181,7 +200,8 @@ def initial_estimates(params: BallParams, tuning: ProbingTuning) -> dict[str, fl
     ``phiR = -i0``, ``i0 = -lam0 yv0 / k``), so that the resistance regression
     ``Y_R = phiR R_hat`` holds at ``t = 0`` instead of kicking ``R_hat`` with
     the filters' own start-up; ``z = p0 - gamma_p yv0`` so that
-    ``p_hat(0) = p0``.
+    ``p_hat(0) = p0``. ``y = lam0 yv0 = -k i0`` is the output of a plant at
+    rest there, the constant history of ``ObserverTuning(history="rest")``.
 
     Examples
     --------
@@ -204,6 +224,7 @@ def initial_estimates(params: BallParams, tuning: ProbingTuning) -> dict[str, fl
         "lam": lam0,
         "z": T.p0 - T.gamma_p * yv0,
         "p": T.p0,
+        "y": lam0 * yv0,
     }
 
 
@@ -212,9 +233,30 @@ def add_regressand(diagram: Diagram, params: BallParams, tuning: ObserverTuning)
 
     Blocks ``y`` (Gain), ``delay`` (Delay), ``wzoh`` (WZOH) and ``Y`` (Sum);
     the caller feeds ``y.u`` with the current and reads ``y.y``, ``Y.y``.
+    With ``tuning.history == "rest"`` the delay lines start from the constant
+    history ``y0`` (:func:`initial_estimates`): both operators map a constant
+    to itself, so that ``Y`` is Lemma 1's pair, started from zero, applied to
+    ``y - y0``, which blocks ``y_rest`` (Constant ``y0``) and ``y_dev`` (Sum)
+    feed it. A tuning without ``history`` (``SensorlessTuning``) starts from
+    zero.
+
+    Examples
+    --------
+    >>> from blocks.maglev import SIMULATION_PARAMS
+    >>> d = Diagram()
+    >>> add_regressand(d, SIMULATION_PARAMS, SIMULATION_TUNING.with_(history="rest"))
+    >>> sorted(d.blocks)
+    ['Y', 'delay', 'wzoh', 'y', 'y_dev', 'y_rest']
     """
     diagram.add("y", Gain(-params.k))
-    add_lemma1(diagram, tuning.d, "y.y", ("delay", "wzoh", "Y"))
+    source = "y.y"
+    if getattr(tuning, "history", "zero") == "rest":
+        diagram.add("y_rest", Constant(initial_estimates(params, tuning)["y"]))
+        diagram.add("y_dev", Sum("+-"))
+        diagram.connect("y.y", "y_dev.u1")
+        diagram.connect("y_rest.y", "y_dev.u2")
+        source = "y_dev.y"
+    add_lemma1(diagram, tuning.d, source, ("delay", "wzoh", "Y"))
 
 
 def add_lemma1(diagram: Diagram, d: float, source: str, names: tuple[str, str, str]) -> None:
