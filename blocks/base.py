@@ -279,6 +279,11 @@ class Block:
     #: True when the kernels are linear in ``(x, u)``: the python-control
     #: bridge then exports the block as a ``StateSpace`` (its exact Jacobian).
     linear: ClassVar[bool] = False
+    #: Where the kernels have kinks or jumps, in words completing "<kind> ...", e.g.
+    #: ``"has kinks where an entry of u reaches lower or upper (y = clip(u, lower, upper))"``;
+    #: None for kernels smooth wherever they run. The python-control bridge still finds such
+    #: points numerically; its refusal to linearize at one quotes this explanation.
+    nonsmooth: ClassVar[str | None] = None
     #: The offsets of the parameters in ``p`` that the kernels read (:func:`param_index`), or None.
     param_index: ClassVar[tuple | None] = None
 

@@ -187,18 +187,28 @@ class LeafModel:
         nk = self.nk
         what = self.state_labels[col] if col < nk else self.input_labels[col - nk]
         rows = [f"derivative of {s}" for s in self.state_labels] + [f"output {o}" for o in self.out_names]
+        # the block's own account of where it is not smooth (Block.nonsmooth): the block is behind the plain
+        # kernel (a bound Kernel.evaluate) or the averaged one (its .kernel)
+        source = getattr(self.kernel, "__self__", self.kernel)
+        block = getattr(getattr(source, "kernel", source), "block", None)
+        declared = getattr(block, "nonsmooth", None)
         if jump:
             size = max(abs(left), abs(right)) * h
+            why = (
+                f": {self.kind} {declared}"
+                if declared
+                else " (a discontinuity, e.g. floor, int, a relay or a quantizer)"
+            )
             return (
                 f"block {self.path!r} ({self.kind}) jumps at {what} = {value:.6g}: its {rows[row]} changes by "
-                f"{size:.6g} within +-{h:.3g} of it (a discontinuity, e.g. floor, int, a relay or a quantizer), "
-                "so it has no Jacobian there; linearize at another operating point or replace the block by a "
-                "smooth model"
+                f"{size:.6g} within +-{h:.3g} of it{why}, so it has no Jacobian there; linearize at another "
+                "operating point or replace the block by a smooth model"
             )
+        why = f": {self.kind} {declared}" if declared else " (a kink, e.g. a projection, abs or switch)"
         return (
             f"block {self.path!r} ({self.kind}) is not differentiable in {what} = {value:.6g}: "
-            f"the one-sided slopes of its {rows[row]} are {left:.6g} and {right:.6g} (a kink, e.g. a "
-            "projection, abs or switch); linearize at another operating point"
+            f"the one-sided slopes of its {rows[row]} are {left:.6g} and {right:.6g}{why}; "
+            "linearize at another operating point"
         )
 
 
