@@ -5,16 +5,20 @@ The paper's blocks (the levitated ball, its observers and controllers) are in
 """
 
 from .base import Block, DelayedInput, Param, Port, Relation, param_index
-from .continuous import LTI, HighPass, Integrator, LowPass
+from .continuous import LTI, HighPass, Integrator, LowPass, TransferFunction
 from .delays import WZOH, Delay
-from .discrete import DiscreteLTI, ZeroOrderHold
+from .discrete import DiscreteLTI, DiscreteTransferFunction, ZeroOrderHold
 from .estimators import GradientEstimator
 from .functions import Function, Gain, Product, ScheduledGain, Sum, TimeSwitch
+from .lookup import Lookup1D
 from .noise import GaussianNoise, UniformNoise
+from .nonlinear import DeadZone, Quantizer, RateLimiter, Relay, Saturation, Switch
+from .pid import PID, DiscretePID
 from .playback import Playback
 from .probing import ProbingSignal
+from .routing import Demux, Mux, Selector
 from .sensors import CurrentSensor
-from .sources import Constant, Pulse, Sine, Step
+from .sources import Clock, Constant, Pulse, Ramp, Sine, Step
 
 __all__ = [
     "Block",
@@ -27,6 +31,8 @@ __all__ = [
     "Step",
     "Pulse",
     "Sine",
+    "Clock",
+    "Ramp",
     "ProbingSignal",
     "Gain",
     "Sum",
@@ -34,12 +40,26 @@ __all__ = [
     "Function",
     "ScheduledGain",
     "TimeSwitch",
+    "Lookup1D",
+    "Saturation",
+    "DeadZone",
+    "Quantizer",
+    "Switch",
+    "Relay",
+    "RateLimiter",
+    "Mux",
+    "Demux",
+    "Selector",
     "Integrator",
     "LTI",
+    "TransferFunction",
     "LowPass",
     "HighPass",
     "DiscreteLTI",
+    "DiscreteTransferFunction",
     "ZeroOrderHold",
+    "PID",
+    "DiscretePID",
     "Delay",
     "WZOH",
     "GradientEstimator",

@@ -8,7 +8,16 @@ from .base import Block, Param, param_index
 from .linalg import SS_INDEX, copy_into, pack_ss, ss_output, ss_state
 from .validate import finite_array, positive
 
-__all__ = ["Integrator", "LTI", "LowPass", "HighPass", "as_state_space", "to_state_space"]
+__all__ = [
+    "Integrator",
+    "LTI",
+    "TransferFunction",
+    "LowPass",
+    "HighPass",
+    "as_state_space",
+    "tf_to_ss",
+    "to_state_space",
+]
 
 
 class Integrator(Block):
@@ -96,15 +105,16 @@ class LTI(Block):
     param_index = SS_INDEX
 
     def __init__(self, sys, x0=None) -> None:
-        A, B, C, D, dt = as_state_space(sys, "LTI")
+        who = type(self).__name__
+        A, B, C, D, dt = as_state_space(sys, who)
         if dt not in (None, 0):
-            raise ValueError(f"LTI: sys must be continuous (dt = 0), got dt = {dt}; use DiscreteLTI")
+            raise ValueError(f"{who}: sys must be continuous (dt = 0), got dt = {dt}; use DiscreteLTI")
         n, m, r = A.shape[0], B.shape[1], C.shape[0]
         if n == 0:
-            raise ValueError("LTI: sys has no state; use Gain or Function for a static map")
+            raise ValueError(f"{who}: sys has no state; use Gain or Function for a static map")
         x0 = np.zeros(n) if x0 is None else x0
         if np.size(x0) != n:
-            raise ValueError(f"LTI: x0 has {np.size(x0)} entries, the system has {n} states")
+            raise ValueError(f"{who}: x0 has {np.size(x0)} entries, the system has {n} states")
         super().__init__(
             inputs={"u": m},
             outputs={"y": r},
@@ -116,6 +126,74 @@ class LTI(Block):
 
     output = staticmethod(ss_output)
     derivative = staticmethod(ss_state)
+
+
+def tf_to_ss(who: str, num, den) -> tuple[np.ndarray, ...]:
+    """``(A, B, C, D)`` of ``num / den`` (coefficients in descending powers), in controllable canonical form.
+
+    The form of ``scipy.signal.tf2ss``: ``A``'s first row is ``-den[1:] / den[0]``.
+    Errors name ``who``: an improper ratio (``num`` of higher degree), a
+    ``den`` of degree 0 (a static gain) or without a nonzero coefficient.
+
+    Examples
+    --------
+    >>> A, B, C, D = tf_to_ss("TF", [1.0, 2.0], [1.0, 3.0, 2.0])
+    >>> A.tolist(), C.tolist(), float(D[0, 0])
+    ([[-3.0, -2.0], [1.0, 0.0]], [[1.0, 2.0]], 0.0)
+    """
+    num, den = (
+        np.trim_zeros(np.atleast_1d(finite_array(who, k, v)).ravel(), "f") for k, v in (("num", num), ("den", den))
+    )
+    if den.size < 2:
+        raise ValueError(
+            f"{who}: den must be a polynomial of degree >= 1 (leading zeros dropped), got {den.tolist()}; "
+            "a static gain is a Gain"
+        )
+    if num.size > den.size:
+        raise ValueError(
+            f"{who}: num / den is improper (degree {num.size - 1} over {den.size - 1}); a state-space block needs "
+            "degree num <= degree den (e.g. s / (tau s + 1) for a derivative)"
+        )
+    n = den.size - 1
+    num = np.concatenate([np.zeros(n + 1 - num.size), num]) / den[0]
+    den = den / den[0]
+    A = np.zeros((n, n))
+    A[0] = -den[1:]
+    A[1:, :-1] = np.eye(n - 1)
+    B = np.zeros((n, 1))
+    B[0, 0] = 1.0
+    C = (num[1:] - num[0] * den[1:]).reshape(1, n)
+    return A, B, C, np.array([[num[0]]])
+
+
+class TransferFunction(LTI):
+    """A continuous single-input, single-output transfer function ``num(s) / den(s)``.
+
+    An :class:`LTI` in controllable canonical form (:func:`tf_to_ss`), so its
+    parameters are the state-space matrices; ``num`` and ``den`` are kept
+    for reading. Direct feedthrough when the degrees are equal.
+
+    Parameters
+    ----------
+    num, den : array_like
+        Coefficients in descending powers of ``s`` (``control.tf``'s and
+        ``scipy.signal``'s order); ``degree num <= degree den``, ``den`` of
+        degree >= 1.
+    x0 : array_like, optional
+        Initial state of the canonical form, zero by default.
+
+    Examples
+    --------
+    >>> lag = TransferFunction([2.0], [0.5, 1.0])  # 2 / (0.5 s + 1)
+    >>> lag.n_states, lag.has_feedthrough()
+    (1, False)
+    """
+
+    def __init__(self, num, den, x0=None) -> None:
+        A, B, C, D = tf_to_ss("TransferFunction", num, den)
+        self.num = np.atleast_1d(np.asarray(num, dtype=float)).copy()
+        self.den = np.atleast_1d(np.asarray(den, dtype=float)).copy()
+        super().__init__((A, B, C, D), x0=x0)
 
 
 def _scalar_x0(who: str, x0) -> np.ndarray:

@@ -9,11 +9,11 @@ from __future__ import annotations
 import numpy as np
 
 from .base import Block
-from .continuous import LTI, as_state_space, to_state_space
+from .continuous import LTI, as_state_space, tf_to_ss, to_state_space
 from .linalg import SS_INDEX, copy_into, pack_ss, ss_output, ss_state, unpack_ss
 from .validate import positive, positive_int
 
-__all__ = ["DiscreteLTI", "ZeroOrderHold"]
+__all__ = ["DiscreteLTI", "DiscreteTransferFunction", "ZeroOrderHold"]
 
 
 class DiscreteLTI(Block):
@@ -31,18 +31,19 @@ class DiscreteLTI(Block):
     param_index = SS_INDEX
 
     def __init__(self, sys, sample_period: float, x0=None) -> None:
-        T = positive("DiscreteLTI", "sample_period", sample_period)
+        who = type(self).__name__
+        T = positive(who, "sample_period", sample_period)
         import control
 
         if isinstance(sys, (control.StateSpace, control.TransferFunction)) and control.isctime(sys, strict=True):
-            sys = control.sample_system(to_state_space(sys, "DiscreteLTI"), T, method="zoh")
-        A, B, C, D, dt = as_state_space(sys, "DiscreteLTI")
+            sys = control.sample_system(to_state_space(sys, who), T, method="zoh")
+        A, B, C, D, dt = as_state_space(sys, who)
         if dt is not None and dt is not True and not np.isclose(dt, T, rtol=1e-9, atol=0.0):
-            raise ValueError(f"DiscreteLTI: sys.dt = {dt} differs from sample_period = {T}")
+            raise ValueError(f"{who}: sys.dt = {dt} differs from sample_period = {T}")
         n = A.shape[0]
         x0 = np.zeros(n) if x0 is None else x0
         if np.size(x0) != n:
-            raise ValueError(f"DiscreteLTI: x0 has {np.size(x0)} entries, the system has {n} states")
+            raise ValueError(f"{who}: x0 has {np.size(x0)} entries, the system has {n} states")
         super().__init__(
             inputs={"u": B.shape[1]},
             outputs={"y": C.shape[0]},
@@ -62,6 +63,37 @@ class DiscreteLTI(Block):
         Ac, Bc = zoh_to_continuous(Ad, Bd, self.sample_period)
         lti = LTI((Ac, Bc, Cd, Dd), x0=self.x0)
         return lti, lti.p.copy()
+
+
+class DiscreteTransferFunction(DiscreteLTI):
+    """A discrete single-input, single-output transfer function ``num(z) / den(z)``, every ``sample_period`` s.
+
+    A :class:`DiscreteLTI` in controllable canonical form
+    (:func:`blocks.continuous.tf_to_ss`); ``num`` and ``den`` are kept for
+    reading. ``y[k]`` and ``u[k]`` obey ``den(z) y = num(z) u`` as
+    ``scipy.signal.dlsim`` and ``control.tf(num, den, dt)`` have it.
+
+    Parameters
+    ----------
+    num, den : array_like
+        Coefficients in descending powers of ``z``; ``degree num <= degree
+        den``, ``den`` of degree >= 1.
+    sample_period : float
+    x0 : array_like, optional
+
+    Examples
+    --------
+    >>> avg = DiscreteTransferFunction([0.5, 0.5], [1.0, 0.0], sample_period=0.1)  # (u[k] + u[k-1]) / 2
+    >>> y, xn = avg.evaluate(0.0, u=[2.0])
+    >>> float(y[0]), avg.sample_period
+    (1.0, 0.1)
+    """
+
+    def __init__(self, num, den, sample_period: float, x0=None) -> None:
+        A, B, C, D = tf_to_ss("DiscreteTransferFunction", num, den)
+        self.num = np.atleast_1d(np.asarray(num, dtype=float)).copy()
+        self.den = np.atleast_1d(np.asarray(den, dtype=float)).copy()
+        super().__init__((A, B, C, D), sample_period, x0=x0)
 
 
 def zoh_to_continuous(A, B, T: float):

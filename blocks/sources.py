@@ -19,12 +19,13 @@ from .timing import TOL as _TOL
 from .timing import reached
 from .validate import finite, finite_array, in_range, nonnegative, positive
 
-__all__ = ["Constant", "Step", "Pulse", "Sine"]
+__all__ = ["Constant", "Step", "Pulse", "Sine", "Clock", "Ramp"]
 
 _CONSTANT = param_index("Constant", ("value", None))
 _STEP = param_index("Step", "time", "before", "after")
 _PULSE = param_index("Pulse", "low", "high", "period", "duty", "delay")
 _SINE = param_index("Sine", "amplitude", "frequency", "phase", "offset")
+_RAMP = param_index("Ramp", "slope", "start", "initial")
 
 
 class Constant(Block):
@@ -115,3 +116,57 @@ class Sine(Block):
     def output(t, x, u, p, y):
         phase = 2.0 * math.pi * p[_SINE.frequency] * t + p[_SINE.phase]
         y[0] = p[_SINE.offset] + p[_SINE.amplitude] * math.sin(phase)
+
+
+class Clock(Block):
+    """``y = t``, the simulation time [s], at every integration stage.
+
+    Examples
+    --------
+    >>> float(Clock().evaluate(1.25)[0][0])
+    1.25
+    """
+
+    def __init__(self) -> None:
+        super().__init__(outputs={"y": 1})
+
+    @staticmethod
+    def output(t, x, u, p, y):
+        y[0] = t
+
+
+class Ramp(Block):
+    """``initial`` until ``start``, then ``initial + slope (t - start)``, at every integration stage.
+
+    Continuous in time, so a ``start`` off the step grid costs Runge-Kutta
+    integration only a kink, not a jump.
+
+    Parameters
+    ----------
+    slope : float
+        Per second.
+    start : float
+        When the ramp starts [s].
+    initial : float
+        The output before it.
+
+    Examples
+    --------
+    >>> ramp = Ramp(2.0, start=1.0, initial=-1.0)
+    >>> [float(ramp.evaluate(t)[0][0]) for t in (0.0, 1.0, 1.5)]
+    [-1.0, -1.0, 0.0]
+    """
+
+    param_index = _RAMP
+
+    def __init__(self, slope: float, start: float = 0.0, initial: float = 0.0) -> None:
+        params = {
+            "slope": Param(slope, finite),  # per second, in the unit of y
+            "start": Param(start, finite, unit="s"),
+            "initial": Param(initial, finite),
+        }
+        super().__init__(outputs={"y": 1}, params=params)
+
+    @staticmethod
+    def output(t, x, u, p, y):
+        y[0] = p[_RAMP.initial] + p[_RAMP.slope] * max(t - p[_RAMP.start], 0.0)

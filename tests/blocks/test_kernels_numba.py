@@ -97,6 +97,25 @@ EXAMPLES = {
     "GaussianNoise": lambda: GaussianNoise(0.5, seed=99, mean=1.0, size=3),
     "ScheduledGain": lambda: ScheduledGain(20.0, 1.0, tau=0.5, size=2),
     "TimeSwitch": lambda: TimeSwitch(0.2, size=2),
+    # the toolbox (issue 14): static maps with corners, memories, routing, tables, transfer functions, PIDs
+    "Clock": lambda: blocks.Clock(),
+    "Ramp": lambda: blocks.Ramp(2.0, start=0.05, initial=-1.0),
+    "Saturation": lambda: blocks.Saturation(-0.5, 0.25, size=3),
+    "DeadZone": lambda: blocks.DeadZone(-0.5, 0.25, size=3),
+    "Quantizer": lambda: blocks.Quantizer(0.3, offset=0.1, size=3),
+    "Switch": lambda: blocks.Switch(0.1, criterion=">", size=2),
+    "Relay": lambda: blocks.Relay(0.2, -0.2, y_on=2.0, y_off=-1.0, size=3),
+    "RateLimiter": lambda: blocks.RateLimiter(3.0, 5.0, sample_period=0.1, y0=[0.2, -0.1, 0.0], size=3),
+    "Lookup1D": lambda: blocks.Lookup1D([-0.5, 0.0, 0.5], [1.0, -1.0, 2.0], extrapolate=True, size=3),
+    "Mux": lambda: blocks.Mux([1, 2]),
+    "Demux": lambda: blocks.Demux([2, 1]),
+    "Selector": lambda: blocks.Selector([2, 0, 2], size=3),
+    "TransferFunction": lambda: blocks.TransferFunction([1.0, 0.5, 2.0], [1.0, 3.0, 2.0], x0=[0.1, -0.3]),
+    "DiscreteTransferFunction": lambda: blocks.DiscreteTransferFunction([0.5, 0.2], [1.0, -0.9, 0.2], 0.01),
+    "PID": lambda: blocks.PID(2.0, 1.5, 0.1, N=50.0, limits=(-0.5, 0.5), kb=2.0, integral0=0.2),
+    "DiscretePID": lambda: blocks.DiscretePID(
+        2.0, 1.5, 0.1, sample_period=0.01, method="tustin", N=50.0, limits=(-0.5, 0.5), kb=2.0
+    ),
     # the levitated-ball library, with the parameter values of its docstrings
     "LevitatedBall": lambda: LevitatedBall(SIMULATION_PARAMS),
     "ProbingSignal": lambda: ProbingSignal(amplitude=1.0, eps=1 / 300, delay=0.01),
