@@ -2,12 +2,14 @@
 
 A study writes ``summary.json`` (its parameters, the package versions, the
 headline numbers), PNG figures with labelled axes and units, and ``report.md``.
-Finished runs of a sweep are kept as they complete (``ctx.cached``), so an
-interrupted study loses no finished run and resumes where it stopped.
+Finished runs are kept as they complete (``ctx.cached`` for one, ``ctx.map`` for
+the cases of a sweep, :mod:`studies.sweep`), so an interrupted study loses no
+finished run and resumes where it stopped.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -32,7 +34,7 @@ PACKAGES = ("numpy", "scipy", "control", "numba", "filterpy", "matplotlib")
 #: The packages whose versions can change the numbers of a finished run (matplotlib only draws them).
 COMPUTING = ("numpy", "scipy", "control", "numba", "filterpy")
 _ROOT = Path(__file__).resolve().parents[1]
-#: Bump to invalidate every study's cached loop runs (:func:`run_cached`) when their computation changes.
+#: Bump to invalidate every study's cached loop runs (:func:`loop_case`) when their computation changes.
 RUN_VERSION = 1
 _CODE_DIGEST: str | None = None
 
@@ -98,6 +100,27 @@ def store_run(path: Path, data: dict) -> None:
         tmp.unlink(missing_ok=True)
 
 
+def load_run(path: Path) -> dict | None:
+    """The arrays of the finished run ``path``, or None when there is none.
+
+    A file that cannot be read (truncated, not a run) is reported with a warning naming it, and
+    removed so that the run is computed again.
+    """
+    if not path.exists():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error) as err:
+        warnings.warn(
+            f"cached run {path} cannot be read ({type(err).__name__}: {err}); recomputing it",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        path.unlink(missing_ok=True)
+        return None
+
+
 def parse_settings(raw: dict | list) -> dict:
     """``["a=1", "b=x"]`` or a dict -> values parsed as JSON where they parse."""
     items = raw.items() if isinstance(raw, dict) else (s.split("=", 1) if "=" in s else (s, None) for s in raw)
@@ -131,10 +154,36 @@ def _jsonable(x):
 
 
 class StudyContext:
-    """The output folder and bookkeeping of one study run."""
+    """The output folder and bookkeeping of one study run.
 
-    def __init__(self, name: str, out: Path, settings: dict):
-        """``settings``: the study's full settings, as :meth:`studies.settings.Settings.resolve` gives them."""
+    Parameters
+    ----------
+    name, out : str, path
+        The study and its folder.
+    settings : dict
+        The study's full settings, as :meth:`studies.settings.Settings.resolve` gives them.
+    runner : studies.sweep.Runner, optional
+        Where :meth:`map` computes cases; by default local processes, one per core, started on
+        first use and stopped by :meth:`finish` (a runner given here is the caller's to close).
+    fresh : bool
+        Recompute every run, even those in runs/.
+    chunk : int, optional
+        Cases per task of :meth:`map` (:func:`studies.sweep.chunk_size` by default).
+    progress : bool
+        A progress bar over the cases of each :meth:`map`.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        out: Path,
+        settings: dict,
+        *,
+        runner=None,
+        fresh: bool = False,
+        chunk: int | None = None,
+        progress: bool = True,
+    ):
         self.name = name
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
@@ -144,6 +193,9 @@ class StudyContext:
         self.headline: dict = {}
         self.report: list[str] = []
         self.figures: list[str] = []
+        self.runner, self._own_runner = runner, runner is None
+        self.fresh, self.chunk, self.progress = fresh, chunk, progress
+        self.written: set[Path] = set()  # the runs computed in this study run (``fresh`` computes each once)
         self._t0 = time.perf_counter()
 
     def setting(self, key: str):
@@ -159,20 +211,39 @@ class StudyContext:
         (:func:`run_key`). A file in runs/ that cannot be read is reported and computed again.
         """
         path = self.out / "runs" / f"{run_key(key)}.npz"
-        if path.exists():
-            try:
-                with np.load(path, allow_pickle=False) as z:
-                    return {k: z[k] for k in z.files}
-            except (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error) as err:
-                warnings.warn(
-                    f"cached run {path} cannot be read ({type(err).__name__}: {err}); recomputing it",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
-                path.unlink(missing_ok=True)
+        if self.fresh and path not in self.written:
+            path.unlink(missing_ok=True)
+        data = load_run(path)
+        if data is not None:
+            return data
         data = compute()
         store_run(path, data)
+        self.written.add(path)
         return data
+
+    def map(self, cases: list) -> list[dict]:
+        """The arrays of each :class:`studies.sweep.Case`, in order: from runs/, or computed on the
+        context's runner and kept in runs/ as each finishes (:func:`studies.sweep.run_cases`)."""
+        from .sweep import Runner, run_cases
+
+        if self.runner is None:
+            self.runner = Runner()
+        return run_cases(
+            cases,
+            self.out / "runs",
+            self.runner,
+            fresh=self.fresh,
+            chunk=self.chunk,
+            progress=self.progress,
+            written=self.written,
+            name=self.name,
+        )
+
+    def close(self) -> None:
+        """Stop the workers this context started (:meth:`finish` does)."""
+        if self._own_runner and self.runner is not None:
+            self.runner.close()
+            self.runner = None
 
     def figure(self, fig, name: str, caption: str) -> None:
         path = self.out / f"{name}.png"
@@ -187,6 +258,8 @@ class StudyContext:
         self.report.append(text.rstrip() + "\n")
 
     def finish(self) -> None:
+        """Write ``summary.json`` and ``report.md``; stop the workers this context started."""
+        self.close()
         summary = {
             "study": self.name,
             "settings": self.used,
@@ -200,46 +273,56 @@ class StudyContext:
         (self.out / "report.md").write_text(f"# Study `{self.name}`\n\n" + "\n".join(self.report))
 
 
-def run_cached(
-    ctx: StudyContext,
+def simulate_loop(build, t_final: float, dt: float, record: list[str], record_every: int, engine: str) -> dict:
+    """Simulate the loop ``build()`` builds; keep a partial run on failure (the compute of :func:`loop_case`).
+
+    ``build()`` returns a diagram with ``run(t_final, dt, record=, record_every=, engine=)`` (a
+    :class:`systems.maglev.loops.ClosedLoop`). Unless ``engine`` is ``"interpreted"`` the loop is
+    compiled first, outside the timing: once per diagram shape in a process (the compiler keeps it),
+    so that ``engine="auto"`` chooses the same engine for a case whatever ran before it in the process.
+    Returns the recorded arrays plus ``t``, and scalars ``_engine``, ``_wall_s``, ``_stop_t`` (NaN
+    when the run finished), ``_stop_msg`` and ``_warnings`` (engine fallbacks, to report). A run that
+    stops with a :class:`systems.SimulationError` (the ball reached the magnet) keeps what it recorded.
+    """
+    from systems import SimulationError, compiler
+    from systems.simulate import EngineFallbackWarning
+
+    loop = build()
+    if engine != "interpreted":
+        with contextlib.suppress(compiler.NotCompilableError):  # "auto" falls back, with a warning, below
+            compiler.compile_diagram(loop)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", EngineFallbackWarning)
+        try:
+            res = loop.run(t_final, dt, record=record, record_every=record_every, engine=engine)
+            stop_t, msg = math.nan, ""
+        except SimulationError as err:
+            if err.result is None or len(err.result) == 0:
+                raise
+            res, stop_t, msg = err.result, float(err.t), str(err)
+    out = {"t": res.t, **{name: res[name] for name in record}}
+    out["_engine"] = np.array(str(res.info.get("engine", "?")))
+    out["_wall_s"] = np.array(time.perf_counter() - t0)
+    out["_stop_t"] = np.array(stop_t)
+    out["_stop_msg"] = np.array(msg)
+    out["_warnings"] = np.array(" | ".join(str(w.message) for w in caught))
+    return out
+
+
+def loop_case(
     key: dict,
-    build: Callable,
+    build,
     t_final: float,
     dt: float,
     record: list[str],
     record_every: int,
     engine: str,
-) -> dict:
-    """Simulate the loop ``build()`` once per ``key`` (plus the run's own settings); keep a partial run on failure.
-
-    ``build()`` returns a diagram with ``run(t_final, dt, record=, record_every=, engine=)`` (a
-    :class:`systems.maglev.loops.ClosedLoop`). Returns the recorded arrays plus ``t``, and scalars
-    ``_engine``, ``_wall_s``, ``_stop_t`` (NaN when the run finished), ``_stop_msg`` and
-    ``_warnings`` (engine fallbacks, to report). A run that stops with a
-    :class:`systems.SimulationError` (the ball reached the magnet) keeps what it recorded.
-    """
-    from systems import SimulationError
-    from systems.simulate import EngineFallbackWarning
-
-    def compute() -> dict:
-        loop = build()
-        t0 = time.perf_counter()
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", EngineFallbackWarning)
-            try:
-                res = loop.run(t_final, dt, record=record, record_every=record_every, engine=engine)
-                stop_t, msg = math.nan, ""
-            except SimulationError as err:
-                if err.result is None or len(err.result) == 0:
-                    raise
-                res, stop_t, msg = err.result, float(err.t), str(err)
-        out = {"t": res.t, **{name: res[name] for name in record}}
-        out["_engine"] = np.array(str(res.info.get("engine", "?")))
-        out["_wall_s"] = np.array(time.perf_counter() - t0)
-        out["_stop_t"] = np.array(stop_t)
-        out["_stop_msg"] = np.array(msg)
-        out["_warnings"] = np.array(" | ".join(str(w.message) for w in caught))
-        return out
+    label: str = "",
+):
+    """The :class:`studies.sweep.Case` of one loop run: :func:`simulate_loop` of the
+    :class:`studies.sweep.Builder` ``build``, named in runs/ by ``key`` plus the run's own settings."""
+    from .sweep import Case
 
     full = {
         **key,
@@ -249,7 +332,13 @@ def run_cached(
         "record_every": record_every,
         "version": RUN_VERSION,
     }
-    data = ctx.cached(full, compute)
+    args = {"build": build, "t_final": t_final, "dt": dt, "record": record, "record_every": record_every}
+    return Case(full, simulate_loop, {**args, "engine": engine}, label=label)
+
+
+def loop_result(data: dict) -> dict:
+    """A run of :func:`simulate_loop` as the studies read it: its scalars as ``str`` and ``float``."""
+    data = dict(data)
     for name in ("_engine", "_stop_msg", "_warnings"):
         data[name] = str(np.asarray(data[name]))
     for name in ("_wall_s", "_stop_t"):
@@ -257,8 +346,13 @@ def run_cached(
     return data
 
 
+def run_loops(ctx: StudyContext, cases: list) -> list[dict]:
+    """The runs of :func:`loop_case` cases (``ctx.map``), each as :func:`loop_result` gives it."""
+    return [loop_result(d) for d in ctx.map(cases)]
+
+
 def runs_table(runs: dict[str, dict], skip: Callable[[str], bool] = lambda name: False) -> str:
-    """The engine, wall time and warnings of each run of :func:`run_cached`, a Markdown table."""
+    """The engine, wall time and warnings of each run of :func:`run_loops`, a Markdown table."""
     rows = [
         {"run": name, "engine": d["_engine"], "wall [s]": d["_wall_s"], "warnings": d["_warnings"] or "-"}
         for name, d in runs.items()

@@ -14,7 +14,8 @@ Conventions
 * Over seeds, :func:`seed_mean` keeps a NaN (a time not reached), :func:`defined_mean` and
   :func:`defined_max` leave out the seeds where a number is not defined (a lost run has no
   steady-state error); :func:`mean_ci` and :func:`ratio_ci` give a mean over seeds and a ratio
-  "A is x times B" with their 95 % confidence intervals.
+  "A is x times B" with their 95 % confidence intervals (Student t, and a seeded paired bootstrap),
+  which reports write with :func:`with_interval` and :func:`ratio_text`.
 
 Examples
 --------
@@ -476,3 +477,63 @@ def ratio_ci(
     ratios = a[ia].mean(axis=1) / b[ib].mean(axis=1)
     low, high = np.quantile(ratios, [0.5 - level / 2.0, 0.5 + level / 2.0])
     return Estimate(value, float(low), float(high), level, n)
+
+
+def defined_mean_ci(values: Sequence[float], level: float = LEVEL) -> Estimate:
+    """:func:`mean_ci` over the seeds where the value is defined (the mean is :func:`defined_mean`'s).
+
+    Examples
+    --------
+    >>> e = defined_mean_ci([1.0, math.nan, 3.0])
+    >>> e.value, e.n
+    (2.0, 2)
+    """
+    return mean_ci([x for x in values if not math.isnan(x)], level)
+
+
+def with_interval(value: float, low: float, high: float, spec: str = ".4g") -> str:
+    """``value [low, high]`` (the bounds to 3 digits); the value alone when there is no interval.
+
+    Examples
+    --------
+    >>> with_interval(2.0, 1.5, 2.5), with_interval(2.0, math.nan, math.nan)
+    ('2 [1.5, 2.5]', '2')
+    """
+    if math.isnan(low) or math.isnan(high):
+        return format(value, spec)
+    return f"{format(value, spec)} [{low:.3g}, {high:.3g}]"
+
+
+def interval_cells(rows: list[dict], spec: str = ".4g") -> list[dict]:
+    """Table rows with each value that has an interval under ``row["ci"]`` (``Estimate.as_dict()`` by column)
+    written ``value [low, high]`` (:func:`with_interval`), and the ``ci`` column dropped.
+
+    Examples
+    --------
+    >>> row = {"case": "a", "x": 2.0, "ci": {"x": mean_ci([1.0, 3.0]).as_dict()}}
+    >>> interval_cells([row])
+    [{'case': 'a', 'x': '2 [-10.7, 14.7]'}]
+    """
+    out = []
+    for row in rows:
+        ci = row.get("ci", {})
+        cells = {k: v for k, v in row.items() if k != "ci"}
+        for col, e in ci.items():
+            cells[col] = with_interval(cells[col], e["low"], e["high"], spec)
+        out.append(cells)
+    return out
+
+
+def ratio_text(e: Estimate, spec: str = ".3g") -> str:
+    """A ratio "A is x times B" (:func:`ratio_ci`) as a report writes it: the value, its interval, the runs.
+
+    Examples
+    --------
+    >>> ratio_text(Estimate(2.0, 1.8, 2.2, 0.95, 3))
+    '2 [1.8, 2.2] (95 % bootstrap interval over 3 runs)'
+    >>> ratio_text(ratio_ci([2.0], [1.0]))
+    '2 (1 run: no interval)'
+    """
+    if math.isnan(e.low) or math.isnan(e.high):
+        return f"{format(e.value, spec)} ({e.n} run{'s' if e.n != 1 else ''}: no interval)"
+    return f"{format(e, spec)} ({100 * e.level:g} % bootstrap interval over {e.n} runs)"

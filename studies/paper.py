@@ -17,6 +17,7 @@ from systems.maglev.loops import (
     REFERENCE_PERIOD,
     ClosedLoop,
     paper_loop,
+    pulse_reference,
 )
 from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver
 from systems.maglev.sliding_window import SLIDING_WINDOW_TUNING, SlidingWindowObserver
@@ -79,6 +80,12 @@ def observer_loop(
     loop.add_observer("obsL", AdaptiveObserver(P, tl))
     loop.add_observer("obsSW", SlidingWindowObserver(P, SLIDING_WINDOW_TUNING))
     return loop
+
+
+def build_observer_loop(reference: dict, **loop_args) -> ClosedLoop:
+    """:func:`observer_loop` with the reference :func:`systems.maglev.loops.pulse_reference` ``(**reference)``:
+    the builder the paper studies send to their workers (:class:`studies.sweep.Builder`)."""
+    return observer_loop(**loop_args, reference=pulse_reference(**reference))
 
 
 def state_feedback_polynomial(Kp: float, alpha: float, params=P) -> np.ndarray:

@@ -62,16 +62,18 @@ from typing import Literal
 import numpy as np
 
 from blocks.maglev import SIMULATION_PARAMS
-from systems.maglev.loops import IDA_PBC_GAINS, pulse_reference
+from systems.maglev.loops import IDA_PBC_GAINS
 from systems.maglev.observer import SIMULATION_TUNING
 
-from .common import StudyContext, matplotlib_pyplot, run_cached, runs_table, table
+from .common import StudyContext, loop_case, matplotlib_pyplot, run_loops, runs_table, table
 from .metrics import (
     amplitude_spectrum,
     convergence_time,
     entry_time,
     error_stats,
     moving_average,
+    ratio_ci,
+    ratio_text,
     rms,
     steady_windows,
     window_mask,
@@ -81,14 +83,15 @@ from .paper import (
     NOISE_PERIOD,
     PAPER_X0,
     averaged_start_flux,
+    build_observer_loop,
     check_loop_settings,
     noise_period,
-    observer_loop,
     period_label,
     period_seconds,
     state_feedback_poles,
 )
 from .settings import Setting, SettingError, Settings, each, positive
+from .sweep import Builder
 
 P = SIMULATION_PARAMS
 T = SIMULATION_TUNING
@@ -228,22 +231,27 @@ def cases(s: dict) -> list[dict]:
     return list({c["name"]: c for c in out}.values())  # a period or ratio given twice runs once
 
 
-def run_case(ctx: StudyContext, s: dict, case: dict) -> dict:
-    """The recorded run of one case (:func:`studies.common.run_cached`: once per key)."""
-    loop_args = ("noise", "noise_period", "seed", "x0", "reference", "luenberger_gains")
-    key = {"study": "paper-observer", "loop": "state-feedback + obs(kkl) + obsL(luenberger) + obsSW"}
-    key.update({k: case[k] for k in loop_args})
+def loop_cases(s: dict, cases_: list[dict]) -> list:
+    """The :class:`studies.sweep.Case` of each run: :func:`studies.paper.build_observer_loop` on the worker."""
+    loop_args = ("noise", "noise_period", "seed", "x0", "luenberger_gains")
+    out = []
+    for case in cases_:
+        key = {"study": "paper-observer", "loop": "state-feedback + obs(kkl) + obsL(luenberger) + obsSW"}
+        key.update({k: case[k] for k in (*loop_args, "reference")})
+        build = Builder.of(build_observer_loop, reference=case["reference"], **{k: case[k] for k in loop_args})
+        out.append(loop_case(key, build, s["t_final"], s["dt"], RECORD, s["record_every"], s["engine"], case["name"]))
+    return out
 
-    def build():
-        args = {k: case[k] for k in loop_args if k != "reference"}
-        return observer_loop(**args, reference=pulse_reference(**case["reference"]))
 
-    data = run_cached(ctx, key, build, s["t_final"], s["dt"], RECORD, s["record_every"], s["engine"])
-    if not math.isnan(data["_stop_t"]):
-        raise RuntimeError(
-            f"paper-observer: run {case['name']} stopped at t = {data['_stop_t']:.4g} s: {data['_stop_msg']}"
-        )
-    return data
+def run_cases(ctx: StudyContext, s: dict, cases_: list[dict]) -> dict:
+    """The recorded run of each case, by name (``ctx.map``: once per key); a run that stopped is an error."""
+    runs = dict(zip((c["name"] for c in cases_), run_loops(ctx, loop_cases(s, cases_))))
+    for name, data in runs.items():
+        if not math.isnan(data["_stop_t"]):
+            raise RuntimeError(
+                f"paper-observer: run {name} stopped at t = {data['_stop_t']:.4g} s: {data['_stop_msg']}"
+            )
+    return runs
 
 
 # -- metrics -----------------------------------------------------------------------------------
@@ -413,7 +421,7 @@ def run(ctx: StudyContext) -> None:
     """Run the observer study into ``ctx`` (see the module docstring)."""
     s = study_settings(ctx)
     todo = cases(s)
-    runs = {c["name"]: run_case(ctx, s, c) for c in todo}
+    runs = run_cases(ctx, s, todo)
     metrics = {name: observer_metrics(d, s["windows"], s["ref_delay"], s["r_tol"]) for name, d in runs.items()}
     noise = noise_results(s, todo, metrics)
     modes = mode_rows(s, runs, metrics)
@@ -426,6 +434,11 @@ def run(ctx: StudyContext) -> None:
 # -- report ------------------------------------------------------------------------------------
 def _fmt(x, spec=".3g") -> str:
     return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
+
+
+def _kkl_over_luenberger(m: dict) -> str:
+    """The KKL momentum error over the Luenberger one in one run (:func:`studies.metrics.ratio_text`)."""
+    return ratio_text(ratio_ci([m["p"]["rms"]], [m["p_luenberger"]["rms"]]), ".2g")
 
 
 def _never(t: float) -> str:
@@ -466,7 +479,7 @@ def report_summary(ctx, s, metrics) -> None:
         "* Almost all of the position error is ripple at 1/eps +- 15.6 Hz caused by the IDA-PBC loop's lightly "
         f"damped mode (effect (c)); averaged over one probing period it is {1e3 * nf['q']['rms_avg']:.2g} mm"
         + (f", and with the ball at rest {1e3 * rest['q']['rms']:.2g} mm." if rest else "."),
-        f"* Claim 3 does not reproduce: the KKL momentum error is {nf['kkl_over_luenberger_p_rms']:.2g} times "
+        f"* Claim 3 does not reproduce: the KKL momentum error is {_kkl_over_luenberger(nf)} times "
         "the Luenberger one (this project's Luenberger gains, the KKL's rate), and both exceed the momentum "
         f"itself (true |p| <= {nf['p_true_max']:.2g} kg m/s, KKL error {nf['p']['rms']:.2g} kg m/s rms).",
     ]
@@ -608,7 +621,7 @@ def report_claim_3(ctx, s, cases_, metrics) -> None:
         "**Claim 3** (the KKL momentum observer outperforms the Luenberger one). Not reproduced with the "
         "gains this project chose for the Luenberger observer (the paper gives none): at the KKL's own rate "
         f"(double pole `-gamma_p/m = -{rate:.0f} /s`) the KKL momentum error is "
-        f"{nf['kkl_over_luenberger_p_rms']:.2g} times the Luenberger one noise-free, and larger with noise too "
+        f"{_kkl_over_luenberger(nf)} times the Luenberger one noise-free, and larger with noise too "
         "(table above). Why: `p_hat = z + gamma_p yv_hat` passes the position estimate's ripple straight "
         f"through with gain `gamma_p = {T.gamma_p:g}`, while the Luenberger `p_hat` is `yv_hat` filtered by "
         "`c2 s / (s^2 + c1 s + c2/m)`, whose gain at the ripple frequency (~1/eps - 15.6 Hz) is about "

@@ -46,21 +46,22 @@ from blocks.maglev import IDAPBC, SIMULATION_PARAMS, LevitatedBall
 from systems.maglev.loops import IDA_PBC_GAINS, ClosedLoop, paper_loop, pulse_reference, switched
 from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
 
-from .common import StudyContext, matplotlib_pyplot, run_cached, runs_table, table
+from .common import StudyContext, loop_case, matplotlib_pyplot, run_loops, runs_table, table
 from .metrics import error_stats, loss, moving_average, rms, steady_windows, window_mask
 from .paper import (
     LOOP_SETTINGS,
     NOISE_PERIOD,
     PAPER_X0,
     averaged_start_flux,
+    build_observer_loop,
     check_loop_settings,
-    observer_loop,
     period_label,
     period_seconds,
     state_feedback_poles,
 )
 from .paper import noise_period as noise_period_rule
 from .settings import Setting, SettingError, Settings, each, positive
+from .sweep import Builder
 
 P = SIMULATION_PARAMS
 T = SIMULATION_TUNING
@@ -463,49 +464,36 @@ def cases(s: dict, lin: dict | None) -> list[dict]:
     return list({c["name"]: c for c in out}.values())  # a value given twice runs once
 
 
-def run_case(ctx: StudyContext, s: dict, case: dict) -> dict:
-    """The recorded run of one case (:func:`studies.common.run_cached`: once per key)."""
+def sensorless_paper_loop(tuning: dict, reference: dict, **loop_args) -> ClosedLoop:
+    """``paper_loop("sensorless")`` with the paper's tuning changed by ``tuning`` (a case's builder)."""
+    return paper_loop("sensorless", tuning=T.with_(**tuning), reference=pulse_reference(**reference), **loop_args)
+
+
+def build_engaged_loop(t_engage: float, tuning: dict, reference: dict, **loop_args) -> ClosedLoop:
+    """:func:`engaged_loop` with the paper's tuning changed by ``tuning`` (a case's builder)."""
+    return engaged_loop(t_engage, tuning=T.with_(**tuning), reference=pulse_reference(**reference), **loop_args)
+
+
+def loop_case_of(s: dict, case: dict):
+    """The :class:`studies.sweep.Case` of one run: its key and the builder of its loop (on the worker)."""
     tuning = T.with_(**case["tuning"])
     common = {"seed": s["seed"], "reference": case["reference"]}
-
-    def ref():
-        return pulse_reference(**case["reference"])
-
+    noise = {"noise": case["noise"], "noise_period": case["noise_period"]}
     if case["loop"] == "state-feedback":  # the observer study's loop: the same compiled diagram
-        key = {"loop": "state-feedback + obs(kkl) + obsL(luenberger) + obsSW", "x0": case["x0"]}
-        key.update(noise=case["noise"], noise_period=case["noise_period"], **common)
-        args = {"noise": case["noise"], "noise_period": case["noise_period"], "seed": s["seed"], "x0": PAPER_X0}
-
-        def build():
-            return observer_loop(**args, reference=ref())
-
+        key = {"loop": "state-feedback + obs(kkl) + obsL(luenberger) + obsSW", "x0": case["x0"], **noise, **common}
+        build = Builder.of(build_observer_loop, reference=case["reference"], seed=s["seed"], x0=PAPER_X0, **noise)
     elif case["loop"] == "sensorless":
         key = {"loop": "sensorless", "tuning": _tuning_key(tuning), "gains": case["gains"], "x0": case["x0"]}
-        key.update(noise=case["noise"], noise_period=case["noise_period"], **common)
-
-        def build():
-            return paper_loop(
-                "sensorless",
-                tuning=tuning,
-                gains=case["gains"],
-                x0=tuple(case["x0"]),
-                noise=case["noise"],
-                noise_period=case["noise_period"],
-                seed=s["seed"],
-                reference=ref(),
-            )
-
+        key.update(**noise, **common)
+        args = {"gains": case["gains"], "x0": tuple(case["x0"]), "seed": s["seed"], **noise}
+        build = Builder.of(sensorless_paper_loop, tuning=case["tuning"], reference=case["reference"], **args)
     else:
         key = {"loop": "engaged", "t_engage": case["t_engage"], "average_estimates": case["average"]}
         key.update(tuning=_tuning_key(tuning), gains=case["gains"], x0=case["x0"], noise=0.0, **common)
-
-        def build():
-            return engaged_loop(
-                case["t_engage"], tuning=tuning, gains=case["gains"], reference=ref(), average_estimates=case["average"]
-            )
-
+        args = {"gains": case["gains"], "average_estimates": case["average"], "reference": case["reference"]}
+        build = Builder.of(build_engaged_loop, t_engage=case["t_engage"], tuning=case["tuning"], **args)
     key = {"study": "paper-sensorless", **key}
-    return run_cached(ctx, key, build, s["t_final"], s["dt"], RECORD, s["record_every"], s["engine"])
+    return loop_case(key, build, s["t_final"], s["dt"], RECORD, s["record_every"], s["engine"], case["name"])
 
 
 def _tuning_key(tn: ObserverTuning) -> dict:
@@ -529,7 +517,7 @@ def run(ctx: StudyContext) -> None:
     s = study_settings(ctx)
     lin = linear_analysis(s)
     todo = cases(s, lin)
-    runs = {c["name"]: run_case(ctx, s, c) for c in todo}
+    runs = dict(zip((c["name"] for c in todo), run_loops(ctx, [loop_case_of(s, c) for c in todo])))
     metrics = case_metrics(s, runs)
     headline(ctx, s, lin, todo, runs, metrics)
     report(ctx, s, lin, todo, runs, metrics)

@@ -47,16 +47,39 @@ def describe_study(name: str) -> str:
     )
 
 
-def run_study(name: str, out: str | Path | None = None, settings: dict | list | None = None) -> Path:
+def run_study(
+    name: str,
+    out: str | Path | None = None,
+    settings: dict | list | None = None,
+    *,
+    jobs: int | None = None,
+    dask: str | None = None,
+    fresh: bool = False,
+    chunk: int | None = None,
+    progress: bool = True,
+) -> Path:
     """Run study ``name`` into ``out`` (default ``results/NAME``) and return the folder.
 
     ``settings`` (a dict, or ``["key=value", ...]``) are checked against the study's declared
     ``SETTINGS`` before anything runs: :class:`~studies.settings.SettingError` names an unknown or
-    invalid one.
+    invalid one. The study's cases run on ``jobs`` local processes (by default one per core; 0 or 1:
+    in this process) or on the dask cluster ``dask`` (an address, or ``"local"``), ``chunk`` cases
+    per task; ``fresh`` recomputes the runs kept in ``out/runs`` (:mod:`studies.sweep`).
     """
+    from .sweep import Runner
+
     module = study_module(name)
     values = module.SETTINGS.resolve(parse_settings(settings or {}), study=name)
-    ctx = StudyContext(name, Path(out) if out else Path("results") / name, values)
-    module.run(ctx)
-    ctx.finish()
+    with Runner(jobs=jobs, dask=dask) as runner:
+        ctx = StudyContext(
+            name,
+            Path(out) if out else Path("results") / name,
+            values,
+            runner=runner,
+            fresh=fresh,
+            chunk=chunk,
+            progress=progress,
+        )
+        module.run(ctx)
+        ctx.finish()
     return ctx.out

@@ -41,13 +41,28 @@ from systems.maglev.observer import SIMULATION_TUNING
 from systems.maglev.sensorless import SENSORLESS_TUNING
 from systems.maglev.sensorless_loop import POLES, integral_gains, sensorless_loop
 
-from .common import StudyContext, matplotlib_pyplot, run_cached, table
-from .metrics import defined_max, defined_mean, error_stats, loss, rms, steady_windows, window_mask
+from .common import StudyContext, loop_case, matplotlib_pyplot, run_loops, table
+from .metrics import (
+    defined_max,
+    defined_mean_ci,
+    error_stats,
+    interval_cells,
+    loss,
+    rms,
+    steady_windows,
+    window_mask,
+)
 from .settings import ENGINE, Setting, SettingError, Settings, each, non_negative, nonempty, positive, whole_steps
+from .sweep import Builder
 
 P = SIMULATION_PARAMS
 T = SENSORLESS_TUNING
 RECORD = ["q", "q_ref", "q_hat", "lam", "lam_hat", "p", "p_hat", "R_hat", "u_C"]
+#: How the reports state the intervals of the means over seeds.
+INTERVALS = (
+    "each with its 95 % Student-t confidence interval over the runs that define it in brackets "
+    "(none with fewer than two)."
+)
 #: The actuator delays of the robustness runs [s].
 ACTUATOR_DELAYS = (1e-3, 2e-3)
 
@@ -164,16 +179,23 @@ def metrics(data: dict, windows, lost_below: float, R: float) -> dict:
 
 
 def summarize(label: str, rows: list[dict], extra: dict | None = None) -> dict:
-    """One table row over the seeds: held count, means (worst in brackets where it matters).
+    """One table row over the seeds: held count, means (worst in brackets where it matters), and under
+    ``"ci"`` each mean's 95 % Student-t interval (:func:`studies.metrics.mean_ci`).
 
-    A lost run has no hold-phase numbers (NaN): the means and maxima are over the runs that have them
-    (:func:`studies.metrics.defined_mean`).
+    A lost run has no hold-phase numbers (NaN): the means, their intervals and the maxima are over the
+    runs that have them (:func:`studies.metrics.defined_mean`).
     """
     lost = [r for r in rows if not r["held"]]
     when = ", ".join(f"{r['t_loss']:.3g} s" for r in lost[:3]) + (" ..." if len(lost) > 3 else "")
-
-    def mean(key: str) -> float:
-        return defined_mean([r[key] for r in rows])
+    means = {
+        "track RMS [mm]": "track_rms",
+        "track RMS hold [mm]": "track_rms_hold",
+        "q_hat err RMS hold [mm]": "q_err_rms_hold",
+        "R_hat end [Ohm]": "R_end",
+        "abs(R_hat - R) end [Ohm]": "R_err",
+        "u_C RMS [V]": "uC_rms",
+    }
+    ci = {col: defined_mean_ci([r[key] for r in rows]) for col, key in means.items()}
 
     def worst(key: str) -> float:
         return defined_max([r[key] for r in rows])
@@ -182,15 +204,16 @@ def summarize(label: str, rows: list[dict], extra: dict | None = None) -> dict:
         "case": label,
         **(extra or {}),
         "held": f"{len(rows) - len(lost)}/{len(rows)}" + (f" (lost at {when}: {lost[0]['how']})" if lost else ""),
-        "track RMS [mm]": mean("track_rms"),
-        "track RMS hold [mm]": mean("track_rms_hold"),
+        "track RMS [mm]": ci["track RMS [mm]"].value,
+        "track RMS hold [mm]": ci["track RMS hold [mm]"].value,
         "track max [mm]": worst("track_max"),
-        "q_hat err RMS hold [mm]": mean("q_err_rms_hold"),
+        "q_hat err RMS hold [mm]": ci["q_hat err RMS hold [mm]"].value,
         "q_hat err max hold [mm]": worst("q_err_max_hold"),
-        "R_hat end [Ohm]": mean("R_end"),
-        "abs(R_hat - R) end [Ohm]": mean("R_err"),
-        "u_C RMS [V]": mean("uC_rms"),
+        "R_hat end [Ohm]": ci["R_hat end [Ohm]"].value,
+        "abs(R_hat - R) end [Ohm]": ci["abs(R_hat - R) end [Ohm]"].value,
+        "u_C RMS [V]": ci["u_C RMS [V]"].value,
         "u_C peak [V]": worst("uC_peak"),
+        "ci": {col: e.as_dict() for col, e in ci.items()},
     }
 
 
@@ -268,20 +291,25 @@ def cases(s: dict) -> list[dict]:
     return out
 
 
-def run_case(ctx: StudyContext, s: dict, case: dict) -> dict:
-    """One run (:func:`studies.common.run_cached`: once per spec) and its :func:`metrics`; the data under ``data``."""
-    spec = case["spec"]
-    step, every = (s["dt_paper"], s["every_paper"]) if spec["design"] == "paper" else (s["dt"], s["record_every"])
-    key = {"study": "sensorless", **spec}
-    data = run_cached(ctx, key, lambda: build(spec), s["t_final"], step, RECORD, every, s["engine"])
-    return {"data": data, **metrics(data, s["windows"], s["lost_below"], spec["R"])}
+def loop_cases(s: dict, todo: list[dict]) -> list:
+    """The :class:`studies.sweep.Case` of each run: :func:`build` of its spec, on the worker."""
+    out = []
+    for case in todo:
+        spec = case["spec"]
+        paper = spec["design"] == "paper"
+        step, every = (s["dt_paper"], s["every_paper"]) if paper else (s["dt"], s["record_every"])
+        key = {"study": "sensorless", **spec}
+        label = f"{case['label']}, R = {spec['R']:g}, seed {spec['seed']}"
+        out.append(loop_case(key, Builder.of(build, spec=spec), s["t_final"], step, RECORD, every, s["engine"], label))
+    return out
 
 
 def run(ctx: StudyContext) -> None:
     """Run the study into ``ctx`` (see the module docstring)."""
     s = study_settings(ctx)
     todo = cases(s)
-    results = [run_case(ctx, s, c) for c in todo]
+    runs = run_loops(ctx, loop_cases(s, todo))
+    results = [{"data": d, **metrics(d, s["windows"], s["lost_below"], c["spec"]["R"])} for c, d in zip(todo, runs)]
     main, robust, ablations = {}, {}, {}  # label -> R -> the runs over the seeds (robust: label -> runs)
     for case, r in zip(todo, results):
         section = {1: main, 2: robust, 4: ablations}[case["section"]]
@@ -327,9 +355,10 @@ def report_main(ctx: StudyContext, s: dict, main: dict) -> None:
     ctx.headline["scheme_held_every_run"] = all(r["held"] for r in sum(main["scheme (sensorless)"].values(), []))
     ctx.write(
         "## 1. The scheme, state feedback and the paper's design\n\n"
-        f"Means over {s['seeds']} seeds (maxima for the `max` and `peak` columns). Tracking error `q - q_ref`; "
-        "`u_C` is the controller's voltage (the probing excluded). The paper's design runs with its own tuning "
-        f"(A0 = {SIMULATION_TUNING.A0:g} V, eps = 1/300 s) at dt = eps/{s['paper_steps_per_period']}.\n\n" + table(rows)
+        f"Means over {s['seeds']} seeds (maxima for the `max` and `peak` columns), {INTERVALS} Tracking error "
+        "`q - q_ref`; `u_C` is the controller's voltage (the probing excluded). The paper's design runs with its "
+        f"own tuning (A0 = {SIMULATION_TUNING.A0:g} V, eps = 1/300 s) at dt = eps/{s['paper_steps_per_period']}.\n\n"
+        + table(interval_cells(rows))
     )
 
 
@@ -374,7 +403,10 @@ def figures_main(ctx: StudyContext, s: dict, main: dict) -> None:
 def report_robustness(ctx: StudyContext, s: dict, robust: dict) -> None:
     rows = [summarize(label, runs) for label, runs in robust.items()]
     ctx.headline["robustness"] = rows
-    ctx.write(f"## 2. Robustness (R = {s['mid']:g} Ohm, {s['seeds']} seeds, one change each)\n\n" + table(rows))
+    ctx.write(
+        f"## 2. Robustness (R = {s['mid']:g} Ohm, {s['seeds']} seeds, one change each)\n\nMeans {INTERVALS}\n\n"
+        + table(interval_cells(rows))
+    )
 
 
 def figure_initial_flux(ctx: StudyContext, robust: dict) -> None:
@@ -399,5 +431,6 @@ def report_ablations(ctx: StudyContext, s: dict, ablations: dict) -> None:
         "Without integral action the gains place the three poles at -60 (ki = 0). Without the schedule the "
         "flux and resistance gains are constant at their final (or initial) values. Demodulating `y` feeds "
         "Prop. 1's virtual-output estimate (gamma <S^2> = 100 1/s) to the controller and the momentum "
-        "observer instead of `x2f`; the flux error still comes from `x2f`.\n\n" + table(rows)
+        f"observer instead of `x2f`; the flux error still comes from `x2f`. Means {INTERVALS}\n\n"
+        + table(interval_cells(rows))
     )
