@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from typing import Union
 
 from blocks import Block
@@ -27,6 +28,29 @@ def split_address(addr: str, role: str = "a signal address") -> tuple[str, str |
         raise DiagramError(f"{role} {addr!r} must be 'block.port' (or 'block' when it has one such port)")
     head, _, port = addr.rpartition(".")
     return (head, port) if head else (port, None)
+
+
+_ELEMENT = re.compile(r"^([A-Za-z_]\w*)\[(\d+)\]$")
+
+
+def split_element(port: str, addr: str | None = None) -> tuple[str, int | None]:
+    """``("y", 1)`` of ``"y[1]"`` (entry 1 of port ``y``), ``("y", None)`` of ``"y"``; ``addr`` names it in errors.
+
+    Examples
+    --------
+    >>> split_element("y[1]"), split_element("y")
+    (('y', 1), ('y', None))
+    >>> split_element("y[-1]")
+    Traceback (most recent call last):
+    ...
+    systems.errors.DiagramError: 'y[-1]' must select one entry of a port by a whole number from 0, as 'y[1]'
+    """
+    if "[" not in port and "]" not in port:
+        return port, None
+    m = _ELEMENT.match(port)
+    if m is None:
+        raise DiagramError(f"{addr or port!r} must select one entry of a port by a whole number from 0, as 'y[1]'")
+    return m.group(1), int(m.group(2))
 
 
 def _check_identifier(what: str, name: object) -> None:
@@ -125,9 +149,9 @@ class Diagram:
         """Feed output ``source`` ("block.port") to each input in ``destinations``."""
         if not destinations:
             raise DiagramError(f"connect({source!r}) needs at least one destination input")
-        src_block, src_port = self._locate(source, "output", "connect source")
-        size = src_block.output_port(src_port).size
+        _, src_port = self._locate(source, "output", "connect source")
         src = f"{split_address(source)[0]}.{src_port}"
+        size = self._output_size(src)
         checked: list[str] = []  # all destinations are checked before any is wired
         for dst in destinations:
             dst_block, dst_port = self._locate(dst, "input", "connect destination")
@@ -175,14 +199,22 @@ class Diagram:
 
     # -- lookups -----------------------------------------------------------
     def _locate(self, addr: str, direction: str, role: str) -> tuple[Element, str]:
-        """The element and port named by ``addr`` (a direct child's port); ``role`` names the argument."""
+        """The element and port named by ``addr`` (a direct child's port); ``role`` names the argument.
+
+        An output may be one entry of a vector port, ``"c.y[1]"``: the port
+        returned is then ``"y[1]"``.
+        """
         head, port = split_address(addr, role)
         if "." in head:
             raise DiagramError(
                 f"{addr!r}: connect direct children only ('block.port'); expose the inner port of {head.split('.')[0]!r}"
             )
+        if head not in self.blocks and "[" in head:
+            raise DiagramError(f"{addr!r}: an entry is selected on a named port, as 'block.port[1]'")
         if head not in self.blocks:
             raise DiagramError(f"unknown block {head!r} in {addr!r}{suggest(head, self.blocks)}")
+        if port is not None and split_element(port, addr)[1] is not None:
+            return self._locate_element(addr, head, port, direction, role)
         blk = self.blocks[head]
         ins = [p.name for p in blk.inputs]
         outs = [p.name for p in blk.outputs]
@@ -200,13 +232,30 @@ class Diagram:
             raise DiagramError(f"unknown {direction} port {port!r} of block {head!r} ({blk.kind}){suggest(port, mine)}")
         return blk, port
 
+    def _locate_element(self, addr: str, head: str, port: str, direction: str, role: str) -> tuple[Element, str]:
+        """``_locate`` of ``"c.y[1]"``: an entry of an output port, in range."""
+        base, i = split_element(port, addr)
+        if direction == "input":
+            raise DiagramError(
+                f"{role} {addr!r} selects an entry of an input; an input is fed whole: connect a whole output "
+                "to it (a Mux joins scalars into a vector)"
+            )
+        blk, _ = self._locate(f"{head}.{base}", direction, role)
+        size = blk.output_port(base).size
+        if i >= size:
+            raise DiagramError(
+                f"{addr!r}: output {head}.{base} has {size} entr{'y' if size == 1 else 'ies'} (0 .. {size - 1})"
+            )
+        return blk, port
+
     def _input_size(self, addr: str) -> int:
         head, port = split_address(addr)
         return self.blocks[head].input_port(port).size
 
     def _output_size(self, addr: str) -> int:
         head, port = split_address(addr)
-        return self.blocks[head].output_port(port).size
+        base, i = split_element(port)
+        return 1 if i is not None else self.blocks[head].output_port(base).size
 
     def __repr__(self) -> str:
         return f"<Diagram: {len(self.blocks)} blocks, inputs {list(self.exposed_inputs)}, outputs {list(self.exposed_outputs)}>"

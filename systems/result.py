@@ -14,33 +14,51 @@ class Result:
     """Time grid ``t`` and recorded signals, ``res["block.port"]``.
 
     A scalar port gives an array of shape ``(len(t),)``, a vector port
-    ``(len(t), n)``. Exposed ports of nested diagrams and inputs can be used as
-    aliases of the outputs that drive them.
+    ``(len(t), n)``, and its entry ``res["c.y[1]"]`` one column. Exposed ports
+    of nested diagrams and inputs can be used as aliases of the outputs that
+    drive them.
     """
 
     def __init__(self, t: np.ndarray, data: dict[str, np.ndarray], aliases: dict[str, str] | None = None, info=None):
         self.t = np.asarray(t)
         self._data = dict(data)
-        self._aliases = {k: v for k, v in (aliases or {}).items() if v in self._data and k not in self._data}
         self.info = dict(info or {})
+        self._aliases: dict[str, str] = {}
+        self._aliases = {k: v for k, v in (aliases or {}).items() if k not in self._data and self._find(v) is not None}
 
     @property
     def signals(self) -> list[str]:
         """The recorded signal names (aliases excluded)."""
         return list(self._data)
 
-    def _key(self, name: str) -> str:
+    def _find(self, name: str) -> np.ndarray | None:
+        """The samples of ``name``: a recorded signal, an alias, or an entry ``"c.y[1]"`` of a vector one."""
+        name = self._aliases.get(name, name)
         if name in self._data:
-            return name
-        if name in self._aliases:
-            return self._aliases[name]
-        raise KeyError(f"signal {name!r} was not recorded{suggest(name, list(self._data) + list(self._aliases))}")
+            return self._data[name]
+        base, bracket, rest = name.rpartition("[")
+        if bracket and rest.endswith("]") and rest[:-1].isdigit():
+            arr = self._find(base)
+            if arr is not None and self._width(arr) > int(rest[:-1]):
+                return arr[..., int(rest[:-1])]
+        return None
+
+    def _width(self, samples: np.ndarray) -> int:
+        """The entries of a signal's ``samples``: 1 for a scalar port, ``n`` for a vector one.
+
+        A batch's stacked Result (``info["runs"]``) has a leading run axis.
+        """
+        return samples.shape[-1] if samples.ndim - ("runs" in self.info) == 2 else 1
 
     def __getitem__(self, name: str) -> np.ndarray:
-        return self._data[self._key(name)]
+        found = self._find(name) if isinstance(name, str) else None
+        if found is None:
+            names = list(self._data) + list(self._aliases)
+            raise KeyError(f"signal {name!r} was not recorded{suggest(str(name), names)}")
+        return found
 
     def __contains__(self, name: str) -> bool:
-        return name in self._data or name in self._aliases
+        return isinstance(name, str) and self._find(name) is not None
 
     def __len__(self) -> int:
         return self.t.size

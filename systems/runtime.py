@@ -162,24 +162,23 @@ class Plan:
 
     def _plan_record(self, sched: Schedule, record) -> None:
         """The names recorded (as the user gave them), their slices of the signals, and every alias of them."""
-        if record is None:
-            self.record_names = [f"{lf.name}.{p.name}" for lf in sched.leaves for p in lf.block.outputs]
-            self.aliases = {a: f"{ln}.{p}" for a, (ln, p) in sched.flat.aliases.items()}
-            canon = self.record_names
+        elements = sched.flat.elements
+        if record is None:  # every block's outputs; the entries wired as PortElement leaves are in them
+            outs = [(f"{lf.name}.{port}", s) for lf in sched.leaves if lf.name not in elements
+                    for port, s in lf.out_index.items()]  # fmt: skip
+            self.record_names, self.record_slices = [n for n, _ in outs], [s for _, s in outs]
+            self.aliases = {a: ln if ln in elements else f"{ln}.{p}" for a, (ln, p) in sched.flat.aliases.items()}
         else:
             names = [record] if isinstance(record, str) else list(record) if isinstance(record, Iterable) else None
             if names is None or not all(isinstance(a, str) for a in names):
                 raise TypeError(f"record must be a signal name or a list of signal names, got {record!r}")
-            named = {}  # canonical leaf output -> the first name given for it
+            named = {}  # canonical signal -> the first name given for it, and its slice
             for addr in names:
-                named.setdefault(sched.signal(addr)[0], addr)
-            self.record_names, canon = list(named.values()), list(named)
-            self.aliases = {}
-            for a, (ln, p) in sched.flat.aliases.items():  # every address of a recorded signal, both ways
-                name = named.get(f"{ln}.{p}")
-                if name is not None and a != name:
-                    self.aliases[a] = name
-        self.record_slices = [sched.signal(n)[1] for n in canon]
+                canon, s = sched.signal(addr, entries=True)
+                named.setdefault(canon, (addr, s))
+            self.record_names = [a for a, _ in named.values()]
+            self.record_slices = [s for _, s in named.values()]
+            self.aliases = _record_aliases(sched, {c: a for c, (a, _) in named.items()})
         self.record_index = np.concatenate(
             [np.arange(s.start, s.stop) for s in self.record_slices] or [np.zeros(0, int)]
         )
@@ -191,6 +190,24 @@ class Plan:
     def info(self, n_steps: int, engine: str) -> dict:
         """The ``Result.info`` of a run of this plan by ``engine``."""
         return {"dt": self.dt, "method": self.method.name, "engine": engine, "steps": n_steps}
+
+
+def _record_aliases(sched: Schedule, named: Mapping[str, str]) -> dict[str, str]:
+    """Every other address of the recorded signals ``named`` (canonical -> the name recorded) -> that name.
+
+    The addresses of a leaf output (its exposed ports, the inputs it feeds)
+    name it; ``a[i]`` names entry ``i`` of it for each such address ``a``.
+    """
+    elements, out = sched.flat.elements, {}
+    for a, (ln, p) in sched.flat.aliases.items():
+        canon = ln if ln in elements else f"{ln}.{p}"
+        if canon in named and a != named[canon]:
+            out[a] = named[canon]
+        for c, name in named.items():  # the entries recorded of this output
+            base, _, i = c.rpartition("[")
+            if base == canon and f"{a}[{i}" != name:
+                out[f"{a}[{i}"] = name
+    return out
 
 
 def n_steps_for(t_final: float, dt: float) -> int:

@@ -12,10 +12,40 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from blocks import Block
+from blocks import Block, Param, param_index
 
-from .diagram import Diagram, split_address
+from .diagram import Diagram, split_address, split_element
 from .errors import DiagramError, suggest
+
+_PORT_ELEMENT = param_index("PortElement", "index")
+
+
+class PortElement(Block):
+    """``y = u[index]``: one entry of a vector output, where a diagram connects or exposes ``"c.y[1]"``.
+
+    ``Schedule.build`` adds one leaf of it, named by the entry (``"c.y[1]"``),
+    for each entry a connection or an exposed output reads, so the engines,
+    the compiler and the python-control bridge see a plain leaf.
+
+    Examples
+    --------
+    >>> PortElement(1, 3).evaluate(0.0, u=[4.0, 5.0, 6.0])[0].tolist()
+    [5.0]
+    """
+
+    linear = True
+    param_index = _PORT_ELEMENT
+
+    def __init__(self, index: int, size: int) -> None:
+        super().__init__(
+            inputs={"u": size},
+            outputs={"y": 1},
+            params={"index": Param(float(index), structural="the entry selected, which the wiring names")},
+        )
+
+    @staticmethod
+    def output(t, x, u, p, y):
+        y[0] = u[int(p[_PORT_ELEMENT.index])]
 
 
 @dataclass
@@ -61,6 +91,8 @@ class Flat:
     # every exposed input, nested ("loop.r") or of the top diagram ("r") -> its targets ("loop.ctrl.q_ref")
     exposed_targets: dict[str, list[str]] = field(default_factory=dict)
     input_aliases: dict[str, list[tuple[str, str]]] = field(default_factory=dict)  # input address -> leaf inputs
+    # the PortElement leaves ("c.y[1]") -> the leaf output they read an entry of, and the entry
+    elements: dict[str, tuple[tuple[str, str], int]] = field(default_factory=dict)
 
     def input_names(self, leaf_inputs: list[tuple[str, str]]) -> list[str]:
         """The inputs as the user sees them: behind a nested diagram's exposed input, that input.
@@ -87,13 +119,26 @@ class Flat:
         return names
 
 
-def _leaf_output(d: Diagram, prefix: str, addr: str) -> tuple[str, str]:
-    """The leaf output behind output ``addr`` of diagram ``d`` (at path ``prefix``), through exposed outputs."""
+def _leaf_output(d: Diagram, prefix: str, addr: str, elements: dict | None = None) -> tuple[str, str]:
+    """The leaf output behind output ``addr`` of diagram ``d`` (at path ``prefix``), through exposed outputs.
+
+    An entry ``"c.y[1]"`` is the output ``y`` of the ``PortElement`` leaf
+    named by the entry of the leaf output behind ``c.y``, recorded in
+    ``elements`` (its name -> the leaf output and the index).
+    """
     head, port = split_address(addr)
+    port, i = split_element(port)
     b = d.blocks[head]
     if isinstance(b, Block):
-        return prefix + head, port
-    return _leaf_output(b, prefix + head + ".", b.exposed_outputs[port])
+        leaf = (prefix + head, port)
+    else:
+        leaf = _leaf_output(b, prefix + head + ".", b.exposed_outputs[port], elements)
+    if i is None:
+        return leaf
+    name = f"{leaf[0]}.{leaf[1]}[{i}]"
+    if elements is not None:
+        elements.setdefault(name, (leaf, i))
+    return name, "y"
 
 
 def _leaf_inputs(d: Diagram, prefix: str, addr: str) -> list[tuple[str, str]]:
@@ -119,6 +164,7 @@ def flatten(diagram: Diagram) -> Flat:
     input_aliases: dict[str, list[tuple[str, str]]] = {}
 
     exposed_targets: dict[str, list[str]] = {}
+    elements: dict[str, tuple[tuple[str, str], int]] = {}
     inside: dict[int, str] = {}  # the diagrams being walked (by id) -> their paths, to catch self-nesting
 
     def walk(d: Diagram, prefix: str) -> None:
@@ -133,11 +179,11 @@ def flatten(diagram: Diagram) -> Flat:
                 for n, ts in b.exposed_inputs.items():
                     exposed_targets[f"{prefix}{name}.{n}"] = [f"{prefix}{name}.{t}" for t in ts]
             for p in b.outputs:
-                aliases[f"{prefix}{name}.{p.name}"] = _leaf_output(d, prefix, f"{name}.{p.name}")
+                aliases[f"{prefix}{name}.{p.name}"] = _leaf_output(d, prefix, f"{name}.{p.name}", elements)
             for p in b.inputs:
                 input_aliases[f"{prefix}{name}.{p.name}"] = _leaf_inputs(d, prefix, f"{name}.{p.name}")
         for src, dst in d.connections:
-            s = _leaf_output(d, prefix, src)
+            s = _leaf_output(d, prefix, src, elements)
             for leaf_in in _leaf_inputs(d, prefix, dst):
                 feeds[leaf_in] = s
         del inside[id(d)]
@@ -150,13 +196,18 @@ def flatten(diagram: Diagram) -> Flat:
     top_inputs = {
         n: [leaf for t in ts for leaf in _leaf_inputs(diagram, "", t)] for n, ts in diagram.exposed_inputs.items()
     }
-    top_outputs = {n: _leaf_output(diagram, "", s) for n, s in diagram.exposed_outputs.items()}
+    top_outputs = {n: _leaf_output(diagram, "", s, elements) for n, s in diagram.exposed_outputs.items()}
     for n, s in top_outputs.items():
         aliases.setdefault(n, s)
     for n, ts in diagram.exposed_inputs.items():
         exposed_targets[n] = list(ts)
         input_aliases[n] = top_inputs[n]
-    return Flat(leaves, feeds, aliases, top_inputs, top_outputs, exposed_targets, input_aliases)
+    blocks = dict(leaves)
+    for name, (src, i) in elements.items():  # an entry's source leaf is listed before it
+        blocks[name] = PortElement(i, blocks[src[0]].output_port(src[1]).size)
+        leaves.append((name, blocks[name]))
+        feeds[(name, "u")] = src
+    return Flat(leaves, feeds, aliases, top_inputs, top_outputs, exposed_targets, input_aliases, elements)
 
 
 def _nesting_message(inside: dict[int, str], again: int, path: str) -> str:
@@ -322,15 +373,49 @@ class Schedule:
                 return leaf
         raise DiagramError(f"unknown block {name!r}{suggest(str(name), [lf.name for lf in self.leaves])}")
 
-    def signal(self, addr: str) -> tuple[str, slice]:
-        """The canonical leaf output name and its slice in the signal vector for any address."""
+    def signal(self, addr: str, entries: bool = False) -> tuple[str, slice]:
+        """The canonical leaf output name and its slice in the signal vector for any address.
+
+        With ``entries``, an entry of a vector output, ``"c.y[1]"``, is an
+        address too: its name is the entry of the canonical output
+        (``"c.y[1]"``), its slice that one entry. Without, such an address is
+        refused with an error saying so: the caller takes whole ports.
+
+        Examples
+        --------
+        >>> from blocks import Constant
+        >>> sched = Schedule.build(Constant([1.0, 2.0]))
+        >>> sched.signal("block.y"), sched.signal("block.y[1]", entries=True)
+        (('block.y', slice(0, 2, None)), ('block.y[1]', slice(1, 2, None)))
+        """
         if not isinstance(addr, str):
             raise DiagramError(f"a signal name is a string such as 'block.port', got {addr!r} ({type(addr).__name__})")
         if addr in self.flat.aliases:
             leaf_name, port = self.flat.aliases[addr]
+            if entries and leaf_name in self.flat.elements:
+                (src, src_port), i = self.flat.elements[leaf_name]
+                start = self.leaf(src).out_index[src_port].start + i
+                return leaf_name, slice(start, start + 1)
             return f"{leaf_name}.{port}", self.leaf(leaf_name).out_index[port]
+        head, _, port = addr.rpartition(".")
+        if head and ("[" in port or "]" in port):
+            return self._entry(addr, head, port, entries)
         names = list(self.flat.aliases)
         raise DiagramError(f"unknown signal {addr!r}{suggest(addr, names)}")
+
+    def _entry(self, addr: str, head: str, port: str, entries: bool) -> tuple[str, slice]:
+        """``signal`` of an entry ``"c.y[1]"`` of a vector output."""
+        base, i = split_element(port, addr)
+        if not entries:
+            raise DiagramError(
+                f"{addr!r} selects an entry of {head}.{base}; this takes whole outputs: name {head}.{base} "
+                "(its entries come as [0], [1], ...) or expose the entry as an output of the diagram"
+            )
+        name, s = self.signal(f"{head}.{base}", entries=True)
+        n = s.stop - s.start
+        if i >= n:
+            raise DiagramError(f"{addr!r}: output {head}.{base} has {n} entr{'y' if n == 1 else 'ies'} (0 .. {n - 1})")
+        return (name, s) if n == 1 else (f"{name}[{i}]", slice(s.start + i, s.start + i + 1))
 
     def initial_params(self) -> np.ndarray:
         P = np.zeros(self.n_params)

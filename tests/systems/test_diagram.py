@@ -415,3 +415,88 @@ def test_schedule_layout_is_consistent():
     assert ys[0][0] == 0 and all(a[1] == b[0] for a, b in zip(ys, ys[1:])) and ys[-1][1] == s.n_signals
     xs = sorted((lf.x.start, lf.x.stop) for lf in s.leaves if lf.state_kind == "continuous")
     assert xs == [(0, 2), (2, 3)]
+
+
+# -- entries of vector ports: "c.y[1]" ----------------------------------------------------------
+
+
+def _entries():
+    """A vector source inside a sub-diagram exposing one entry and the whole port; entries wired outside."""
+    inner = Diagram()
+    inner.add("c", Constant([1.0, 2.0, 3.0]))
+    inner.expose_output("e", "c.y[2]")
+    inner.expose_output("v", "c.y")
+    d = Diagram()
+    d.add("sub", inner)
+    d.add("g", Gain(10.0))
+    d.add("h", Gain(-1.0))
+    d.add("i", Integrator([0.0, 0.0, 0.0]))
+    d.connect("sub.e", "g.u")
+    d.connect("sub.v[0]", "h.u")
+    d.connect("sub.v", "i.u")
+    d.expose_output("top", "i.y[1]")
+    return d
+
+
+@pytest.mark.parametrize("engine", ["interpreted", "compiled"])
+def test_an_entry_of_a_vector_port_connects_exposes_and_records(engine):
+    d = _entries()
+    assert d.output_port("top").size == 1 and d.blocks["sub"].output_port("e").size == 1
+    res = _simulate(d, 0.1, 0.05, engine=engine)
+    assert res["g.y"].tolist() == [30.0] * 3 and res["h.y"].tolist() == [-1.0] * 3
+    # the entries wired are internal leaves, not recorded as blocks; their addresses still read
+    assert res.signals == ["sub.c.y", "i.y", "g.y", "h.y"]
+    assert res["sub.e"].tolist() == [3.0] * 3 and np.array_equal(res["top"], res["i.y"][:, 1])
+    rec = _simulate(d, 0.1, 0.05, engine=engine, record=["top", "sub.e", "i.y[0]", "sub.c.y[2]"])
+    assert rec.signals == ["top", "sub.e", "i.y[0]"]  # sub.c.y[2] is sub.e: recorded once, under the first name
+    assert np.array_equal(rec["i.y[1]"], res["i.y"][:, 1]) and np.array_equal(rec["sub.c.y[2]"], rec["sub.e"])
+    np.testing.assert_allclose(rec["i.y[0]"], 1.0 * res.t, rtol=1e-15, atol=1e-17)  # x0 + c t, c = 1
+
+
+def test_both_engines_agree_bitwise_with_entries():
+    runs = [_simulate(_entries(), 0.2, 0.01, engine=e) for e in ("interpreted", "compiled")]
+    for name in runs[0].signals:
+        np.testing.assert_array_equal(runs[0][name], runs[1][name])
+
+
+def test_bad_entries_are_named():
+    d = _entries()
+    with pytest.raises(DiagramError, match=r"'sub.v\[3\]': output sub.v has 3 entries \(0 .. 2\)"):
+        d.connect("sub.v[3]", "h.u")
+    with pytest.raises(
+        DiagramError, match=r"connect destination 'i.u\[0\]' selects an entry of an input; an input is fed whole"
+    ):
+        d.connect("g.y", "i.u[0]")
+    with pytest.raises(DiagramError, match=r"'sub.v\[-1\]' must select one entry of a port by a whole number"):
+        d.connect("sub.v[-1]", "h.u")
+    with pytest.raises(DiagramError, match=r"size mismatch: sub.v\[1\] has size 1, i.u has size 3"):
+        d.connect("sub.v[1]", "i.u")
+    with pytest.raises(DiagramError, match=r"'i\[1\]': an entry is selected on a named port"):
+        d.expose_output("x", "i[1]")
+    with pytest.raises(DiagramError, match=r"'i.y\[3\]': output i.y has 3 entries"):
+        simulate(d, 0.1, 0.05, record=["i.y[3]"])
+    # an address that takes whole outputs says so
+    with pytest.raises(DiagramError, match=r"'i.y\[1\]' selects an entry of i.y; this takes whole outputs"):
+        Schedule.build(d).signal("i.y[1]")
+
+
+def test_the_bridge_linearizes_through_entries():
+    import control
+
+    from blocks import LTI
+    from systems import linearize
+
+    d = Diagram()
+    d.add("p", LTI(control.ss([[0.0, 1.0], [-1.0, -1.0]], [[0.0], [1.0]], np.eye(2), [[0.0], [0.0]])))
+    d.add("k", Gain(-2.0))
+    d.add("e", Sum("+-"))
+    d.connect("p.y[0]", "k.u")
+    d.connect("k.y", "e.u2")
+    d.connect("e.y", "p.u")
+    d.expose_input("r", "e.u1")
+    d.expose_output("v", "p.y[1]")
+    sys = linearize(d)  # u = r + 2 x0 (k = -2, subtracted)
+    np.testing.assert_allclose(sys.A, [[0.0, 1.0], [1.0, -1.0]], atol=1e-9)
+    np.testing.assert_allclose(sys.C, [[0.0, 1.0]], atol=1e-12)
+    with pytest.raises(DiagramError, match=r"'p.y\[1\]' selects an entry of p.y; this takes whole outputs"):
+        linearize(d, outputs=["p.y[1]"])
