@@ -1,8 +1,10 @@
-"""``Result``: recorded signals of a run, addressed by name, saved as npz."""
+"""``Result``: recorded signals of a run, addressed by name; saved as npz, exported to pandas, CSV, xarray, plotted."""
 
 from __future__ import annotations
 
+import csv
 import json
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -38,9 +40,11 @@ class Result:
             return self._data[name]
         base, bracket, rest = name.rpartition("[")
         if bracket and rest.endswith("]") and rest[:-1].isdigit():
-            arr = self._find(base)
-            if arr is not None and self._width(arr) > int(rest[:-1]):
-                return arr[..., int(rest[:-1])]
+            arr, i = self._find(base), int(rest[:-1])
+            if arr is not None and arr.ndim - ("runs" in self.info) == 1:
+                return arr if i == 0 else None  # the one entry of a scalar
+            if arr is not None and arr.shape[-1] > i:
+                return arr[..., i]
         return None
 
     def _width(self, samples: np.ndarray) -> int:
@@ -128,9 +132,213 @@ class Result:
         data = {k: z[f"sig:{k}"] for k in names}
         return cls(z["t"], data, aliases, _decode(info, z))
 
+    # -- tables -------------------------------------------------------------------------------
+    def columns(self, signals: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+        """Every scalar column of ``signals`` (all recorded by default): ``name``, or ``name[i]`` for a vector port.
+
+        Examples
+        --------
+        >>> res = Result([0.0, 1.0], {"a": np.zeros(2), "v": np.ones((2, 2))})
+        >>> list(res.columns())
+        ['a', 'v[0]', 'v[1]']
+        """
+        out = {}
+        for name in self.signals if signals is None else _names(signals):
+            arr = self[name]
+            if self._width(arr) == 1 and arr.ndim - ("runs" in self.info) == 1:
+                out[name] = arr
+            else:
+                out.update((f"{name}[{i}]", arr[..., i]) for i in range(arr.shape[-1]))
+        return out
+
+    def to_pandas(self, signals: Sequence[str] | None = None):
+        """A ``pandas.DataFrame`` indexed by time ``t`` [s], a column per scalar (``name[i]`` for vectors).
+
+        The run's metadata (``info``: step, method, engine, ...) is in the
+        frame's ``attrs``. A batch's stacked Result is indexed by ``(run, t)``.
+        Needs pandas: ``pip install "levitas[tables]"``.
+
+        Examples
+        --------
+        >>> res = Result([0.0, 0.5], {"a": np.array([1.0, 2.0]), "v": np.eye(2)}, info={"dt": 0.5})
+        >>> df = res.to_pandas()
+        >>> df.columns.tolist(), df.index.name, df.attrs["dt"]
+        (['a', 'v[0]', 'v[1]'], 't', 0.5)
+        """
+        pd = _optional("pandas", "Result.to_pandas")
+        cols = self.columns(signals)
+        if "runs" in self.info:
+            runs = int(self.info["runs"])
+            index = pd.MultiIndex.from_product([range(runs), self.t], names=["run", "t"])
+            frame = pd.DataFrame({k: v.reshape(-1) for k, v in cols.items()}, index=index)
+        else:
+            frame = pd.DataFrame(cols, index=pd.Index(self.t, name="t"))
+        frame.attrs.update(_plain(self.info))
+        return frame
+
+    def to_csv(self, path: str | Path, signals: Sequence[str] | None = None) -> None:
+        """Write the time ``t`` [s] and every scalar column (``columns``) as CSV, to 17 significant digits.
+
+        One header row, then one row per sample (``run, t, ...`` for a batch's
+        stacked Result); the numbers read back exactly. Needs no pandas. The
+        metadata stays in ``info`` (``save`` keeps it).
+        """
+        cols = self.columns(signals)
+        stacked = "runs" in self.info
+        head = (["run"] if stacked else []) + ["t", *cols]
+        if stacked:
+            runs = int(self.info["runs"])
+            lead = [np.repeat(np.arange(runs), self.t.size), np.tile(self.t, runs)]
+        else:
+            lead = [self.t]
+        table = np.column_stack(lead + [v.reshape(-1) for v in cols.values()])
+        with open(path, "w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(head)
+            for row in table:
+                writer.writerow([repr(float(v)) for v in row])
+
+    def to_xarray(self, signals: Sequence[str] | None = None):
+        """An ``xarray.Dataset`` of the signals over coordinate ``t`` [s] (and ``run``), ``info`` in its attrs.
+
+        A vector port ``v`` has a second dimension ``v_entry``. Needs xarray:
+        ``pip install "levitas[tables]"``.
+        """
+        xr = _optional("xarray", "Result.to_xarray")
+        lead = ("run", "t") if "runs" in self.info else ("t",)
+        variables = {}
+        for name in self.signals if signals is None else _names(signals):
+            arr = self[name]
+            vector = arr.ndim > len(lead)
+            variables[name] = ((*lead, f"{name}_entry") if vector else lead, arr)
+        coords = {"t": self.t}
+        if "runs" in self.info:
+            coords["run"] = np.arange(int(self.info["runs"]))
+        return xr.Dataset(variables, coords=coords, attrs=_plain(self.info))
+
+    # -- a scope -----------------------------------------------------------------------------
+    def plot(
+        self,
+        signals: Sequence[str] | None = None,
+        *,
+        groups: Sequence[Sequence[str]] | Mapping[str, Sequence[str]] | None = None,
+        units: Mapping[str, str] | None = None,
+        title: str | None = None,
+        figsize: tuple[float, float] | None = None,
+    ):
+        """A scope: the signals against time [s], one axis per group; returns the ``matplotlib`` Figure.
+
+        Parameters
+        ----------
+        signals : list of str, optional
+            The signals to show, one axis each (all recorded by default).
+            Entries are names too, ``"c.y[1]"``.
+        groups : list of lists of str, or mapping of title to list, optional
+            The signals of each axis instead (a mapping titles the axes).
+        units : mapping of str to str, optional
+            A unit per signal for the axis labels (``"q [m]"`` for one
+            signal, the units for several), beside those the run recorded
+            in ``info["units"]`` (from blocks declaring ``output_units``).
+        title, figsize
+            The figure's title and size in inches.
+
+        A vector port draws a line per entry; a batch's stacked Result a line
+        per run. Legends sit to the right of their axis, off the data.
+
+        Examples
+        --------
+        >>> res = Result(np.linspace(0, 1, 11), {"a": np.zeros(11), "b": np.ones((11, 2))})
+        >>> fig = res.plot(groups={"both": ["a", "b"]}, units={"a": "m"})
+        >>> len(fig.axes), fig.axes[0].get_xlabel(), fig.axes[0].get_ylabel()
+        (1, 't [s]', 'm')
+        """
+        from matplotlib.figure import Figure
+
+        panels = _panels(self, signals, groups)
+        known = {**dict(self.info.get("units") or {}), **dict(units or {})}
+        fig = Figure(figsize=figsize or (8.0, 1.0 + 2.2 * len(panels)), layout="constrained")
+        axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+        for ax, (label, names) in zip(axes, panels):
+            for name in names:
+                self._draw(ax, name)
+            ax.set_ylabel(_axis_label(names, known))
+            if label:
+                ax.set_title(label, loc="left", fontsize="medium")
+            ax.grid(True, alpha=0.3)
+            if len(ax.get_lines()) > 1:
+                ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize="small")
+        axes[-1].set_xlabel("t [s]")
+        if title:
+            fig.suptitle(title)
+        return fig
+
+    def _draw(self, ax, name: str) -> None:
+        """The lines of signal ``name`` on ``ax``: one per entry, per run."""
+        arr = self[name]
+        stacked = "runs" in self.info
+        runs = arr if stacked else arr[None]
+        for r, samples in enumerate(runs):
+            entries = samples[:, None] if samples.ndim == 1 else samples
+            for i in range(entries.shape[1]):
+                label = name if entries.shape[1] == 1 else f"{name}[{i}]"
+                label = f"{label} (run {r})" if stacked else label
+                ax.plot(self.t, entries[:, i], label=label, lw=1.0)
+
     def __repr__(self) -> str:
         span = f"t in [{self.t[0]:g}, {self.t[-1]:g}]" if self.t.size else "empty"
         return f"<Result: {len(self._data)} signals, {self.t.size} samples, {span}>"
+
+
+def _names(signals) -> list[str]:
+    if isinstance(signals, str):
+        return [signals]
+    names = list(signals)
+    if not all(isinstance(n, str) for n in names):
+        raise TypeError(f"signals must be a signal name or a list of them, got {signals!r}")
+    return names
+
+
+def _optional(module: str, who: str):
+    """Import the optional package ``module``, or an ImportError naming the extra that installs it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise ImportError(
+            f'{who} needs {module}, which is not installed: pip install "levitas[tables]" (or pip install {module})'
+        ) from None
+
+
+def _plain(info: Mapping) -> dict:
+    """``info`` as attributes of a table: numpy scalars as Python numbers, the rest as it is."""
+    return {k: v.item() if isinstance(v, np.generic) else v for k, v in info.items()}
+
+
+def _panels(res: Result, signals, groups) -> list[tuple[str | None, list[str]]]:
+    """``(title, names)`` of every axis of ``Result.plot``, the names checked against ``res``."""
+    if groups is not None and signals is not None:
+        raise ValueError("plot: pass signals (one axis each) or groups (the signals of each axis), not both")
+    if groups is None:
+        panels = [(None, [n]) for n in (res.signals if signals is None else _names(signals))]
+    elif isinstance(groups, Mapping):
+        panels = [(str(k), _names(v)) for k, v in groups.items()]
+    else:
+        panels = [(None, _names(g)) for g in groups]
+    if not panels or not all(names for _, names in panels):
+        raise ValueError("plot: nothing to draw; name at least one signal in each group")
+    for _, names in panels:
+        for n in names:
+            res[n]  # a KeyError naming the signal and the close names
+    return panels
+
+
+def _axis_label(names: list[str], units: Mapping[str, str]) -> str:
+    """``"q [m]"`` for one signal; the units of several, ``"m, m/s"`` (their legend names them)."""
+    found = [units.get(n) or units.get(n.rpartition("[")[0]) for n in names]
+    if len(names) == 1:
+        return f"{names[0]} [{found[0]}]" if found[0] else names[0]
+    return ", ".join(dict.fromkeys(u for u in found if u))
 
 
 #: Version of the npz layout ``save`` writes (1: info values typed, arrays as entries ``info:<n>``)

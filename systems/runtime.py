@@ -128,6 +128,9 @@ class Plan:
     record_names, record_slices, record_index
         The recorded signals as the user named them, their slices of the
         signal vector, and every recorded entry's index in it (the record's columns).
+    units : dict of str to str
+        The unit of each recorded signal whose block declares one
+        (``block.output_units``, a mapping of its output ports to units).
     """
 
     def __init__(
@@ -182,14 +185,22 @@ class Plan:
         self.record_index = np.concatenate(
             [np.arange(s.start, s.stop) for s in self.record_slices] or [np.zeros(0, int)]
         )
+        unit = {}  # signal index -> the unit its block declares (``output_units``, port -> unit)
+        for lf in sched.leaves:
+            declared = getattr(lf.block, "output_units", None) or {}
+            for port, sl in lf.out_index.items():
+                if declared.get(port):
+                    unit.update(dict.fromkeys(range(sl.start, sl.stop), str(declared[port])))
+        self.units = {n: unit[sl.start] for n, sl in zip(self.record_names, self.record_slices) if sl.start in unit}
 
     def record_rows(self, n_steps: int) -> int:
         """Samples recorded by a run of ``n_steps``: at ``k = 0, record_every, ...``."""
         return n_steps // self.record_every + 1
 
     def info(self, n_steps: int, engine: str) -> dict:
-        """The ``Result.info`` of a run of this plan by ``engine``."""
-        return {"dt": self.dt, "method": self.method.name, "engine": engine, "steps": n_steps}
+        """The ``Result.info`` of a run of this plan by ``engine``; ``units`` when blocks declare some."""
+        info = {"dt": self.dt, "method": self.method.name, "engine": engine, "steps": n_steps}
+        return {**info, "units": dict(self.units)} if self.units else info
 
 
 def _record_aliases(sched: Schedule, named: Mapping[str, str]) -> dict[str, str]:
