@@ -20,6 +20,7 @@ STUDIES: dict[str, tuple[str, str]] = {
         "studies.linear",
         "the loops through the python-control bridge: poles, averaged q_hat/q against simulation, CE poles and margins",
     ),
+    "eps-order": ("studies.eps_order", "claim 1 as an order: observer errors against eps, fixed and scaled gains"),
     "bench": ("studies.bench", "engine speed: interpreted, compiled, hand-fused numba, python-control, batches"),
     "baselines": ("studies.baselines", "the new observer against the sliding-window observer, EKF and UKF"),
     "sensorless": (
