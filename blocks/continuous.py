@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+from numba.extending import register_jitable
 
 from .base import Block, Param, param_index
-from .linalg import SS_INDEX, copy_into, pack_ss, ss_output, ss_state
+from .linalg import SS_INDEX, copy_into, pack_ss, ss_output, ss_state, unpack_ss
 from .validate import finite_array, positive
 
 __all__ = [
@@ -17,6 +18,8 @@ __all__ = [
     "as_state_space",
     "tf_to_ss",
     "to_state_space",
+    "rowwise_ss_output",
+    "rowwise_ss_state",
 ]
 
 
@@ -166,12 +169,44 @@ def tf_to_ss(who: str, num, den) -> tuple[np.ndarray, ...]:
     return A, B, C, np.array([[num[0]]])
 
 
+@register_jitable
+def _rows_add(M, v, out):
+    """``out += M v``, each row summed left to right: the compiled ``matvec_add``'s arithmetic, in both engines."""
+    for i in range(M.shape[0]):
+        acc = 0.0
+        for j in range(M.shape[1]):
+            acc += M[i, j] * v[j]
+        out[i] += acc
+
+
+@register_jitable
+def rowwise_ss_output(t, x, u, p, y):
+    """Kernel ``y = C x + D u`` in plain loops: bitwise the same interpreted and compiled (``ss_output`` uses BLAS)."""
+    A, B, C, D = unpack_ss(p)
+    for i in range(y.size):
+        y[i] = 0.0
+    _rows_add(C, x, y)
+    _rows_add(D, u, y)
+
+
+@register_jitable
+def rowwise_ss_state(t, x, u, p, out):
+    """Kernel ``out = A x + B u`` in plain loops, like :func:`rowwise_ss_output`; for small systems."""
+    A, B, C, D = unpack_ss(p)
+    for i in range(out.size):
+        out[i] = 0.0
+    _rows_add(A, x, out)
+    _rows_add(B, u, out)
+
+
 class TransferFunction(LTI):
     """A continuous single-input, single-output transfer function ``num(s) / den(s)``.
 
     An :class:`LTI` in controllable canonical form (:func:`tf_to_ss`), so its
     parameters are the state-space matrices; ``num`` and ``den`` are kept
-    for reading. Direct feedthrough when the degrees are equal.
+    for reading. Direct feedthrough when the degrees are equal. Its kernels
+    sum in plain loops (:func:`rowwise_ss_output`), so the interpreted and
+    compiled engines agree bitwise (an :class:`LTI`'s use BLAS when interpreted).
 
     Parameters
     ----------
@@ -194,6 +229,10 @@ class TransferFunction(LTI):
         self.num = np.atleast_1d(np.asarray(num, dtype=float)).copy()
         self.den = np.atleast_1d(np.asarray(den, dtype=float)).copy()
         super().__init__((A, B, C, D), x0=x0)
+
+    # a transfer function is small: plain loops cost little and keep both engines bitwise equal
+    output = staticmethod(rowwise_ss_output)
+    derivative = staticmethod(rowwise_ss_state)
 
 
 def _scalar_x0(who: str, x0) -> np.ndarray:

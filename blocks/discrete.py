@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .base import Block
-from .continuous import LTI, as_state_space, tf_to_ss, to_state_space
+from .continuous import LTI, as_state_space, rowwise_ss_output, rowwise_ss_state, tf_to_ss, to_state_space
 from .linalg import SS_INDEX, copy_into, pack_ss, ss_output, ss_state, unpack_ss
 from .validate import positive, positive_int
 
@@ -70,7 +70,8 @@ class DiscreteTransferFunction(DiscreteLTI):
 
     A :class:`DiscreteLTI` in controllable canonical form
     (:func:`blocks.continuous.tf_to_ss`); ``num`` and ``den`` are kept for
-    reading. ``y[k]`` and ``u[k]`` obey ``den(z) y = num(z) u`` as
+    reading; its kernels sum in plain loops, bitwise the same in both engines.
+    ``y[k]`` and ``u[k]`` obey ``den(z) y = num(z) u`` as
     ``scipy.signal.dlsim`` and ``control.tf(num, den, dt)`` have it.
 
     Parameters
@@ -94,6 +95,10 @@ class DiscreteTransferFunction(DiscreteLTI):
         self.num = np.atleast_1d(np.asarray(num, dtype=float)).copy()
         self.den = np.atleast_1d(np.asarray(den, dtype=float)).copy()
         super().__init__((A, B, C, D), sample_period, x0=x0)
+
+    # plain loops: both engines bitwise equal (TransferFunction's reason)
+    output = staticmethod(rowwise_ss_output)
+    update = staticmethod(rowwise_ss_state)
 
 
 def zoh_to_continuous(A, B, T: float):
