@@ -275,6 +275,40 @@ SCALARS = {
         "tau": lambda v: ScheduledGain(2.0, 1.0, v),
     },
     "TimeSwitch": {"time": lambda v: TimeSwitch(v)},
+    # the toolbox (issue 14); a bound probes against the other bound at 2.0 (below) or 0.0 (above)
+    "Ramp": {
+        "slope": lambda v: blocks.Ramp(v),
+        "start": lambda v: blocks.Ramp(1.0, start=v),
+        "initial": lambda v: blocks.Ramp(1.0, initial=v),
+    },
+    "Saturation": {"lower": lambda v: blocks.Saturation(v, 2.0), "upper": lambda v: blocks.Saturation(0.0, v)},
+    "DeadZone": {"lower": lambda v: blocks.DeadZone(v, 2.0), "upper": lambda v: blocks.DeadZone(0.0, v)},
+    "Quantizer": {"step": lambda v: blocks.Quantizer(v), "offset": lambda v: blocks.Quantizer(0.1, offset=v)},
+    "Switch": {"threshold": lambda v: blocks.Switch(v)},
+    "Relay": {
+        "on": lambda v: blocks.Relay(v, 0.0),
+        "off": lambda v: blocks.Relay(2.0, v),
+        "y_on": lambda v: blocks.Relay(1.0, 0.0, y_on=v),
+        "y_off": lambda v: blocks.Relay(1.0, 0.0, y_off=v),
+    },
+    "RateLimiter": {
+        "rising": lambda v: blocks.RateLimiter(v, 1.0, sample_period=0.1),
+        "falling": lambda v: blocks.RateLimiter(1.0, v, sample_period=0.1),
+    },
+    "PID": {
+        "kp": lambda v: blocks.PID(v, 1.0, 1.0, limits=(0.0, 2.0)),
+        "N": lambda v: blocks.PID(1.0, 1.0, 1.0, N=v),
+        "kb": lambda v: blocks.PID(1.0, 1.0, limits=(0.0, 2.0), kb=v),
+        "lower": lambda v: blocks.PID(1.0, 1.0, limits=(v, 2.0)),
+        "upper": lambda v: blocks.PID(1.0, 1.0, limits=(0.0, v)),
+    },
+    "DiscretePID": {
+        "kp": lambda v: blocks.DiscretePID(v, 1.0, 1.0, sample_period=0.1, limits=(0.0, 2.0)),
+        "N": lambda v: blocks.DiscretePID(1.0, 1.0, 1.0, sample_period=0.1, N=v),
+        "kb": lambda v: blocks.DiscretePID(1.0, 1.0, sample_period=0.1, limits=(0.0, 2.0), kb=v),
+        "lower": lambda v: blocks.DiscretePID(1.0, 1.0, sample_period=0.1, limits=(v, 2.0)),
+        "upper": lambda v: blocks.DiscretePID(1.0, 1.0, sample_period=0.1, limits=(0.0, v)),
+    },
     "LowPass": {"a": lambda v: LowPass(v)},
     "HighPass": {"a": lambda v: HighPass(v)},
     "UniformNoise": {
@@ -359,6 +393,18 @@ ELSEWHERE = {
     "Product": set(),
     "Integrator": set(),
     "ZeroOrderHold": set(),
+    "Clock": set(),
+    "Mux": set(),
+    "Demux": set(),
+    "Selector": {"indices"},
+    "Lookup1D": {"extrapolate", "breakpoints", "values"},
+    "Switch": {"strict"},
+    "RateLimiter": {"sample_period"},
+    "TransferFunction": {"n", "m", "r", "A", "B", "C", "D"},
+    "DiscreteTransferFunction": {"n", "m", "r", "A", "B", "C", "D"},
+    # a zero ki or kd, no limits: no state or limit to set (structural, tests/blocks/test_toolbox.py)
+    "PID": {"ki", "kd", "limited", "has_integral", "has_derivative"},
+    "DiscretePID": {"ki", "kd", "limited", "has_integral", "has_derivative", "sample_period", "method"},
 }
 DEFAULTS = {"UniformNoise": {"low": 0.0, "high": 1.0}}  # the other bound's value in the base block
 
@@ -418,6 +464,13 @@ def test_the_tables_cover_every_parameter_of_every_library_block():
         Product=blocks.Product(),
         Integrator=blocks.Integrator(),
         ZeroOrderHold=blocks.ZeroOrderHold(0.1),
+        Clock=blocks.Clock(),
+        Mux=blocks.Mux(),
+        Demux=blocks.Demux(),
+        Selector=blocks.Selector([0], size=2),
+        Lookup1D=blocks.Lookup1D([0.0, 1.0], [1.0, 2.0]),
+        TransferFunction=blocks.TransferFunction([1.0], [1.0, 1.0]),
+        DiscreteTransferFunction=blocks.DiscreteTransferFunction([1.0], [1.0, -0.5], 0.1),
     )
     assert set(samples) == set(_library_blocks())
     for kind, blk in samples.items():
