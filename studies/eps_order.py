@@ -454,6 +454,7 @@ def report(ctx: StudyContext, s: dict, groups: dict, quiet: dict, noisy: dict, f
             )
         )
     )
+    report_notes(ctx, s, groups)
     report_sources(ctx, s, quiet, floor_rows)
     if s["pulse"]:
         pulse = {g: quiet[("pulse", g)] for g in s["schemes"]}
@@ -478,6 +479,27 @@ def report(ctx: StudyContext, s: dict, groups: dict, quiet: dict, noisy: dict, f
                 )
             )
         )
+
+
+def report_notes(ctx: StudyContext, s: dict, groups: dict) -> None:
+    """What the orders table does not say: the position is the virtual output, and the momentum's floor."""
+    same = max(max(g["q_minus_yv"]) for g in groups.values())
+    lines = [
+        "The position error is the virtual-output error (eq. 32, `q_hat = c + yv_hat`): the two differ by at "
+        f"most {same:.2g} m in every run."
+    ]
+    if {"fixed", "scaled"} <= set(s["schemes"]):
+        fixed, scaled = groups[("sine", "fixed", None)], groups[("sine", "scaled", None)]
+        w = 2.0 * math.pi * s["sine_frequency"]
+        lines.append(
+            "The momentum hides the floor at fixed gains: the KKL observer passes a slow `yv_tilde` as "
+            "`gamma_p s/(s + gamma_p/m)[yv_tilde]`, about `m d/dt yv_tilde`, so the lag floor enters `p_hat` "
+            f"only as `m w floor` = {P.m * w * fixed['max_lag'][-1]:.2g} kg m/s (plus the flux error's force), "
+            f"while the ripple of `yv_hat` at the probing frequency passes unfiltered through `gamma_p yv_hat`; "
+            f"that ripple is O(gamma eps^2), so at eps = 1/{s['inv'][-1]} s the momentum error is "
+            f"{fixed['max_p'][-1]:.3g} kg m/s at fixed gains and {scaled['max_p'][-1]:.3g} with `gamma ~ 1/eps`."
+        )
+    ctx.write("\n\n".join(lines))
 
 
 def report_sources(ctx: StudyContext, s: dict, quiet: dict, floor_rows: list) -> None:
@@ -510,14 +532,17 @@ def figures(ctx: StudyContext, s: dict, groups: dict, noisy: dict) -> None:
         m = groups[("sine", g, None)]
         for k, style in (("yv", "k-o"), ("lag", "C0-s"), ("delay", "C1-^"), ("regressand", "C2-v")):
             ax.loglog(eps, m[f"max_{k}"], style, label=k if k != "yv" else "total")
+        rate = [tuning_for(e, g, s["n"]).gamma * T.mean_S2 for e in eps]
+        ax.loglog(eps, np.asarray(m["sup_dyv"]) / rate, "C0--", lw=1, label="sup|yv'| / (gamma <S^2>)")
         ax.set(title=f"{g} gains", xlabel="eps [s]", ylabel="max |error| of yv_hat [m]")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend()
     ctx.figure(fig, "sources", "The virtual-output error and its three sources against eps (noise-free).")
-    fig, axes = plt.subplots(1, 4, figsize=(18, 4))
+    fig, axes = plt.subplots(1, 4, figsize=(20, 4.5))
     for ax, k in zip(axes, ("yv", "lam", "R", "p")):
         for j, g in enumerate(s["schemes"]):
-            ax.loglog(eps, groups[("sine", g, None)][f"max_{k}"], f"C{j}-o", label=f"{g}")
+            style = {"marker": "osv"[j], "ms": 7 - 2 * j, "lw": 2.5 - 0.8 * j}
+            ax.loglog(eps, groups[("sine", g, None)][f"max_{k}"], f"C{j}-", label=f"{g}", **style)
             if ("pulse", g, None) in groups:
                 ax.loglog(eps, groups[("pulse", g, None)][f"max_{k}"], f"C{j}:", label=f"{g}, pulse")
             if g in noisy:
@@ -525,6 +550,7 @@ def figures(ctx: StudyContext, s: dict, groups: dict, noisy: dict) -> None:
         ax.set(title=NAMES[k], xlabel="eps [s]", ylabel=f"max |error| [{UNITS.get(k, 'm')}]")
         ax.grid(True, which="both", alpha=0.3)
     axes[0].legend(fontsize=7)
+    fig.tight_layout()
     ctx.figure(fig, "estimates", "Largest error of each estimate against eps: smooth motion, pulse, noise.")
 
 
