@@ -16,13 +16,18 @@ returns a status code; ``systems.runtime.drive`` then builds the same
 from __future__ import annotations
 
 import builtins
+import contextlib
 import dis
 import enum
+import errno
 import functools
 import hashlib
 import inspect
+import io
 import marshal
 import os
+import pickle
+import stat
 import sys
 import types
 import uuid
@@ -32,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numba.core.caching import CompileResultCacheImpl, FunctionCache, IndexDataCacheFile, _CacheLocator
 
 from blocks import Block
 
@@ -59,7 +65,10 @@ __all__ = [
     "CacheWarning",
     "CompiledDiagram",
     "NotCompilableError",
+    "UntrustedCacheError",
     "cache_dir",
+    "cache_problems",
+    "cache_read_only",
     "compile_diagram",
     "python_only_blocks",
     "status",
@@ -67,6 +76,8 @@ __all__ = [
 ]
 
 CACHE_ENV = "LEVITAS_CACHE_DIR"
+#: Set to 1 on a cluster's workers: load from the cache, never write to it (docs/compiler.md, "A read-only cache")
+READONLY_ENV = "LEVITAS_CACHE_READONLY"
 
 
 class NotCompilableError(DiagramError):
@@ -93,6 +104,50 @@ def cache_dir() -> Path:
     """
     env = os.environ.get(CACHE_ENV)
     return Path(env).expanduser() if env else Path.home() / ".cache" / "levitas"
+
+
+def cache_read_only() -> bool:
+    """Whether ``$LEVITAS_CACHE_READONLY`` asks to load from the cache and never write to it.
+
+    ``1`` (or ``true``, ``yes``): read-only; ``0`` (``false``, ``no``) or unset: not.
+
+    Examples
+    --------
+    >>> import os
+    >>> saved = os.environ.get(READONLY_ENV)
+    >>> os.environ[READONLY_ENV] = "1"
+    >>> cache_read_only()
+    True
+    >>> os.environ[READONLY_ENV] = "0"
+    >>> cache_read_only()
+    False
+    >>> _ = os.environ.pop(READONLY_ENV) if saved is None else os.environ.update({READONLY_ENV: saved})
+    """
+    value = os.environ.get(READONLY_ENV, "").strip().lower()
+    if value in ("", "0", "false", "no"):
+        return False
+    if value in ("1", "true", "yes"):
+        return True
+    raise ValueError(f"${READONLY_ENV}={os.environ[READONLY_ENV]!r}: use 1 (load, never write the cache) or 0")
+
+
+class UntrustedCacheError(Exception):
+    """The compiled-loop cache folder, or an entry of it, may be written by someone other than this user.
+
+    numba's index and object files are pickles, so whoever can write them runs
+    code as this user at the next load (docs/compiler.md, "The trust model").
+
+    Attributes
+    ----------
+    folder : pathlib.Path
+        The folder refused.
+    path : pathlib.Path
+        The entry at fault: the folder itself, or a file in it.
+    """
+
+    def __init__(self, message: str, folder: Path, path: Path) -> None:
+        super().__init__(message)
+        self.folder, self.path = folder, path
 
 
 def python_only_blocks(sched: Schedule) -> list[str]:
@@ -283,8 +338,8 @@ _dispatchers: dict[tuple[object, bytes], object] = {}
 #: the digest with which each function's own numba objects were first compiled in this process:
 #: its dispatcher, or the implementation numba keeps for a ``register_jitable`` function
 _frozen: dict[object, bytes] = {}
-#: cache directories already warned about (one warning per directory and process)
-_warned_dirs: set[str] = set()
+#: (fault, cache directory) already warned about: one warning per kind of fault, directory and process
+_warned_dirs: set[tuple[str, str]] = set()
 
 
 class CacheWarning(UserWarning):
@@ -411,24 +466,269 @@ def _warn_cache(message: str) -> None:
     warnings.warn(message, CacheWarning, stacklevel=4)
 
 
-def _write_once(path: Path, text: str) -> None:
-    """Write ``path`` unless it already holds ``text``; never rewrite a good one (numba keys its index on it).
+def _warn_once(fault: str, folder: Path, message: str) -> None:
+    """A ``CacheWarning``, once per kind of ``fault``, cache ``folder`` and process."""
+    if (fault, str(folder)) not in _warned_dirs:
+        _warned_dirs.add((fault, str(folder)))
+        _warn_cache(message)
 
-    A file holding anything else (truncated, or garbage) is discarded, with a warning, and rewritten.
+
+# -- trust: whoever can write the cache runs code as this user ----------------
+#
+# numba's index and object files are pickles, and its object code runs. So every folder and file
+# of the cache is opened first and checked by its descriptor (owned by this user, writable by
+# nobody else), then read from that descriptor: a file swapped after the check is not the one read.
+_OPEN = os.O_RDONLY | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NONBLOCK", 0)  # a planted FIFO cannot hang
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+
+
+def _user_uid() -> int | None:
+    """The owner every cache entry must have: this process's effective user (None: no POSIX owners, Windows)."""
+    return os.geteuid() if hasattr(os, "geteuid") else None
+
+
+def _check_private(st: os.stat_result, path: Path, folder: Path) -> None:
+    """Raise UntrustedCacheError unless ``path`` (``folder`` or an entry of it; ``st``: its stat) is this user's alone."""
+    uid = _user_uid()
+    if uid is None:
+        return
+    if stat.S_ISLNK(st.st_mode):
+        why, fix = "is a symbolic link, which the cache never makes", f"remove {path}"
+    elif st.st_uid != uid:
+        why, fix = f"is owned by uid {st.st_uid}, not by this user (uid {uid})", f"chown -R {uid} {folder}"
+    elif st.st_mode & 0o022:
+        who = " and ".join(w for w, bit in (("group", 0o020), ("others", 0o002)) if st.st_mode & bit)
+        why, fix = f"is writable by {who} (mode {stat.S_IMODE(st.st_mode):03o})", f"chmod -R go-w {folder}"
+    elif not (stat.S_ISDIR(st.st_mode) or stat.S_ISREG(st.st_mode)):
+        why, fix = "is neither a file nor a folder", f"remove {path}"
+    else:
+        return
+    entry = "" if path == folder else f": its entry {path.name}"
+    raise UntrustedCacheError(
+        f"the compiled-loop cache folder {folder}{entry} {why}; whoever can write there runs code as this user "
+        f"when a loop is loaded, so it is not used. Fix: {fix}, or set ${CACHE_ENV} to a folder of your own",
+        folder,
+        path,
+    )
+
+
+@contextlib.contextmanager
+def _private_folder(folder: Path):
+    """A descriptor of ``folder``, checked to be this user's alone; its entries are opened relative to it."""
+    fd = os.open(folder, _OPEN | getattr(os, "O_DIRECTORY", 0))
+    try:
+        _check_private(os.fstat(fd), folder, folder)
+        yield fd
+    finally:
+        os.close(fd)
+
+
+def _read_private(folder: Path, name: str) -> bytes | None:
+    """The bytes of entry ``name`` of ``folder``, read from the descriptor that was checked; None if either is absent."""
+    if _user_uid() is None:  # nothing to check
+        try:
+            return (folder / name).read_bytes()
+        except FileNotFoundError:
+            return None
+    try:
+        with _private_folder(folder) as dfd:
+            try:
+                fd = os.open(name, _OPEN | _NOFOLLOW, dir_fd=dfd)
+            except OSError as err:
+                if err.errno == errno.ELOOP:  # a symbolic link: refused by name
+                    _check_private(os.stat(name, dir_fd=dfd, follow_symlinks=False), folder / name, folder)
+                raise
+            with open(fd, "rb") as fh:
+                _check_private(os.fstat(fd), folder / name, folder)
+                return fh.read()
+    except FileNotFoundError:
+        return None
+
+
+def _make_private(folder: Path) -> None:
+    """Create ``folder`` unless it exists (with any missing parents), readable and writable by this user alone (0700)."""
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.mkdir(folder, 0o700)
+    except FileExistsError:
+        return
+    os.chmod(folder, 0o700)  # whatever the umask
+
+
+def _private_tmp(path: Path) -> tuple[Path, io.BufferedWriter]:
+    """A new file beside ``path``, readable and writable by this user alone (0600), open for writing."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _NOFOLLOW | getattr(os, "O_CLOEXEC", 0), 0o600)
+    return tmp, open(fd, "wb")
+
+
+def cache_problems(folder: Path | str | None = None) -> list[str]:
+    """Why cache ``folder`` (``cache_dir()`` if None) may not be trusted: one message per entry at fault, [] if none.
+
+    Checks the folder and every entry under it, and numba's folder of it under
+    ``$NUMBA_CACHE_DIR`` if set, without following symbolic links.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     cache_problems(d)
+    []
+    """
+    top = cache_dir() if folder is None else Path(folder).expanduser()
+    numba_folder = _numba_folder(top / "levitas_.py")
+    roots = [top] if numba_folder.is_relative_to(top) else [top, numba_folder]
+    found = []
+    for root in roots:
+        try:
+            _check_private(os.stat(root), root, root)
+        except UntrustedCacheError as err:
+            found.append(str(err))
+        except FileNotFoundError:
+            continue
+        for where, dirs, files in os.walk(root):
+            for name in dirs + files:
+                path = Path(where) / name
+                try:
+                    st = os.lstat(path)
+                    _check_private(st, path, path if stat.S_ISDIR(st.st_mode) else Path(where))  # as loads word it
+                except UntrustedCacheError as err:
+                    found.append(str(err))
+                except FileNotFoundError:  # gone meanwhile: a writer's temporary file
+                    pass
+    return found
+
+
+# -- numba's cache of a generated step, told where it is -----------------------
+def _numba_folder(path: Path) -> Path:
+    """Where numba keeps the index and object files of module ``path``: ``$NUMBA_CACHE_DIR/...``, or beside it."""
+    from numba.core import config
+
+    if config.CACHE_DIR:
+        return Path(config.CACHE_DIR) / _CacheLocator.get_suitable_cache_subpath(str(path))
+    return path.parent / "__pycache__"
+
+
+class _StepLocator(_CacheLocator):
+    """Where numba's cache of a generated step lives and what its index is stamped with: told, not searched.
+
+    numba's own locators look for a writable folder (writing a probe file even to read) and read
+    the module's file again for the stamp; this one knows the folder and the text that was checked.
+    """
+
+    def __init__(self, py_func, path: Path, text: str) -> None:
+        self._py_file, self._lineno = str(path), py_func.__code__.co_firstlineno
+        self.home, self.folder = path.parent, _numba_folder(path)
+        self._stamp = hashlib.sha256(text.encode()).digest()  # numba's own stamp: the hash of the module's bytes
+
+    def ensure_cache_path(self) -> None:
+        _make_private(self.folder)
+
+    def get_cache_path(self) -> str:
+        return str(self.folder)
+
+    def get_source_stamp(self) -> bytes:
+        return self._stamp
+
+    def get_disambiguator(self) -> str:
+        return str(self._lineno)
+
+
+class _StepImpl(CompileResultCacheImpl):
+    """numba's (de)serialization of a compiled step, with the locator given rather than picked from a list."""
+
+    def __init__(self, py_func, locator: _StepLocator) -> None:
+        self._lineno, self._locator = py_func.__code__.co_firstlineno, locator
+        name = f"{Path(locator._py_file).stem}.{py_func.__qualname__}"  # numba's: module, then qualified name
+        self._filename_base = self.get_filename_base(name, getattr(sys, "abiflags", ""))
+
+
+class _StepFiles(IndexDataCacheFile):
+    """numba's index and object files, read from checked descriptors (``_read_private``), written private (0600)."""
+
+    def __init__(self, locator: _StepLocator, filename_base: str) -> None:
+        super().__init__(locator.get_cache_path(), filename_base, locator.get_source_stamp())
+        self.folder = locator.folder
+
+    def _load_index(self) -> dict:
+        raw = _read_private(self.folder, self._index_name)
+        if raw is None:
+            return {}
+        stream = io.BytesIO(raw)
+        if pickle.load(stream) != self._version:  # another numba's: the rest may not unpickle
+            return {}
+        stamp, overloads = pickle.loads(stream.read())
+        return overloads if stamp == self._source_stamp else {}
+
+    def _load_data(self, name: str):
+        raw = _read_private(self.folder, name)
+        if raw is None:  # numba's load: an entry removed while the index still names it
+            raise FileNotFoundError(errno.ENOENT, "no such cache entry", str(self.folder / name))
+        return pickle.loads(raw)
+
+    @contextlib.contextmanager
+    def _open_for_write(self, filepath: str):
+        tmp, fh = _private_tmp(Path(filepath))
+        try:
+            with fh:
+                yield fh
+            os.replace(tmp, filepath)
+        finally:
+            tmp.unlink(missing_ok=True)
+
+
+class _StepCache(FunctionCache):
+    """numba's disk cache of a generated step (``Dispatcher.enable_caching``), through the classes above.
+
+    Read-only (``$LEVITAS_CACHE_READONLY``), it loads and never writes: a step it holds no code
+    of is compiled in memory, with one warning.
+    """
+
+    def __init__(self, py_func, path: Path, text: str, read_only: bool) -> None:
+        locator = _StepLocator(py_func, path, text)
+        self._name, self._py_func, self.read_only, self.home = repr(py_func), py_func, read_only, locator.home
+        self._impl = _StepImpl(py_func, locator)
+        self._cache_path = locator.get_cache_path()
+        self._cache_file = _StepFiles(locator, self._impl.filename_base)
+        self.enable()
+
+    def save_overload(self, sig, data) -> None:
+        if self.read_only:
+            _warn_once(
+                "read-only",
+                self.home,
+                f"the read-only compiled-loop cache {self.home} (${READONLY_ENV}=1) holds no compiled code of this "
+                "loop for this machine; compiled it in memory, not written there (fill the cache with "
+                "`python -m systems.cache warm` on a machine of this kind)",
+            )
+            return
+        try:
+            super().save_overload(sig, data)
+        except OSError as err:  # the loop is compiled and runs; the next process compiles it again
+            _warn_once("unwritable", self.home, f"the compiled loop could not be written to {self._cache_path} ({err})")
+
+    def flush(self) -> None:
+        if not self.read_only:
+            super().flush()
+
+
+def _write_once(path: Path, text: str) -> None:
+    """Write ``path`` unless it already holds ``text``; never rewrite a good one (another process may read it).
+
+    The folder and the file are checked (``_read_private``) before the file is
+    read. A file holding anything else (truncated, or garbage) is discarded,
+    with a warning, and rewritten; a new file is this user's alone (0600).
     """
     data = text.encode()
-    try:
-        old = path.read_bytes()
-    except FileNotFoundError:
-        old = None
+    old = _read_private(path.parent, path.name)
     if old == data:
         return
     if old is not None:
         _warn_cache(f"compiled-loop cache entry {path} could not be read (not the generated module); rebuilt")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    tmp.write_bytes(data)
+    tmp, fh = _private_tmp(path)
     try:
+        with fh:
+            fh.write(data)
         if old is not None:
             os.replace(tmp, path)
         else:
@@ -451,31 +751,68 @@ def _exec_module(name: str, text: str, filename: str) -> types.ModuleType:
 
 
 def _module_on_disk(src: codegen.Source, key: str) -> types.ModuleType | None:
-    """The generated module from the cache directory (written if new), or None if the directory is unusable."""
-    path = _module_path(key)
+    """The generated module, its step cached in ``cache_dir()``; None if the folder is unusable, or read-only without it.
+
+    What runs is the generated text, which the file was checked to hold, never the file; numba's
+    files are read from checked descriptors (``_StepCache``). Raises ``UntrustedCacheError`` if the
+    folder or one of its entries may be written by someone else.
+    """
+    folder, path, read_only = cache_dir(), _module_path(key), cache_read_only()
     try:
-        _write_once(path, src.text)
-        return _exec_module(f"levitas_gen_{key[:32]}", src.text, str(path))
-    except (OSError, RuntimeError) as err:  # RuntimeError: numba finds no writable place for its cache
-        where = str(cache_dir())
-        if where not in _warned_dirs:
-            _warned_dirs.add(where)
-            _warn_cache(
-                f"the compiled-loop cache directory {where} (${CACHE_ENV}) cannot be used ({err}); compiling in "
-                f"memory, without a disk cache: set {CACHE_ENV} to a writable directory"
+        if not read_only:
+            _make_private(folder)
+            _write_once(path, src.text)
+        elif _read_private(folder, path.name) != src.text.encode():
+            _warn_once(
+                "read-only",
+                folder,
+                f"the read-only compiled-loop cache {folder} (${READONLY_ENV}=1) holds no entry for this loop; "
+                "compiling it in memory (fill the cache with `python -m systems.cache warm`)",
             )
+            return None
+        mod = _exec_module(f"levitas_gen_{key[:32]}", codegen.uncached(src.text), str(path))
+        mod.step._cache = _StepCache(mod.step.py_func, path, src.text, read_only)
+    except OSError as err:
+        _warn_once(
+            "unusable",
+            folder,
+            f"the compiled-loop cache directory {folder} (${CACHE_ENV}) cannot be used ({err}); compiling in "
+            f"memory, without a disk cache: set {CACHE_ENV} to a writable directory",
+        )
         return None
+    return mod
 
 
 def _module_in_memory(src: codegen.Source, key: str) -> types.ModuleType:
     return _exec_module(f"levitas_mem_{key[:32]}", codegen.uncached(src.text), f"<levitas step loop {key[:12]}>")
 
 
-def _load(src: codegen.Source, key: str, graphs: Sequence[dict], sched: Schedule) -> types.ModuleType:
+_UNTRUSTED = ("raise", "memory")
+
+
+def _check_untrusted(untrusted: str) -> None:
+    if untrusted not in _UNTRUSTED:
+        raise ValueError(f"untrusted={untrusted!r}: use 'raise' (refuse the cache) or 'memory' (compile in memory)")
+
+
+def _warn_untrusted(err: UntrustedCacheError) -> None:
+    _warn_once("untrusted", err.folder, f"{err}; compiling in memory")
+
+
+def _load(
+    src: codegen.Source, key: str, graphs: Sequence[dict], sched: Schedule, untrusted: str = "raise"
+) -> types.ModuleType:
     mod = _modules.get(key)
     if mod is not None:
         return mod
-    mod = _module_on_disk(src, key) or _module_in_memory(src, key)
+    try:
+        mod = _module_on_disk(src, key)
+    except UntrustedCacheError as err:
+        if untrusted != "memory":
+            raise
+        _warn_untrusted(err)
+        mod = None
+    mod = mod or _module_in_memory(src, key)
     _bind_kernels(mod, src, graphs, sched)
     _modules[key] = mod
     return mod
@@ -506,15 +843,21 @@ def _unreadable_cache(disp) -> tuple[str, Exception] | None:
         return None
     try:
         index = files._load_index()
+    except UntrustedCacheError:  # not to be read at all, let alone discarded
+        raise
     except Exception as err:  # truncated, garbage: pickle raises anything
         return files._index_path, err
     for name in index.values():
         try:
             files._load_data(name)
+        except UntrustedCacheError:
+            raise
         except Exception as err:
             return files._data_path(name), err
     try:
         cache.load_overload(step_signature(), disp.targetctx)
+    except UntrustedCacheError:
+        raise
     except Exception as err:  # the data unpickles but its object code does not load
         return (files._data_path(next(iter(index.values()))) if index else files._index_path), err
     return None
@@ -675,36 +1018,63 @@ class CompiledDiagram:
         )
         return data, arrays
 
-    def ensure_compiled(self) -> CompiledDiagram:
+    def ensure_compiled(self, untrusted: str = "raise") -> CompiledDiagram:
         """Compile (or load from the disk cache) the step loop now rather than at the first run.
 
         A cache entry numba cannot read (a corrupt index or object file) is
-        discarded, with a ``CacheWarning`` naming it, and the loop rebuilt.
+        discarded, with a ``CacheWarning`` naming it, and the loop rebuilt. An
+        entry others may write raises ``UntrustedCacheError``, or with
+        ``untrusted="memory"`` is left unread, with one warning, and the loop
+        compiled in memory.
         """
+        _check_untrusted(untrusted)
         if self.step.signatures:
             return self
         try:
+            self._compile_from_cache()
+        except UntrustedCacheError as err:
+            if untrusted != "memory":
+                raise
+            _warn_untrusted(err)
+            self._compile_in_memory()
+        return self
+
+    def _compile_from_cache(self) -> None:
+        try:
             self.step.compile(step_signature())
-            return self
+            return
+        except UntrustedCacheError:
+            raise
         except Exception as exc:  # a TypingError, LoweringError, ... from some kernel; or an unreadable cache
             bad = _unreadable_cache(self.step)
             if bad is None:
                 raise _kernel_error(self.module, self.src, self.sched, exc) from exc
         path, err = bad
         why = f"compiled-loop cache entry {path} could not be read ({type(err).__name__}: {err})"
-        try:
-            os.remove(path)
-            _warn_cache(f"{why}; rebuilt")
-        except OSError as cannot:  # cannot discard it: compile this loop in memory instead
+        cannot = f"the cache is read-only, ${READONLY_ENV}=1" if cache_read_only() else None
+        if cannot is None:
+            try:
+                os.remove(path)
+            except OSError as refused:
+                cannot = refused
+        if cannot is not None:  # cannot discard it: compile this loop in memory instead
             _warn_cache(f"{why}, nor removed ({cannot}); compiling this loop in memory")
-            self.module = _module_in_memory(self.src, self.key)
-            _bind_kernels(self.module, self.src, self.graphs, self.sched)
-            _modules[self.key] = self.module
+            self._compile_in_memory()
+            return
+        _warn_cache(f"{why}; rebuilt")
+        self._compile()
+
+    def _compile_in_memory(self) -> None:
+        self.module = _module_in_memory(self.src, self.key)
+        _bind_kernels(self.module, self.src, self.graphs, self.sched)
+        _modules[self.key] = self.module
+        self._compile()
+
+    def _compile(self) -> None:
         try:
             self.step.compile(step_signature())
         except Exception as exc:
             raise _kernel_error(self.module, self.src, self.sched, exc) from exc
-        return self
 
     # -- runs --------------------------------------------------------------
     def run(
@@ -862,17 +1232,28 @@ def _prepare(diagram) -> tuple[Schedule, codegen.Source, str, list[dict]]:
     return sched, src, structure_key(src, digests), graphs
 
 
-def compile_diagram(diagram: Diagram | Block | Schedule) -> CompiledDiagram:
+def compile_diagram(diagram: Diagram | Block | Schedule, *, untrusted: str = "raise") -> CompiledDiagram:
     """Compile ``diagram`` into one numba step loop, or fetch it from the caches.
 
     The generated module is keyed by the diagram's structure and its kernels'
     source: an in-process table avoids any work for a structure seen before,
     and numba's disk cache makes a new process start warm.
 
+    Parameters
+    ----------
+    diagram : Diagram, Block or Schedule
+    untrusted : {"raise", "memory"}
+        What to do when the cache folder, or an entry of it, may be written by
+        someone else (docs/compiler.md, "The trust model"): raise
+        ``UntrustedCacheError``, or leave it unread and compile in memory, with
+        one ``CacheWarning`` per folder and process.
+
     Raises
     ------
     NotCompilableError
         A Python-only block, or a kernel numba rejects; the error names the blocks.
+    UntrustedCacheError
+        The cache may be written by others (``untrusted="raise"``); the error names the folder and the fix.
 
     Examples
     --------
@@ -884,9 +1265,10 @@ def compile_diagram(diagram: Diagram | Block | Schedule) -> CompiledDiagram:
     >>> cd.simulate(0.1, 1e-3, params={"g.k": 3.0})["g.y"].shape
     (101,)
     """
+    _check_untrusted(untrusted)
     sched, src, key, graphs = _prepare(diagram)
-    mod = _load(src, key, graphs, sched)
-    return CompiledDiagram(sched, src, key, mod, graphs).ensure_compiled()
+    mod = _load(src, key, graphs, sched, untrusted)
+    return CompiledDiagram(sched, src, key, mod, graphs).ensure_compiled(untrusted)
 
 
 def status(diagram: Diagram | Block | Schedule) -> str:
@@ -894,7 +1276,8 @@ def status(diagram: Diagram | Block | Schedule) -> str:
 
     ``"python"`` means a block that cannot be compiled (Python-only, or a kernel
     reading a global the cache cannot fingerprint); ``simulate(engine="auto")``
-    uses this to weigh compile time against run time.
+    uses this to weigh compile time against run time. A cache folder that
+    cannot be read, or that others may write, makes a loop ``"cold"``.
 
     Examples
     --------
@@ -909,7 +1292,9 @@ def status(diagram: Diagram | Block | Schedule) -> str:
     mod = _modules.get(key)
     if mod is not None and mod.step.signatures:
         return "hot"
+    path = _module_path(key)
     try:
-        return "warm" if _module_path(key).exists() else "cold"
-    except OSError:  # an unreadable cache directory: compiling will fall back to memory
+        with _private_folder(path.parent):
+            return "warm" if path.exists() else "cold"
+    except (OSError, UntrustedCacheError):  # an unreadable or untrusted cache: the loop would be compiled in memory
         return "cold"

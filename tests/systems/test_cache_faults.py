@@ -2,7 +2,8 @@
 
 An unusable ``LEVITAS_CACHE_DIR`` (not a directory, read-only) compiles in memory with one
 warning naming it; a cache entry that cannot be read (garbage in the generated module, a corrupt
-numba index or object file) is discarded with a warning naming the file, and rebuilt.
+numba index or object file) is discarded with a warning naming the file, and rebuilt; in a
+read-only cache (``LEVITAS_CACHE_READONLY=1``) it is left in place and the loop compiled in memory.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ def fresh_process(monkeypatch):
     """No loop loaded in this process, and no directory warned about: what a new process sees."""
     monkeypatch.setattr(compiler, "_modules", {})
     monkeypatch.setattr(compiler, "_warned_dirs", set())
+    monkeypatch.delenv(compiler.READONLY_ENV, raising=False)
 
 
 @pytest.fixture(scope="module")
@@ -160,4 +162,18 @@ def test_a_corrupt_entry_that_cannot_be_removed_compiles_in_memory(cache_copy, m
     with pytest.warns(compiler.CacheWarning, match=rf"{index.name} could not be read .*nor removed.*in memory"):
         cd = compiler.compile_diagram(_diagram())
     assert cd.path is None and compiler.status(_diagram()) == "hot"
+    _check_runs_right(cd)
+
+
+@pytest.mark.parametrize("pattern", ["__pycache__/*.nbi", "__pycache__/*.nbc"])
+def test_a_corrupt_entry_of_a_read_only_cache_is_left_in_place(cache_copy, monkeypatch, pattern):
+    entry = _entry(cache_copy, pattern)
+    entry.write_bytes(b"\x00garbage")
+    monkeypatch.setenv(compiler.READONLY_ENV, "1")  # other processes may be reading it: never written
+    with pytest.warns(
+        compiler.CacheWarning, match=rf"{entry.name} could not be read .*nor removed.*read-only.*in memory"
+    ):
+        cd = compiler.compile_diagram(_diagram())
+    assert entry.read_bytes() == b"\x00garbage"  # before: removed
+    assert cd.path is None
     _check_runs_right(cd)
