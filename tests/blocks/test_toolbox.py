@@ -25,6 +25,7 @@ from blocks import (
     Lookup1D,
     LowPass,
     Mux,
+    ProbingSignal,
     Quantizer,
     Ramp,
     RateLimiter,
@@ -40,7 +41,7 @@ from blocks import (
 )
 from systems import Diagram, DiagramError, LinearizationError
 from systems import simulate as _simulate
-from systems.bridge import linearize, to_control
+from systems.bridge import ApproximationWarning, linearize, to_control
 
 
 def simulate(*args, **kwargs):
@@ -170,14 +171,17 @@ def test_mux_demux_and_selector_route_entries():
     assert r["mux.y"][0].tolist() == [1.0, 2.0, 3.0]
     assert r["sel.y"][0].tolist() == [3.0, 1.0, 3.0]
     assert r["dmx.y1"][0].tolist() == [3.0, 1.0] and r["dmx.y2"][0] == 3.0
-    # an entry of a vector port, where "b.y[1]" is no address: one Selector
+    # an entry of a vector port by a Selector is the entry the address "b.y[1]" reads
     d = Diagram()
     d.add("b", Constant([2.0, 3.0]))
     d.add("pick", Selector(1, size=2))
     d.add("k", Gain(10.0))
+    d.add("k2", Gain(10.0))
     d.connect("b.y", "pick.u")
     d.connect("pick.y", "k.u")
-    assert simulate(d, 0.01, 0.01)["k.y"][0] == 30.0
+    d.connect("b.y[1]", "k2.u")
+    r = simulate(d, 0.01, 0.01)
+    assert r["k.y"][0] == r["k2.y"][0] == 30.0
 
 
 # -- transfer functions -----------------------------------------------------------------------------------
@@ -390,6 +394,23 @@ def test_the_bridge_linearizes_inside_and_refuses_at_a_corner_in_the_blocks_word
     assert words in block.nonsmooth and "linearize at another operating point" in str(err.value)
 
 
+def test_the_averaged_model_quotes_the_block_too():
+    # a probed saturation: averaged over the probing period, its mean input at the limit is still a corner
+    d = Diagram()
+    d.add("p", ProbingSignal(amplitude=0.1, eps=0.01))
+    d.add("sum", Sum("++"))
+    d.add("sat", Saturation(-1.0, 1.0))
+    d.connect("p.s", "sum.u1")
+    d.connect("sum.y", "sat.u")
+    d.expose_input("u", "sum.u2")
+    d.expose_output("y", "sat.y")
+    np.testing.assert_allclose(linearize(d, averaged=True, u=[0.0]).D, [[1.0]], atol=1e-6)
+    with pytest.raises(LinearizationError, match=re.escape("(Saturation) is not differentiable in input u = 1: ")):
+        linearize(d, averaged=True, u=[1.0])
+    with pytest.raises(LinearizationError, match=re.escape(f": Saturation {Saturation.nonsmooth}; linearize")):
+        linearize(d, averaged=True, u=[1.0])
+
+
 def test_the_bridge_models_of_the_linear_blocks_are_their_transfer_functions():
     s = 1j * np.array([0.1, 1.0, 10.0])
     lead = to_control(_through(TransferFunction([1.0, 3.0], [1.0, 1.0])))
@@ -402,6 +423,11 @@ def test_the_bridge_models_of_the_linear_blocks_are_their_transfer_functions():
     zs = np.exp(s * T)
     assert h.dt == T
     np.testing.assert_allclose(h(zs), control.tf([0.5, 0.5], [1.0, -0.2], T)(zs), rtol=1e-12)
+    # sampled=False: the discrete PID's continuous equivalent, its PID, behind the hold's half-period delay
+    with pytest.warns(ApproximationWarning, match="half-period delay"):
+        approx = linearize(_through(DiscretePID(kp, ki, kd, N=N, sample_period=0.01)), sampled=False)
+    pade = control.tf(*control.pade(0.005, 5))  # the bridge's Pade(5) of e^{-s T / 2}
+    np.testing.assert_allclose(approx(s), (kp + ki / s + kd * N * s / (s + N)) * pade(s), rtol=1e-8)
     assert Relay(1, 0).nonsmooth and PID.nonsmooth and Block.nonsmooth is None and Gain.nonsmooth is None
 
 
