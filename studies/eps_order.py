@@ -65,7 +65,7 @@ from systems.maglev.observer import SIMULATION_TUNING, ObserverTuning
 from .common import StudyContext, matplotlib_pyplot, table
 from .metrics import LEVEL, Estimate, mean_ci, moving_average, rms
 from .paper import averaged_start_flux
-from .settings import ENGINE, Rule, Setting, SettingError, Settings, each, non_negative, positive, whole_steps
+from .settings import ENGINE, Rule, Setting, SettingError, Settings, each, non_negative, nonempty, positive, whole_steps
 
 P, T = SIMULATION_PARAMS, SIMULATION_TUNING
 SCHEMES = ("fixed", "scaled", "scaled-all")
@@ -104,7 +104,9 @@ SETTINGS = Settings(
     Setting("steps_per_period", 20, "RK4 steps per probing period (dt = eps / steps_per_period)", check=positive),
     Setting("t_final", 5.0, "simulated time of each run [s]", check=positive),
     Setting("window_start", 3.0, "the errors are measured over [window_start, t_final] [s]", check=non_negative),
-    Setting("schemes", list(SCHEMES), "the gain schemes of the noise-free runs", type=list[Literal[SCHEMES]]),
+    Setting(
+        "schemes", list(SCHEMES), "the gain schemes of the noise-free runs", type=list[Literal[SCHEMES]], check=nonempty
+    ),
     Setting("sine_amplitude", 5e-4, "A of the reference q* = -A (1 - cos 2 pi f t) [m]", check=positive),
     Setting("sine_frequency", 1.0, "f of that reference [Hz]", check=positive),
     Setting("pulse", True, "also run the paper's pulse reference (noise-free)"),

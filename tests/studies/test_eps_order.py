@@ -143,6 +143,7 @@ def test_the_schemes_are_the_papers_at_its_eps():
         ({"window_start": 5.0}, "window_start"),
         ({"inv_eps": [300, 1000]}, "inv_eps"),
         ({"t_final": 5.00001}, "t_final"),
+        ({"schemes": []}, "schemes"),
     ],
 )
 def test_settings_that_cannot_run_are_refused(change, message):
