@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import copy
 import math
+import pickle
+import sys
+import types
 from collections.abc import Callable
 
 from numba.extending import register_jitable
@@ -134,13 +138,66 @@ class Function(Block):
             inputs=inputs, outputs=outputs, params=params, feedthrough=feedthrough, param_index=param_index
         )
         self.fn = fn
-        jit_fn = register_jitable(fn)
+        self.output = _output_kernel(fn)
 
-        def output(t, x, u, p, y):
-            jit_fn(t, u, p, y)
+    # -- pickling: fn by reference (a module-level function), the kernel wrapper made anew -----------
+    def __reduce__(self):
+        """Pickle with ``fn`` by reference; a lambda or a closure refuses, naming the block.
 
-        output.__qualname__ = f"Function[{getattr(fn, '__qualname__', 'fn')}].output"
-        self.output = output
+        Another process (a worker of a study's sweep) gets a diagram by building it there: send a
+        builder (a module-level function and its keyword arguments), not the diagram.
+        """
+        fn = self.fn
+        if isinstance(fn, types.FunctionType) and not _by_reference(fn):
+            name = getattr(fn, "__qualname__", repr(fn))
+            raise pickle.PicklingError(
+                f"Function[{name}] (fn {fn.__module__}.{name}) cannot be pickled: its fn is a lambda or a closure, "
+                "which another process cannot import by name. Send a builder instead (a module-level function "
+                "and its keyword arguments that builds the diagram where it runs, e.g. studies.sweep.Builder), "
+                "or define fn at module level"
+            )
+        state = {k: v for k, v in self.__dict__.items() if k != "output"}
+        return (_rebuilt_function, (type(self), state))
+
+    def __copy__(self) -> Function:
+        new = object.__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        return new
+
+    def __deepcopy__(self, memo) -> Function:
+        new = object.__new__(type(self))
+        memo[id(self)] = new
+        new.__dict__.update(copy.deepcopy(self.__dict__, memo))
+        return new
+
+
+def _by_reference(fn: types.FunctionType) -> bool:
+    """Whether pickle can send ``fn`` by its module and qualified name (a module-level function)."""
+    if "<" in fn.__qualname__:  # <lambda>, <locals>
+        return False
+    obj = sys.modules.get(fn.__module__)
+    for part in fn.__qualname__.split("."):
+        obj = getattr(obj, part, None)
+    return obj is fn
+
+
+def _output_kernel(fn: Callable) -> Callable:
+    """The block's ``output`` kernel calling ``fn(t, u, p, y)``, which numba compiles inline."""
+    jit_fn = register_jitable(fn)
+
+    def output(t, x, u, p, y):
+        jit_fn(t, u, p, y)
+
+    output.__qualname__ = f"Function[{getattr(fn, '__qualname__', 'fn')}].output"
+    return output
+
+
+def _rebuilt_function(cls: type, state: dict) -> Function:
+    """A :class:`Function` from its pickled state, its ``output`` kernel made anew from ``fn``."""
+    new = object.__new__(cls)
+    new.__dict__.update(state)
+    new.output = _output_kernel(state["fn"])
+    return new
 
 
 _SCHEDULED = param_index("ScheduledGain", "initial", "final", "tau")

@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import gc
 import hashlib
+import json
 import math
 import time
 from typing import Literal
@@ -64,16 +65,21 @@ from systems.maglev.sliding_window import SLIDING_WINDOW_TUNING, SlidingWindowOb
 
 from .common import StudyContext, matplotlib_pyplot, table
 from .metrics import (
+    Estimate,
     after,
     amplitudes,
     convergence_time,
+    mean_ci,
     moving_rms,
     peak_frequency,
+    ratio_ci,
+    ratio_text,
     rms,
     seed_mean,
     steady_state,
     steady_windows,
     window_mask,
+    with_interval,
 )
 from .paper import NOISE_PERIOD, averaged_start_flux, loop_mode_hz, noise_period
 from .settings import (
@@ -89,6 +95,7 @@ from .settings import (
     positive,
     whole_steps,
 )
+from .sweep import Case
 
 #: Bump to invalidate cached runs when the computation changes.
 VERSION = 3
@@ -391,57 +398,62 @@ def _errors_on_grid(s: dict, res, est_fn) -> dict:
     return out
 
 
-def compute_estimator(ctx: StudyContext, s: dict, case: dict, name: str, loop_cache: dict) -> dict:
-    """One estimator on one measurement set: its stored errors (cached on disk)."""
+#: The loop run of the last measurement set of this process (:func:`measurement_run`): one set in memory.
+_LAST_SET: dict = {}
+
+
+def measurement_run(s: dict, case: dict):
+    """:func:`run_loop` of one measurement set, run once per process for the estimators that share it."""
+    tag = json.dumps([s, case], sort_keys=True, default=str)
+    if tag not in _LAST_SET:
+        _LAST_SET.clear()
+        _LAST_SET[tag] = run_loop(s, case)
+    return _LAST_SET[tag]
+
+
+def estimator_errors(s: dict, case: dict, name: str) -> dict:
+    """One estimator on one measurement set: its errors on the stored grid (the compute of :func:`estimator_case`)."""
+    res, loop_seconds = measurement_run(s, case)
+    if name in IN_LOOP:
+        blk = IN_LOOP[name]
+        data = _errors_on_grid(s, res, lambda x, k: res[f"{blk}.{x}_hat"][k])
+        data.update(seconds=loop_seconds, engine=res.info["engine"], note="")
+    else:
+        est, seconds, note = replay_kalman(s, name, res)
+        r = s["kf_ratio"]
+        # The block's output held from hit j is the posterior at hit j - 1 (the engine's convention).
+        # "posterior": compare the posterior at t_j with the truth at t_j, held until the next hit;
+        # "held": compare what the block outputs at t, one sample late.
+        shift = 1 if s["kf_align"] == "posterior" else 0
+        last = est["q"].size - 1  # the posterior of the final hit is never output: its last sample stays late
+        data = _errors_on_grid(s, res, lambda x, k: est[x][np.minimum(k // r + shift, last)])
+        data.update(seconds=seconds, engine="interpreted", note=note)
+    data["truth_digest"] = hashlib.sha256(res["q"].tobytes() + res["lam"].tobytes() + res["p"].tobytes()).hexdigest()
+    if case["noise"] == 0.0:
+        data["i_true"] = res["i"][:: s["store_every"]]
+        data["q_true"] = res["q"][:: s["store_every"]]
+        data["lam_true"] = res["lam"][:: s["store_every"]]
+        data["q_ref"] = res["q_ref"][:: s["store_every"]]
+    return data
+
+
+def estimator_case(s: dict, case: dict, name: str) -> Case:
+    """The :class:`studies.sweep.Case` of one estimator on one measurement set, keyed by every setting it reads."""
     key = {k: v for k, v in s.items() if not k.startswith("cost") and k not in ("figure_seed", "estimators")}
     key.update(case=case, estimator=name, version=VERSION)
-
-    def get_loop():
-        tag = (case["case"], case["seed"])
-        if tag not in loop_cache:
-            loop_cache.clear()  # one measurement set in memory at a time
-            loop_cache[tag] = run_loop(s, case)
-        return loop_cache[tag]
-
-    def compute() -> dict:
-        res, loop_seconds = get_loop()
-        if name in IN_LOOP:
-            blk = IN_LOOP[name]
-            data = _errors_on_grid(s, res, lambda x, k: res[f"{blk}.{x}_hat"][k])
-            data.update(seconds=loop_seconds, engine=res.info["engine"], note="")
-        else:
-            est, seconds, note = replay_kalman(s, name, res)
-            r = s["kf_ratio"]
-            # The block's output held from hit j is the posterior at hit j - 1 (the engine's convention).
-            # "posterior": compare the posterior at t_j with the truth at t_j, held until the next hit;
-            # "held": compare what the block outputs at t, one sample late.
-            shift = 1 if s["kf_align"] == "posterior" else 0
-            last = est["q"].size - 1  # the posterior of the final hit is never output: its last sample stays late
-            data = _errors_on_grid(s, res, lambda x, k: est[x][np.minimum(k // r + shift, last)])
-            data.update(seconds=seconds, engine="interpreted", note=note)
-        data["truth_digest"] = hashlib.sha256(
-            res["q"].tobytes() + res["lam"].tobytes() + res["p"].tobytes()
-        ).hexdigest()
-        if case["noise"] == 0.0:
-            data["i_true"] = res["i"][:: s["store_every"]]
-            data["q_true"] = res["q"][:: s["store_every"]]
-            data["lam_true"] = res["lam"][:: s["store_every"]]
-            data["q_ref"] = res["q_ref"][:: s["store_every"]]
-        return data
-
-    return ctx.cached(key, compute)
+    label, group = f"{name}, noise {case['case']}, seed {case['seed']}", f"{case['case']}, seed {case['seed']}"
+    return Case(key, estimator_errors, {"s": s, "case": case, "name": name}, label=label, group=group)
 
 
-def run_set(ctx: StudyContext, s: dict, case: dict, keep_loop: bool = False) -> tuple[dict, object | None]:
-    """Every estimator of the study on one measurement set: ``{name: stored errors}`` (each cached on disk).
+def run_sets(ctx: StudyContext, s: dict, cases: list[dict]) -> list[dict]:
+    """Every estimator of the study on every measurement set: per set ``{name: stored errors}`` (``ctx.map``).
 
-    The loop runs at most once for the set, and only if an estimator is not cached; with ``keep_loop``
-    its result is returned too (None when nothing ran), for the cost replays.
+    The estimators of one set are one group (:class:`studies.sweep.Case`): a worker runs the set's loop once
+    for them.
     """
-    loop_cache: dict = {}
-    data = {name: compute_estimator(ctx, s, case, name, loop_cache) for name in s["estimators"]}
-    loop = loop_cache.get((case["case"], case["seed"])) if keep_loop else None
-    return data, None if loop is None else loop[0]
+    names = s["estimators"]
+    data = ctx.map([estimator_case(s, case, name) for case in cases for name in names])
+    return [dict(zip(names, data[j * len(names) : (j + 1) * len(names)])) for j in range(len(cases))]
 
 
 # -- metrics -----------------------------------------------------------------
@@ -472,6 +484,18 @@ def mean_over_seeds(per_seed: list[dict]) -> dict:
     """Each metric's mean over the seeds (:func:`studies.metrics.seed_mean`: a ``t_conv`` not reached in one seed
     is not reached)."""
     return {x: {key: seed_mean([d[x][key] for d in per_seed]) for key in per_seed[0][x]} for x in QUANTITIES}
+
+
+def intervals_over_seeds(per_seed: list[dict]) -> dict:
+    """Each metric's 95 % Student-t interval over the seeds (:func:`studies.metrics.mean_ci`), as dicts;
+    none (NaN) with one seed, and NaN where a seed's value is (a ``t_conv`` not reached)."""
+    return {x: {key: mean_ci([d[x][key] for d in per_seed]).as_dict() for key in per_seed[0][x]} for x in QUANTITIES}
+
+
+def noise_ratio(per: dict, lab: str, a: str, b: str, x: str) -> Estimate:
+    """Estimator ``a``'s noise RMS of ``x`` over ``b``'s on the noisy set ``lab``: the ratio of the means over
+    the seeds, with its paired bootstrap interval (:func:`studies.metrics.ratio_ci`, the same seeds)."""
+    return ratio_ci([m[x]["noise_rms"] for m in per[(lab, a)]], [m[x]["noise_rms"] for m in per[(lab, b)]])
 
 
 def collect(s: dict, cases: list[dict], sets: list[dict]) -> dict:
@@ -516,6 +540,21 @@ def claim_ratios(s: dict, summary: dict, per: dict, labels: list[str]) -> tuple[
         r = [a["q"]["noise_rms"] / b["q"]["noise_rms"] for a, b in zip(per[(lab, "sliding")], per[(lab, "adaptive")])]
         spread[lab] = [float(min(r)), float(max(r))]
     return claim, spread
+
+
+def ratio_intervals(s: dict, per: dict, labels: list[str]) -> tuple[dict, dict]:
+    """The intervals of the ratios of :func:`claim_ratios` and :func:`kalman_ratios` (:func:`noise_ratio`), as dicts."""
+    est = s["estimators"]
+    claim = {}
+    if {"adaptive", "sliding"} <= set(est):
+        claim = {lab: {x: noise_ratio(per, lab, "sliding", "adaptive", x).as_dict() for x in "q lam p".split()}
+                 for lab in labels[1:]}  # fmt: skip
+    kal = {
+        kf: {lab: {x: noise_ratio(per, lab, "adaptive", kf, x).as_dict() for x in QUANTITIES} for lab in labels[1:]}
+        for kf in ("ekf", "ukf")
+        if kf in est and "adaptive" in est
+    }
+    return claim, kal
 
 
 def kalman_ratios(s: dict, summary: dict, labels: list[str]) -> dict:
@@ -573,6 +612,11 @@ def headline(ctx: StudyContext, s: dict, c: dict, summary: dict, labels: list[st
         h["claim_less_noise_sensitive_position"] = {lab: bool(v["q"] > 1.0) for lab, v in claim.items()}
         h["noise_rms_ratio_position_seed_range"] = spread
     h["noise_rms_ratio_adaptive_over_kalman"] = kalman_ratios(s, summary, labels)
+    claim_ci, kal_ci = ratio_intervals(s, c["per"], labels)
+    if claim:
+        h["noise_rms_ratio_sliding_over_adaptive_ci"] = claim_ci
+    h["noise_rms_ratio_adaptive_over_kalman_ci"] = kal_ci
+    h["metrics_ci"] = {lab: {n: intervals_over_seeds(c["per"][(lab, n)]) for n in s["estimators"]} for lab in labels}
     bias = sliding_R_bias(s, c["clean"])
     if bias:
         h["sliding_R_bias"] = bias
@@ -672,21 +716,15 @@ def run(ctx: StudyContext) -> None:
     s = _settings(ctx)
     t_wall = time.perf_counter()
     cases = noise_cases(s)
-    # cost: replays of the first noisy measurement set, recorded by a loop run just long enough; the
-    # study's own run of that set serves when it is made here and long enough (replays cut it to length)
-    cost_case = cases[1] if len(cases) > 1 else cases[0]
-    cost_horizon = max((s[f"cost_horizon_{e}"] for e in s["cost_engines"]), default=0.0)
-    sets, cost_res = [], None
-    for case in cases:
-        data, res = run_set(ctx, s, case, keep_loop=case is cost_case and cost_horizon <= s["horizon"])
-        sets.append(data)
-        cost_res = res if res is not None else cost_res
-    c = collect(s, cases, sets)
+    c = collect(s, cases, run_sets(ctx, s, cases))
     labels = list(dict.fromkeys(case["case"] for case in cases))
     summary = {lab: {n: mean_over_seeds(c["per"][(lab, n)]) for n in s["estimators"]} for lab in labels}
     costs = []
     if s["cost_engines"]:
-        costs = measure_costs(s, cost_res if cost_res is not None else run_loop(s, cost_case, cost_horizon)[0])
+        # replays of the first noisy measurement set, recorded by a loop run (here) just long enough
+        cost_case = cases[1] if len(cases) > 1 else cases[0]
+        cost_horizon = max(s[f"cost_horizon_{e}"] for e in s["cost_engines"])
+        costs = measure_costs(s, run_loop(s, cost_case, cost_horizon)[0])
     headline(ctx, s, c, summary, labels, costs)
     report(ctx, s, summary, labels, costs, c["notes"], time.perf_counter() - t_wall, c["traces"])
 
@@ -694,6 +732,12 @@ def run(ctx: StudyContext) -> None:
 # -- report ------------------------------------------------------------------
 def _fmt_t(v: float) -> str:
     return "not in phase 1" if not np.isfinite(v) else f"{v:.3f}"
+
+
+def _t_interval(m: dict, e: dict) -> str:
+    """A ``t_conv`` reached in every seed, with its interval (three decimals, as :func:`_fmt_t`)."""
+    lo, hi = e["t_conv"]["low"], e["t_conv"]["high"]
+    return _fmt_t(m["t_conv"]) + ("" if np.isnan(lo) else f" [{lo:.3f}, {hi:.3f}]")
 
 
 def report(ctx, s, summary, labels, costs, notes, seconds, traces) -> None:
@@ -705,20 +749,27 @@ def report(ctx, s, summary, labels, costs, notes, seconds, traces) -> None:
     figures(ctx, s, traces, labels)
     report_costs(ctx, s, costs)
     if claim:
+        ci = ctx.headline["noise_rms_ratio_sliding_over_adaptive_ci"]
         lines = [
-            f"- {lab}: noise RMS of the sliding window / adaptive = {v['q']:.3g} (position), "
-            f"{v['lam']:.3g} (flux), {v['p']:.3g} (momentum)"
-            for lab, v in claim.items()
+            f"- {lab}: noise RMS of the sliding window / adaptive = "
+            + ", ".join(f"{_ratio(ci[lab][x])} ({NAMES[x]})" for x in ("q", "lam", "p"))
+            for lab in claim
         ]
-        ctx.write("## The paper's claim: less noise sensitivity than the sliding window\n\n" + "\n".join(lines))
+        ctx.write(
+            "## The paper's claim: less noise sensitivity than the sliding window\n\n"
+            + RATIOS
+            + "\n\n"
+            + "\n".join(lines)
+        )
     if kal:
+        ci = ctx.headline["noise_rms_ratio_adaptive_over_kalman_ci"]
         lines = [
             f"- {kf.upper()}, {lab}: noise RMS of the adaptive observer / {kf.upper()} = "
-            + ", ".join(f"{v[x]:.3g} ({NAMES[x]})" for x in QUANTITIES)
+            + ", ".join(f"{_ratio(ci[kf][lab][x])} ({NAMES[x]})" for x in QUANTITIES)
             for kf, per in kal.items()
-            for lab, v in per.items()
+            for lab in per
         ]
-        ctx.write("## The Kalman filters\n\n" + "\n".join(lines))
+        ctx.write("## The Kalman filters\n\n" + RATIOS + "\n\n" + "\n".join(lines))
     if "sliding_R_bias" in ctx.headline:
         b = ctx.headline["sliding_R_bias"]
         ctx.write(
@@ -732,12 +783,23 @@ def report(ctx, s, summary, labels, costs, notes, seconds, traces) -> None:
     findings = [
         *claim_findings(s, summary, labels, claim, ctx.headline),
         *mode_findings(s, summary[labels[0]], ctx.headline),
-        *kalman_findings(s, summary, labels, kal),
+        *kalman_findings(s, summary, labels, kal, ctx.headline["noise_rms_ratio_adaptive_over_kalman_ci"]),
         *cost_findings(costs),
     ]
     if findings:
         ctx.write("## Findings\n\n" + "\n\n".join(findings))
     ctx.write(f"Study wall time for the runs: {seconds:.0f} s.")
+
+
+#: How the reports state the intervals of the ratios over seeds.
+RATIOS = (
+    "Each ratio is that of the means over the seeds, with its 95 % paired bootstrap interval over the seeds "
+    "(`studies.metrics.ratio_ci`: the seeds resampled with their pairs, 10000 times) and the number of runs."
+)
+
+
+def _ratio(e: dict, spec: str = ".3g") -> str:
+    return ratio_text(Estimate(**e), spec)
 
 
 def report_setup(ctx, s) -> None:
@@ -780,27 +842,35 @@ def report_setup(ctx, s) -> None:
 def report_results(ctx, s, summary, labels, costs) -> None:
     rows = []
     cost_map = {(r["estimator"], r["engine"]): r for r in costs}
+    ci = ctx.headline["metrics_ci"]
     for x in QUANTITIES:
         for lab in labels:
             for name in s["estimators"]:
-                m = summary[lab][name][x]
+                m, e = summary[lab][name][x], ci[lab][name][x]
                 c = cost_map.get((name, "compiled")) or cost_map.get((name, "interpreted"))
+
+                def cell(key: str, m=m, e=e) -> str:
+                    return with_interval(m[key], e[key]["low"], e[key]["high"], ".3g")
+
+                t_conv = _fmt_t(m["t_conv"])
                 rows.append(
                     {
                         "quantity": f"{NAMES[x]} [{UNITS[x]}]",
                         "noise": lab,
                         "estimator": LABELS[name],
-                        "RMS": m["rms"],
-                        "noise RMS": m["noise_rms"],
-                        "ss mean": m["ss_mean"],
-                        "ss std": m["ss_std"],
-                        "t_conv [s]": _fmt_t(m["t_conv"]),
+                        "RMS": cell("rms"),
+                        "noise RMS": cell("noise_rms"),
+                        "ss mean": cell("ss_mean"),
+                        "ss std": cell("ss_std"),
+                        "t_conv [s]": t_conv if not np.isfinite(m["t_conv"]) else _t_interval(m, e),
                         "cost [ms per sim. s]": f"{c['ms_per_sim_s']:.3g} ({c['engine']})" if c else "-",
                     }
                 )
     same_truth = ctx.headline["truth_identical_across_noise_cases"]
     ctx.write(
         f"## Results (mean over {len(s['seeds'])} seeds for the noisy cases)\n\n"
+        "Each mean over seeds carries its 95 % Student-t confidence interval over the seeds in brackets "
+        "(the noise-free case is one run, without one). "
         "`RMS`: over the RMS window; `noise RMS`: RMS of the noisy-run error minus the noise-free error of the "
         "same estimator (the plant trajectory is the same in every case"
         + (", checked bitwise" if same_truth else ", **but it was not: see below**")
@@ -868,7 +938,8 @@ def claim_findings(s, summary, labels, claim, head) -> list[str]:
         + "**"
         + (f" (it fails for the {'; '.join(fails)})" if fails else "")
         + f" against this reconstruction: the noise-induced RMS error of the sliding window is {lo:.2g} to "
-        f"{hi:.2g} times the adaptive observer's (position, flux, momentum; every noise case"
+        f"{hi:.2g} times the adaptive observer's (position, flux, momentum; every noise case, each ratio with its "
+        "interval above"
         + (", position ratio per seed " + ", ".join(f"{a:.2f}-{b:.2f}" for a, b in seeds.values()) if seeds else "")
         + "). It is a factor, not a qualitative difference: both observers filter the same demodulated "
         f"signal at similar time scales (window {SLIDING_WINDOW_TUNING.window * 1e3:.3g} ms; adaptation rate "
@@ -928,15 +999,17 @@ def mode_findings(s, clean, head) -> list[str]:
     ]
 
 
-def kalman_findings(s, summary, labels, kal) -> list[str]:
-    """The Kalman filters against the adaptive observer, and the times to converge."""
+def kalman_findings(s, summary, labels, kal, ci) -> list[str]:
+    """The Kalman filters against the adaptive observer (``ci``: the ratios' intervals), and the times to converge."""
     if not kal:
         return []
     P, clean = SIMULATION_PARAMS, summary[labels[0]]
-    per_case = kal["ekf" if "ekf" in kal else next(iter(kal))]
+    kf = "ekf" if "ekf" in kal else next(iter(kal))
+    per_case, per_ci = kal[kf], ci[kf]
     parts = [
-        f"{lab}: {v['q']:.3g} (position), {v['lam']:.3g} (flux), {v['R']:.3g} (R)"
-        for lab, v in per_case.items()
+        f"{lab}: {_ratio(per_ci[lab]['q'])} (position), {_ratio(per_ci[lab]['lam'])} (flux), "
+        f"{_ratio(per_ci[lab]['R'])} (R)"
+        for lab in per_case
         if not lab.startswith("held 0.1 ")
     ]
     text = (
@@ -956,10 +1029,11 @@ def kalman_findings(s, summary, labels, kal) -> list[str]:
         )
     slow = [lab for lab in per_case if lab.startswith("held 0.1 ")]
     if slow:
-        v = per_case[slow[0]]
+        v = per_ci[slow[0]]
         sig = s["noise"] / math.sqrt(3.0)
         text += (
-            f" With the noise held 0.1 s their advantage shrinks to {v['q']:.2g} (position) and {v['lam']:.2g} "
+            f" With the noise held 0.1 s their advantage shrinks to {_ratio(v['q'], '.2g')} (position) and "
+            f"{_ratio(v['lam'], '.2g')} "
             f"(flux): the filter models the noise as white, so a held offset of the current reads as a position "
             f"offset through the force balance, of the order of `(c - q) sigma_i / i` = "
             f"{P.c * sig / P.current_eq(0.0) * 1e3:.2g} mm RMS, while the demodulation at "
@@ -983,7 +1057,8 @@ def cost_findings(costs) -> list[str]:
     a, e = byname[("adaptive", "compiled")], byname[("ekf", "interpreted")]
     ai, u = byname.get(("adaptive", "interpreted")), byname.get(("ukf", "interpreted"))
     return [
-        f"Cost: the adaptive observer compiled costs {a['us_per_sample']:.2g} us per RK4 step; the EKF "
+        "Cost (timings, each the best of the rounds above: no interval): the adaptive observer compiled costs "
+        f"{a['us_per_sample']:.2g} us per RK4 step; the EKF "
         f"{e['us_per_sample']:.3g} us per update (filterpy, interpreted only), i.e. "
         f"{e['ratio_to_adaptive_compiled']:.3g} times the compiled adaptive observer per simulated second at "
         f"{e['rate_hz']:.0f} Hz"

@@ -525,15 +525,16 @@ def interval_cells(rows: list[dict], spec: str = ".4g") -> list[dict]:
 
 
 def ratio_text(e: Estimate, spec: str = ".3g") -> str:
-    """A ratio "A is x times B" (:func:`ratio_ci`) as a report writes it: the value, its interval, the runs.
+    """A ratio "A is x times B" (:func:`ratio_ci`) as a report writes it: the value, its interval, the runs
+    (the report states the level and the method once).
 
     Examples
     --------
     >>> ratio_text(Estimate(2.0, 1.8, 2.2, 0.95, 3))
-    '2 [1.8, 2.2] (95 % bootstrap interval over 3 runs)'
+    '2 [1.8, 2.2] (3 runs)'
     >>> ratio_text(ratio_ci([2.0], [1.0]))
     '2 (1 run: no interval)'
     """
     if math.isnan(e.low) or math.isnan(e.high):
         return f"{format(e.value, spec)} ({e.n} run{'s' if e.n != 1 else ''}: no interval)"
-    return f"{format(e, spec)} ({100 * e.level:g} % bootstrap interval over {e.n} runs)"
+    return f"{format(e, spec)} ({e.n} runs)"

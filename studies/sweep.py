@@ -172,13 +172,16 @@ class Case:
 
     ``key`` names it in runs/ (:func:`studies.common.run_key`, which adds the library's sources and
     the packages' versions); ``compute(**args)``, a module-level function, computes it and returns a
-    dict of arrays; ``label`` names it in messages. Cases with equal keys are computed once.
+    dict of arrays; ``label`` names it in messages. Cases with equal keys are computed once. Cases of
+    one ``group`` that follow each other go to a worker in one chunk: they share work there (one loop
+    run for several estimators, kept by the compute between calls).
     """
 
     key: dict
     compute: Callable
     args: dict = field(default_factory=dict)
     label: str = ""
+    group: str | None = None
 
     def __post_init__(self) -> None:
         reference(self.compute, f"Case {self.label or self.key}: compute")
@@ -561,8 +564,8 @@ class _Sweep:
     def fill(self) -> None:
         """Claim and submit chunks while workers are free (two chunks per worker in flight)."""
         while self.todo and len(self.inflight) < (1 if self.runner.kind == "in-process" else 2 * self.runner.workers):
-            chunk = []
-            while self.todo and len(chunk) < self.chunk:
+            chunk: list[Path] = []
+            while self.todo and (len(chunk) < self.chunk or self.same_group(chunk[-1], self.todo[0])):
                 path = self.todo.popleft()
                 if not self.claims.take(path.with_suffix(".claim")):
                     self.elsewhere.append(path)
@@ -574,6 +577,10 @@ class _Sweep:
             if chunk:
                 self.submit(chunk, 0)
             self.show()
+
+    def same_group(self, a: Path, b: Path) -> bool:
+        group = self.paths[a].group
+        return group is not None and self.paths[b].group == group
 
     def written_meanwhile(self, path: Path) -> bool:
         """Whether another run wrote ``path`` (and gave up its claim) since this one looked: then read it."""
