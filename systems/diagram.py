@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 from typing import Union
 
 from blocks import Block
@@ -256,6 +257,39 @@ class Diagram:
         head, port = split_address(addr)
         base, i = split_element(port)
         return 1 if i is not None else self.blocks[head].output_port(base).size
+
+    # -- seeing it (systems.drawing) -------------------------------------------------------
+    def describe(self) -> str:
+        """A text table of the diagram; ``print(diagram)`` prints it.
+
+        Its blocks (kind, ports with sizes, state, sample period, delays,
+        feedthrough), connections and exposed ports, nested diagrams after it.
+        """
+        from .drawing import describe
+
+        return describe(self)
+
+    def to_dot(self) -> str:
+        """Graphviz ``dot`` text of the diagram: blocks as records with their ports, nested diagrams as clusters."""
+        from .drawing import to_dot
+
+        return to_dot(self)
+
+    def draw(self, path: str | Path | None = None, *, renderer: str = "auto", title: str | None = None):
+        """A block-diagram picture, written to ``path`` (``.svg``, ``.png``, ``.pdf``) if given (``drawing.draw``).
+
+        Drawn by Graphviz's ``dot`` when it is on the PATH and a file is
+        asked for, else by matplotlib as a layered layout: blocks as boxes with
+        their name, class and ports, signal names on the arrows, nested
+        diagrams as clusters, state, sample periods and feedthrough marked.
+        Returns the matplotlib Figure (None when ``dot`` drew the file).
+        """
+        from .drawing import draw
+
+        return draw(self, path, renderer=renderer, title=title)
+
+    def __str__(self) -> str:
+        return self.describe()
 
     def __repr__(self) -> str:
         return f"<Diagram: {len(self.blocks)} blocks, inputs {list(self.exposed_inputs)}, outputs {list(self.exposed_outputs)}>"
