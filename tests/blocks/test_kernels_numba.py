@@ -5,8 +5,6 @@ Block classes are discovered from ``blocks.__all__``; each needs a small instanc
 
 from __future__ import annotations
 
-import math
-
 import numba
 import numpy as np
 import pytest
@@ -14,126 +12,22 @@ import pytest
 import blocks
 import blocks.maglev
 from blocks import (
-    LTI,
-    WZOH,
     Block,
-    Constant,
-    CurrentSensor,
-    Delay,
-    DiscreteLTI,
-    Function,
-    Gain,
-    GaussianNoise,
-    GradientEstimator,
-    HighPass,
-    Integrator,
-    LowPass,
-    ProbingSignal,
-    Product,
-    Pulse,
-    ScheduledGain,
-    Sine,
-    Step,
-    Sum,
-    TimeSwitch,
-    UniformNoise,
-    ZeroOrderHold,
-    param_index,
 )
+from blocks.catalogue import EXAMPLES as GENERIC
 from blocks.maglev import (
-    IDA_PBC_GAINS,
-    IDAPBC,
     SIMULATION_PARAMS,
-    AdaptiveFlux,
-    AlgebraicFlux,
-    BacksteppingIntegral,
-    FluxErrorGain,
-    FluxObserver,
-    FluxPosition,
-    IntegralStateFeedback,
     KalmanObserver,
-    KKLMomentumObserver,
-    LevitatedBall,
-    LuenbergerMomentumObserver,
-    VirtualOutput,
 )
+from blocks.maglev.catalogue import EXAMPLES as PAPER
 
 KERNELS = ("output", "derivative", "update", "guard")
 
 
-_FN = param_index("fn", "k", "c")
+# a small instance of every block class (the catalogue's, which the documentation shows)
+EXAMPLES = {**GENERIC, **PAPER}
+EXAMPLES.pop("KalmanObserver")  # Python-only: checked apart below
 
-
-def _fn(t, u, p, y):
-    y[0] = p[_FN.k] * u[0] * u[1] + math.sin(t)
-    y[1] = math.exp(-u[0] * u[0]) - p[_FN.c]
-
-
-_A = np.array([[0.0, 1.0], [-4.0, -0.5]])
-_B = np.array([[1.0, 0.0], [0.5, 2.0]])
-_C = np.array([[1.0, -1.0], [0.3, 0.0], [0.0, 2.0]])
-_D = np.array([[0.0, 0.1], [0.2, 0.0], [0.0, 0.0]])
-
-# A small instance of every block class, with vector ports where the class has them.
-EXAMPLES = {
-    "Constant": lambda: Constant([1.5, -2.0]),
-    "Step": lambda: Step(0.2, before=-1.0, after=2.0),
-    "Pulse": lambda: Pulse(-1.0, 2.0, period=0.1, duty=0.3, delay=0.05),
-    "Sine": lambda: Sine(1.3, 2.0, 0.4, 0.1),
-    "Gain": lambda: Gain(2.5, size=2),
-    "Sum": lambda: Sum("+-+", size=2),
-    "Product": lambda: Product(3),
-    "Function": lambda: Function(_fn, inputs=2, outputs={"y": 2}, params={"k": 1.7, "c": 0.25}, param_index=_FN),
-    "Integrator": lambda: Integrator([0.1, -0.2]),
-    "LTI": lambda: LTI((_A, _B, _C, _D), x0=[0.3, -0.4]),
-    "LowPass": lambda: LowPass(5.0, x0=0.2),
-    "HighPass": lambda: HighPass(5.0, x0=0.2),
-    "DiscreteLTI": lambda: DiscreteLTI((_A * 0.1, _B, _C, _D), 0.01, x0=[0.3, -0.4]),
-    "ZeroOrderHold": lambda: ZeroOrderHold(0.01, size=2),
-    "Playback": lambda: blocks.Playback([0.0, 0.1, 0.2], [[0.0, 1.0], [0.5, -1.0], [1.0, 2.0]], hold=False),
-    "Delay": lambda: Delay(0.01, initial=0.5, size=2),
-    "WZOH": lambda: WZOH(0.02, size=2),
-    "UniformNoise": lambda: UniformNoise(-1.0, 2.0, seed=12345, size=3),
-    "GaussianNoise": lambda: GaussianNoise(0.5, seed=99, mean=1.0, size=3),
-    "ScheduledGain": lambda: ScheduledGain(20.0, 1.0, tau=0.5, size=2),
-    "TimeSwitch": lambda: TimeSwitch(0.2, size=2),
-    # the toolbox (issue 14): static maps with corners, memories, routing, tables, transfer functions, PIDs
-    "Clock": lambda: blocks.Clock(),
-    "Ramp": lambda: blocks.Ramp(2.0, start=0.05, initial=-1.0),
-    "Saturation": lambda: blocks.Saturation(-0.5, 0.25, size=3),
-    "DeadZone": lambda: blocks.DeadZone(-0.5, 0.25, size=3),
-    "Quantizer": lambda: blocks.Quantizer(0.3, offset=0.1, size=3),
-    "Switch": lambda: blocks.Switch(0.1, criterion=">", size=2),
-    "Relay": lambda: blocks.Relay(0.2, -0.2, y_on=2.0, y_off=-1.0, size=3),
-    "RateLimiter": lambda: blocks.RateLimiter(3.0, 5.0, sample_period=0.1, y0=[0.2, -0.1, 0.0], size=3),
-    "Lookup1D": lambda: blocks.Lookup1D([-0.5, 0.0, 0.5], [1.0, -1.0, 2.0], extrapolate=True, size=3),
-    "Mux": lambda: blocks.Mux([1, 2]),
-    "Demux": lambda: blocks.Demux([2, 1]),
-    "Selector": lambda: blocks.Selector([2, 0, 2], size=3),
-    "TransferFunction": lambda: blocks.TransferFunction([1.0, 0.5, 2.0], [1.0, 3.0, 2.0], x0=[0.1, -0.3]),
-    "DiscreteTransferFunction": lambda: blocks.DiscreteTransferFunction([0.5, 0.2], [1.0, -0.9, 0.2], 0.01),
-    "PID": lambda: blocks.PID(2.0, 1.5, 0.1, N=50.0, limits=(-0.5, 0.5), kb=2.0, integral0=0.2),
-    "DiscretePID": lambda: blocks.DiscretePID(
-        2.0, 1.5, 0.1, sample_period=0.01, method="tustin", N=50.0, limits=(-0.5, 0.5), kb=2.0
-    ),
-    # the levitated-ball library, with the parameter values of its docstrings
-    "LevitatedBall": lambda: LevitatedBall(SIMULATION_PARAMS),
-    "ProbingSignal": lambda: ProbingSignal(amplitude=1.0, eps=1 / 300, delay=0.01),
-    "CurrentSensor": lambda: CurrentSensor(noise=0.003, seed=1, quantum=1e-3),
-    "GradientEstimator": lambda: GradientEstimator(gamma=500.0, theta0=1.0, start=0.1),
-    "VirtualOutput": lambda: VirtualOutput(eps=1 / 300, l=-5e-4),
-    "AlgebraicFlux": lambda: AlgebraicFlux(l=-5e-4),
-    "FluxObserver": lambda: FluxObserver(SIMULATION_PARAMS, 8000.0),
-    "KKLMomentumObserver": lambda: KKLMomentumObserver(SIMULATION_PARAMS, gamma_p=30.0),
-    "LuenbergerMomentumObserver": lambda: LuenbergerMomentumObserver(SIMULATION_PARAMS, c1=700.0, c2=1e4),
-    "IDAPBC": lambda: IDAPBC(SIMULATION_PARAMS, **IDA_PBC_GAINS),
-    "BacksteppingIntegral": lambda: BacksteppingIntegral(SIMULATION_PARAMS, Ki=1.0, gamma1=340.0, gamma2=3.0),
-    "IntegralStateFeedback": lambda: IntegralStateFeedback(SIMULATION_PARAMS, 220.0, 3401.0, 1119.0, 45349.0),
-    # the flux-based sensorless scheme (docs/sensorless.md)
-    "FluxPosition": lambda: FluxPosition(eps=0.01, db=5e-5, l=-5e-4),
-    "FluxErrorGain": lambda: FluxErrorGain(eps=0.01, l=-5e-4),
-    "AdaptiveFlux": lambda: AdaptiveFlux(SIMULATION_PARAMS, lam0=0.1, R0=2.0),
-}
 
 # times that visit both sides of the Step, Pulse, TimeSwitch and GradientEstimator switches
 TIMES = (0.0, 0.07, 0.37, 1.234)
@@ -240,6 +134,7 @@ def test_kernels_accept_views_like_the_engine_passes():
     jit = numba.njit(blk.output)
     jit(0.0, x_big[1:3], u_big[1:3], p, y_big[1:4])
     # y = C x + D u by hand
-    expected = _C @ np.array([0.3, -0.4]) + _D @ np.array([-0.5, 2.0])
+    C, D = blk.param("C"), blk.param("D")
+    expected = C @ np.array([0.3, -0.4]) + D @ np.array([-0.5, 2.0])
     np.testing.assert_allclose(y_big[1:4], expected, rtol=1e-15, atol=1e-15)
     assert y_big[0] == 0.0 and y_big[4] == 0.0  # neighbours untouched

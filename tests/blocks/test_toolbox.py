@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import math
 import re
+import runpy
+from pathlib import Path
+from types import SimpleNamespace
 
 import control
 import numpy as np
@@ -19,7 +22,6 @@ from blocks import (
     Demux,
     DiscretePID,
     DiscreteTransferFunction,
-    Function,
     Gain,
     Integrator,
     Lookup1D,
@@ -37,7 +39,6 @@ from blocks import (
     Sum,
     Switch,
     TransferFunction,
-    param_index,
 )
 from systems import Diagram, DiagramError, LinearizationError
 from systems import simulate as _simulate
@@ -490,124 +491,21 @@ def test_both_engines_agree_bitwise():
     assert np.ptp(a["pid.y"]) > 0.5 and np.ptp(a["relay.y"]) == 1.0  # the limits and the relay were visited
 
 
-# -- python-control's cruise control, rebuilt --------------------------------------------------------------
-# examples/cruise-control.py of python-control (Astrom and Murray, Feedback Systems, examples 11.5 and 11.6):
-# the vehicle of section 4.1 with its torque curve and int(gear), the PI controller with anti-windup on a 6
-# degree hill from t = 5 s to 6 s, throttle limited to [0, 1]
-
-_VEHICLE = param_index("vehicle", "m", "g", "Cr", "Cd", "rho", "A", "Tm", "omega_m", "beta", ("alpha", 5))
-VEHICLE = {"m": 1600.0, "g": 9.8, "Cr": 0.01, "Cd": 0.32, "rho": 1.3, "A": 2.4, "Tm": 190.0, "omega_m": 420.0}
-VEHICLE.update(beta=0.4, alpha=[40.0, 25.0, 16.0, 12.0, 10.0])
-HILL = 6.0 / 180.0 * math.pi
-
-
-def _acceleration(t, u, p, y):
-    v, throttle, gear, theta = u[0], u[1], u[2], u[3]
-    alpha = p[_VEHICLE.alpha + int(gear) - 1]  # gear ratio / wheel radius
-    omega = alpha * v
-    r = omega / p[_VEHICLE.omega_m] - 1.0  # r * r, as numpy squares: Python's r ** 2 is libm's pow, numba's not
-    torque = max(p[_VEHICLE.Tm] * (1.0 - p[_VEHICLE.beta] * (r * r)), 0.0)
-    m, g = p[_VEHICLE.m], p[_VEHICLE.g]
-    drag = 0.5 * p[_VEHICLE.rho] * p[_VEHICLE.Cd] * p[_VEHICLE.A] * abs(v) * v
-    y[0] = (
-        alpha * torque * throttle - m * g * math.sin(theta) - m * g * p[_VEHICLE.Cr] * math.copysign(1.0, v) - drag
-    ) / m
-
-
-def _cruise(v0: float, z0: float, kaw: float) -> Diagram:
-    """vref - v -> PI (kp 0.5, ki 0.1, back-calculation kaw against [0, 1]) -> throttle limits -> vehicle."""
-    d = Diagram()
-    d.add("vref", Constant(20.0))
-    d.add("gear", Constant(4.0))
-    d.add("clock", Clock())
-    d.add("theta", Lookup1D([5.0, 6.0], [0.0, HILL]))  # held at 0 before 5 s and at HILL after 6 s
-    d.add("err", Sum("+-"))
-    d.add("pi", PID(0.5, 0.1, limits=(0.0, 1.0), kb=kaw, integral0=0.1 * z0))  # its integral term is ki z
-    d.add("throttle", Saturation(0.0, 1.0))
-    force = Function(
-        _acceleration,
-        inputs={"v": 1, "throttle": 1, "gear": 1, "theta": 1},
-        param_index=_VEHICLE,
-        params=VEHICLE,
-    )
-    d.add("vehicle", force)
-    d.add("v", Integrator(v0))
-    d.connect("clock.y", "theta.u")
-    d.connect("vref.y", "err.u1")
-    d.connect("v.y", "err.u2", "vehicle.v")
-    d.connect("err.y", "pi.e")
-    d.connect("pi.y", "throttle.u")
-    d.connect("throttle.y", "vehicle.throttle")
-    d.connect("gear.y", "vehicle.gear")
-    d.connect("theta.y", "vehicle.theta")
-    d.connect("vehicle.y", "v.u")
-    return d
-
-
-def _python_control_cruise(t_final: float, kaw: float, t_eval: np.ndarray):
-    """python-control's own model (the example's functions), its operating point and its response."""
-
-    def vehicle_update(t, x, u, params):
-        p = VEHICLE
-        v, throttle, gear, theta = x[0], np.clip(u[0], 0, 1), u[1], u[2]
-        alpha = p["alpha"][int(gear) - 1]
-        omega = alpha * v
-        torque = np.clip(p["Tm"] * (1 - p["beta"] * (omega / p["omega_m"] - 1) ** 2), 0, None)
-        Fd = p["m"] * p["g"] * math.sin(theta) + p["m"] * p["g"] * p["Cr"] * math.copysign(1, v)
-        Fd += 1 / 2 * p["rho"] * p["Cd"] * p["A"] * abs(v) * v
-        return (alpha * torque * throttle - Fd) / p["m"]
-
-    def pi_output(t, x, u, params):
-        return params.get("kp", 0.5) * (u[1] - u[0]) + params.get("ki", 0.1) * x[0]
-
-    def pi_update(t, x, u, params):
-        ki, kaw = params.get("ki", 0.1), params.get("kaw", 2)
-        u_a = pi_output(t, x, u, params)
-        return (u[1] - u[0]) + kaw / ki * (np.clip(u_a, 0, 1) - u_a)
-
-    vehicle = control.nlsys(
-        vehicle_update, None, name="vehicle", inputs=("u", "gear", "theta"), outputs="v", states="v"
-    )
-    pi = control.nlsys(
-        pi_update,
-        pi_output,
-        name="control",
-        inputs=["v", "vref"],
-        outputs=["u"],
-        states=["z"],
-        params={"kp": 0.5, "ki": 0.1},
-    )
-    cruise = control.interconnect(
-        (vehicle, pi),
-        connections=[["vehicle.u", "control.u"], ["control.v", "vehicle.v"]],
-        inplist=["control.vref", "vehicle.gear", "vehicle.theta"],
-        outlist=["control.u", "vehicle.v"],
-        outputs=["u", "v"],
-    )
-    X0 = control.find_operating_point(cruise, [20, 0], [20, 4, 0], y0=[0, 20], iu=[1, 2], iy=[1]).states
-    # the inputs on a grid through the hill's corners (5 s, 6 s): python-control interpolates them linearly, exactly
-    T = np.linspace(0.0, t_final, int(round(t_final / 0.5)) + 1)
-    hill = np.clip((T - 5.0) * HILL, 0.0, HILL)
-    U = [20 * np.ones_like(T), 4 * np.ones_like(T), hill]
-    res = control.input_output_response(
-        cruise,
-        T,
-        U,
-        X0,
-        params={"kaw": kaw},
-        t_eval=t_eval,
-        solve_ivp_method="DOP853",
-        solve_ivp_kwargs={"rtol": 1e-13, "atol": 1e-13},
-    )
-    return X0, res
+# -- python-control's cruise control, rebuilt (examples/cruise_control.py holds the model) ------------------
+cruise = SimpleNamespace(**runpy.run_path(str(Path(__file__).parents[2] / "examples" / "cruise_control.py")))
 
 
 def _cruise_agreement(kaw: float, t_final: float, dt: float, engine: str) -> tuple[float, float]:
     """The largest differences of speed and applied throttle from python-control's, every 10 ms."""
     t_eval = np.linspace(0.0, t_final, int(round(t_final / 0.01)) + 1)
-    X0, ref = _python_control_cruise(t_final, kaw, t_eval)
+    X0, ref = cruise.python_control_cruise(t_final, kaw, t_eval)
     ours = _simulate(
-        _cruise(X0[0], X0[1], kaw), t_final, dt, engine=engine, record=["v.y", "pi.y"], record_every=round(0.01 / dt)
+        cruise.cruise(X0[0], X0[1], kaw),
+        t_final,
+        dt,
+        engine=engine,
+        record=["v.y", "pi.y"],
+        record_every=round(0.01 / dt),
     )
     np.testing.assert_allclose(ours.t, ref.time, rtol=0.0, atol=1e-9)
     v, throttle = ref.outputs[1], np.clip(ref.outputs[0], 0.0, 1.0)
@@ -634,7 +532,7 @@ def test_cruise_control_equals_python_controls_input_output_response(kaw):
 def test_cruise_control_at_a_fine_step_compiled(kaw):
     dv, du = _cruise_agreement(kaw, 70.0, 1e-3, "compiled")
     assert dv < 2e-2 * 1e-3**2 and du < 2e-2 * 1e-3**2, (dv, du)
-    d = _cruise(20.0, 1.7, kaw)
+    d = cruise.cruise(20.0, 1.7, kaw)
     a = _simulate(d, 70.0, 1e-2, engine="interpreted")
     b = _simulate(d, 70.0, 1e-2, engine="compiled")
     for name in a.signals:
