@@ -71,8 +71,11 @@ __all__ = [
 
 
 def __getattr__(name: str):
-    # the paper's blocks were exported from here before blocks.maglev held them
-    from . import maglev
+    # the paper's blocks were exported from here before blocks.maglev held them; import_module, not
+    # `from . import maglev`, which looks the name up here first and would recurse
+    import importlib
+
+    maglev = importlib.import_module(".maglev", __name__)
 
     if name in maglev.__all__:
         import warnings

@@ -175,7 +175,7 @@ def choose_engine(sched: Schedule, n_stage_evals: int, engine: str = "auto") -> 
     if state != "python" and estimate <= AUTO_THRESHOLDS[state]:
         return None
     try:
-        return compiler.compile_diagram(sched)  # for "python", only to raise why it cannot
+        return compiler.compile_diagram(sched, untrusted="memory")  # for "python", only to raise why it cannot
     except compiler.NotCompilableError as err:
         warnings.warn(f"engine='auto': running interpreted, {err}", EngineFallbackWarning, stacklevel=3)
         return None

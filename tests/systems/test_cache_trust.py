@@ -349,3 +349,15 @@ def test_a_warm_read_only_cache_serves_another_process(tmp_path):
     (said,) = seen["warnings"]  # ... and said once, for two such loops
     assert f"read-only compiled-loop cache {folder}" in said and "in memory" in said
     assert _tree(folder) == before  # the worker wrote nothing
+
+
+def test_auto_compiles_in_memory_with_one_warning_where_the_cache_is_untrusted(cache_copy):
+    from systems import simulate
+
+    cache_copy.chmod(stat.S_IMODE(cache_copy.stat().st_mode) | 0o020)
+    d = _diagram()
+    with pytest.warns(compiler.CacheWarning, match="compiling in memory") as rec:
+        res = simulate(d, 400.0, 1e-3, record=["lp.y"], record_every=1000, engine="auto")  # worth a cold compile
+    assert res.info["engine"] == "compiled" and len(_cache_warnings(rec)) == 1
+    with pytest.raises(compiler.UntrustedCacheError):
+        simulate(_chain(), 1.0, 1e-3, engine="compiled")  # asked for by name: refused, not bypassed
