@@ -13,7 +13,7 @@ _PROBING = param_index("ProbingSignal", "A0", "eps", "delay")
 
 
 class ProbingSignal(Block):
-    """``s = A0 sin(2 pi t / eps)`` and its primitive ``S = -(A0 / 2 pi) cos(2 pi t / eps)``.
+    """``s = A0 sin(2 pi t / eps)`` and ``S = -(A0 / 2 pi) cos(2 pi t / eps)``, with ``(eps S)' = s``.
 
     Both are evaluated in closed form at the stage time, so no integration
     error enters the regressor. With ``delay = d`` the outputs are

@@ -30,7 +30,7 @@ TuningT = TypeVar("TuningT", bound="ProbingTuning")
 
 
 def probing_mean_square(A0: float) -> float:
-    """``<S^2> = A0^2 / (8 pi^2)``: the mean of the squared primitive ``S`` of ``A0 sin(2 pi t / eps)``.
+    """``<S^2> = A0^2 / (8 pi^2)``: the mean square of ``S = -(A0 / 2 pi) cos(2 pi t / eps)``, ``(eps S)' = A0 sin(2 pi t / eps)``.
 
     Examples
     --------
