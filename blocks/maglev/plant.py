@@ -116,6 +116,8 @@ class LevitatedBall(Block):
     x0 : (lambda0, q0, p0), optional
         Initial flux, position and momentum in physical coordinates;
         ``(sqrt(2 k m g), 0, 0)`` by default, as in Section VI. ``q0 < c``.
+    R_input : bool
+        Take the resistance from the input ``R`` instead of the parameter.
 
     Notes
     -----
@@ -123,17 +125,26 @@ class LevitatedBall(Block):
     (``params={"ball.R": 3.0}``). The state holds ``q - c``: overriding ``c``
     keeps the initial *distance* to the magnet, not the initial ``q``.
 
+    With ``R_input=True`` the coil's resistance is a signal: the block has a
+    second input ``R`` [Ohm] that replaces the parameter ``R`` in the flux
+    equation (a coil that heats: :func:`systems.maglev.kalman_loop.coil_heating`);
+    the parameter then only records the nominal value.
+
     Examples
     --------
     >>> ball = LevitatedBall(SIMULATION_PARAMS)
     >>> ball.state_names
     ('lambda', 'q_minus_c', 'p')
+    >>> [p.name for p in LevitatedBall(SIMULATION_PARAMS, R_input=True).inputs]
+    ['u', 'R']
     """
 
     param_index = _BALL
 
-    def __init__(self, params: BallParams, x0=None) -> None:
+    def __init__(self, params: BallParams, x0=None, R_input: bool = False) -> None:
         params = check_params("LevitatedBall", params)
+        if not isinstance(R_input, bool):
+            raise TypeError(f"LevitatedBall: R_input must be True or False, got {R_input!r}")
         if x0 is None:
             x0 = (params.flux_eq, 0.0, 0.0)
         x0 = real_array("LevitatedBall", "x0", x0).ravel()
@@ -146,7 +157,7 @@ class LevitatedBall(Block):
                 "(the ball starts below the magnet)"
             )
         super().__init__(
-            inputs={"u": 1},
+            inputs={"u": 1, "R": 1} if R_input else {"u": 1},
             outputs={"lam": 1, "q": 1, "p": 1, "i": 1, "y": 1},
             params=params.declared(),
             state="continuous",
@@ -167,7 +178,8 @@ class LevitatedBall(Block):
 
     @staticmethod
     def derivative(t, x, u, p, dx):
-        m, g, R, k = p[_BALL.m], p[_BALL.g], p[_BALL.R], p[_BALL.k]
+        m, g, k = p[_BALL.m], p[_BALL.g], p[_BALL.k]
+        R = u[1] if u.size > 1 else p[_BALL.R]  # the input R when the block has one
         dx[0] = (R / k) * x[0] * x[1] + u[0]
         dx[1] = x[2] / m
         dx[2] = x[0] * x[0] / (2.0 * k) - m * g
