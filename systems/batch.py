@@ -179,7 +179,9 @@ def simulate_batch(
         Per-run initial states, as ``params``: ``{"i.x": [0.0, 1.0, 2.0]}``
         (see ``simulate``); with ``params`` or ``seeds`` too, one per run.
     inputs, interpolate
-        As in ``simulate``; the same input signals for every run.
+        As in ``simulate``; the same input signals for every run, unless
+        ``params`` sweeps their samples: ``{"inputs.r.values": [u0, u1]}``
+        (each of the same length as the given one).
     progress : bool
         A tqdm bar over runs.
     stack : bool

@@ -18,14 +18,34 @@ import shutil
 import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
 from blocks import Block
 
-from .diagram import Diagram, split_address, split_element
+__all__ = ["DiagramLike", "describe", "draw", "figure", "layered", "to_dot"]
 
-__all__ = ["describe", "draw", "to_dot", "layered"]
+
+class DiagramLike(Protocol):
+    """What this module reads of a ``systems.Diagram`` (which imports it): its blocks, wiring and exposed ports."""
+
+    blocks: dict
+    connections: list[tuple[str, str]]
+    exposed_inputs: dict[str, list[str]]
+    exposed_outputs: dict[str, str]
+
+    @property
+    def inputs(self) -> tuple: ...
+
+    @property
+    def outputs(self) -> tuple: ...
+
+
+def _end(addr: str) -> tuple[str, str]:
+    """``("c", "y")`` of a checked address ``"c.y"`` or of an entry ``"c.y[1]"``: the block and its port."""
+    head, _, port = addr.rpartition(".")
+    return head, port.split("[")[0]
 
 
 # -- what a block is, in words -----------------------------------------------------------------
@@ -75,7 +95,7 @@ def _table(header: list[str], rows: list[list[str]], indent: str = "  ") -> list
     return [line(header), line(["-" * w for w in widths]), *map(line, rows)]
 
 
-def describe(diagram: Diagram | Block, name: str | None = None) -> str:
+def describe(diagram: DiagramLike | Block, name: str | None = None) -> str:
     """A text table of ``diagram``: blocks, ports with sizes, connections, exposed ports, states, sample periods.
 
     Nested diagrams follow their parent, each under its path.
@@ -83,6 +103,7 @@ def describe(diagram: Diagram | Block, name: str | None = None) -> str:
     Examples
     --------
     >>> from blocks import Gain, Integrator
+    >>> from systems import Diagram
     >>> d = Diagram(); _ = d.add("k", Gain(2.0)); _ = d.add("i", Integrator())
     >>> d.connect("k.y", "i.u"); d.expose_input("r", "k.u"); d.expose_output("y", "i.y")
     >>> print(describe(d))  # doctest: +NORMALIZE_WHITESPACE
@@ -107,7 +128,7 @@ def describe(diagram: Diagram | Block, name: str | None = None) -> str:
     return "\n".join(lines)
 
 
-def _summary(d: Diagram, name: str | None) -> str:
+def _summary(d: DiagramLike, name: str | None) -> str:
     n_leaves = sum(1 for _ in _leaves(d))
     head = "Diagram" if name is None else f"Diagram {name!r}"
     return (
@@ -115,18 +136,18 @@ def _summary(d: Diagram, name: str | None) -> str:
     )
 
 
-def _leaves(d: Diagram):
+def _leaves(d: DiagramLike):
     for b in d.blocks.values():
-        if isinstance(b, Diagram):
+        if not isinstance(b, Block):
             yield from _leaves(b)
         else:
             yield b
 
 
-def _describe_level(d: Diagram, path: str, lines: list[str]) -> None:
+def _describe_level(d: DiagramLike, path: str, lines: list[str]) -> None:
     rows = []
     for n, b in d.blocks.items():
-        if isinstance(b, Diagram):
+        if not isinstance(b, Block):
             rows.append([n, f"Diagram ({len(b.blocks)} blocks)", ports(b.inputs), ports(b.outputs), "", "", "", ""])
         else:
             rows.append([n, b.kind, ports(b.inputs), ports(b.outputs), state_text(b), period_text(b),
@@ -145,7 +166,7 @@ def _describe_level(d: Diagram, path: str, lines: list[str]) -> None:
     if d.exposed_outputs:
         lines += ["Exposed outputs", *(f"  {p.name}:{p.size} <- {d.exposed_outputs[p.name]}" for p in d.outputs)]
     for n, b in d.blocks.items():
-        if isinstance(b, Diagram):
+        if not isinstance(b, Block):
             sub = f"{path}.{n}" if path else n
             lines += ["", _summary(b, sub)]
             _describe_level(b, sub, lines)
@@ -172,7 +193,7 @@ def _dot_block(path: str, name: str, b: Block) -> str:
     return f'{_dot_id(path)} [shape=record, style=filled, fillcolor="{fill}", label="{{{fields}}}"];'
 
 
-def to_dot(diagram: Diagram | Block) -> str:
+def to_dot(diagram: DiagramLike | Block) -> str:
     """Graphviz ``dot`` text of ``diagram``: blocks as records with their ports, nested diagrams as clusters.
 
     Render it with ``dot -Tsvg``; ``draw`` does when ``dot`` is installed.
@@ -180,34 +201,33 @@ def to_dot(diagram: Diagram | Block) -> str:
     Examples
     --------
     >>> from blocks import Gain
+    >>> from systems import Diagram
     >>> d = Diagram(); _ = d.add("k", Gain(2.0)); d.expose_input("r", "k.u")
     >>> print(to_dot(d).splitlines()[0])
     digraph diagram {
     """
-    if isinstance(diagram, Block):
-        d = Diagram()
-        d.add("block", diagram)
-        diagram = d
     lines = ["digraph diagram {", "  rankdir=LR;", '  node [fontname="Helvetica", fontsize=10];']
-    _dot_level(diagram, "", lines, "  ")
+    if isinstance(diagram, Block):
+        lines.append("  " + _dot_block("block", "block", diagram))
+    else:
+        _dot_level(diagram, "", lines, "  ")
     lines.append("}")
     return "\n".join(lines)
 
 
-def _dot_port(d: Diagram, prefix: str, addr: str, direction: str) -> str:
+def _dot_port(d: DiagramLike, prefix: str, addr: str, direction: str) -> str:
     """The dot endpoint of ``addr`` of ``d``: a block's record port, or a nested diagram's exposed port node."""
-    head, port = split_address(addr)
-    port = split_element(port)[0]
+    head, port = _end(addr)
     b = d.blocks[head]
-    if isinstance(b, Diagram):
+    if not isinstance(b, Block):
         return _dot_id(f"{prefix}{head}.{port}")
     return f"{_dot_id(prefix + head)}:{'i' if direction == 'input' else 'o'}_{port}"
 
 
-def _dot_level(d: Diagram, prefix: str, lines: list[str], ind: str) -> None:
+def _dot_level(d: DiagramLike, prefix: str, lines: list[str], ind: str) -> None:
     for name, b in d.blocks.items():
         path = prefix + name
-        if isinstance(b, Diagram):
+        if not isinstance(b, Block):
             lines += [
                 f"{ind}subgraph {_dot_id('cluster_' + path)} {{",
                 f'{ind}  label="{path} (Diagram)"; style=dashed;',
@@ -321,7 +341,7 @@ class Layout:
         The extent in inches.
     """
 
-    def __init__(self, diagram: Diagram, name: str = "", nested: bool = False) -> None:
+    def __init__(self, diagram: DiagramLike, name: str = "", nested: bool = False) -> None:
         self.diagram, self.name, self.nested = diagram, name, nested
         self.nodes: dict[str, Node] = {}
         self.edges: list[Edge] = []
@@ -339,7 +359,7 @@ class Layout:
             w = _text_width(n, 8.0) + 0.3
             self.nodes[f"in:{n}"] = Node(f"in:{n}", "in", w, PITCH, outputs={"y": PITCH / 2}, element=n)
         for n, b in d.blocks.items():
-            if isinstance(b, Diagram):
+            if not isinstance(b, Block):
                 sub = Layout(b, n, nested=True)
                 node = Node(n, "cluster", sub.w, sub.h, element=sub)
                 node.inputs = {k[3:]: sub.nodes[k].y + PITCH / 2 for k in sub.nodes if k.startswith("in:")}
@@ -354,16 +374,12 @@ class Layout:
     def _edges(self) -> None:
         d = self.diagram
 
-        def end(addr: str) -> tuple[str, str]:
-            head, port = split_address(addr)
-            return head, split_element(port)[0]
-
         for src, dst in d.connections:
-            self.edges.append(Edge(*end(src), *end(dst), src))
+            self.edges.append(Edge(*_end(src), *_end(dst), src))
         for n, targets in d.exposed_inputs.items():
-            self.edges += [Edge(f"in:{n}", "y", *end(t), n) for t in targets]
+            self.edges += [Edge(f"in:{n}", "y", *_end(t), n) for t in targets]
         for n, src in d.exposed_outputs.items():
-            self.edges.append(Edge(*end(src), f"out:{n}", "u", src))
+            self.edges.append(Edge(*_end(src), f"out:{n}", "u", src))
         for e in self.edges:
             self.labels.setdefault((e.src, e.src_port), e.label)
 
@@ -578,7 +594,7 @@ def _barycentre(forward: list[Edge], near: list[str], here: list[str], down: boo
     return key
 
 
-def layered(diagram: Diagram) -> Layout:
+def layered(diagram: DiagramLike) -> Layout:
     """The layered layout ``draw`` draws (inches, y downward)."""
     return Layout(diagram)
 
@@ -647,7 +663,7 @@ def _draw_edges(ax, lay: Layout, x0: float, y0: float) -> None:
                     fontsize=6.5, color="#2b4c7e")  # fmt: skip
 
 
-def figure(diagram: Diagram, title: str | None = None):
+def figure(diagram: DiagramLike, title: str | None = None):
     """The matplotlib Figure of ``diagram``'s layered drawing (``draw`` without a file)."""
     from matplotlib.figure import Figure
 
@@ -667,7 +683,7 @@ def figure(diagram: Diagram, title: str | None = None):
     return fig
 
 
-def draw(diagram: Diagram, path: str | Path | None = None, *, renderer: str = "auto", title: str | None = None):
+def draw(diagram: DiagramLike, path: str | Path | None = None, *, renderer: str = "auto", title: str | None = None):
     """Draw ``diagram`` as a block diagram; write it to ``path`` (``.svg``, ``.png``, ``.pdf``) if given.
 
     Parameters

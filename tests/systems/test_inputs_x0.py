@@ -260,3 +260,14 @@ def test_a_diagram_with_a_block_named_inputs_gets_another_name():
 def test_batch_with_inputs_shares_them():
     batch = simulate_batch(integrator_with_input(), 0.5, 0.01, inputs={"r": np.cos}, x0={"i.x": [0.0, 1.0]})
     np.testing.assert_allclose(batch[1]["i.y"] - batch[0]["i.y"], 1.0, rtol=0, atol=1e-14)
+
+
+def test_a_batch_sweeps_an_input_through_its_playback_samples():
+    t = np.array([0.0, 0.5])
+    runs = [np.array([1.0, 1.0]), np.array([0.0, 2.0])]
+    batch = simulate_batch(integrator_with_input(), 0.5, 0.05, inputs={"r": (t, runs[0])},
+                           params={"inputs.r.values": runs}, engine="compiled")  # fmt: skip
+    for res, u in zip(batch, runs):
+        single = simulate(integrator_with_input(), 0.5, 0.05, inputs={"r": (t, u)}, engine="interpreted")
+        _equal(res, single)
+    np.testing.assert_allclose(batch[1]["i.y"][-1], 0.5, rtol=1e-14)  # the integral of 4 t over [0, 0.5]
