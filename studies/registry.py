@@ -27,6 +27,7 @@ STUDIES: dict[str, tuple[str, str]] = {
         "studies.sensorless",
         "a flux-based sensorless loop that holds the ball, against state feedback and the paper's design",
     ),
+    "kalman-loop": ("studies.kalman_loop", "sensorless loops on the EKF's, UKF's estimates, probing or not"),
 }
 
 
