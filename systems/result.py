@@ -242,6 +242,8 @@ class Result:
         title, figsize
             The figure's title and size in inches.
 
+        Notes
+        -----
         A vector port draws a line per entry; a batch's stacked Result a line
         per run. Legends sit to the right of their axis, off the data.
 
