@@ -14,7 +14,7 @@ import numpy as np
 
 from blocks import Block
 
-from ..diagram import Diagram, split_address
+from ..diagram import Diagram, split_address, split_element
 from .averaging import harmonic_name
 from .leaf import LeafModel, scalar_names
 from .linearization import half_holds, sampled_model, sampling
@@ -51,6 +51,13 @@ def _leaf_system(model: LeafModel, name: str):
     )
 
 
+def _source_signal(d: Diagram, block: str, port: str, s: int, k: int) -> str:
+    """The python-control name of entry ``s`` (harmonic ``k``) of output ``port``, or of its selected entry ``y[i]``."""
+    name, entry = split_element(port)
+    size = d.blocks[block].output_port(name).size
+    return _port_signal(name, size, s if entry is None else entry, k)
+
+
 def _interconnect(d: Diagram, prefix: str, leaves: dict, n_harm: int, top_harm: int, name: str | None):
     import control
 
@@ -65,10 +72,10 @@ def _interconnect(d: Diagram, prefix: str, leaves: dict, n_harm: int, top_harm: 
     for src, dst in d.connections:
         sb, sp = split_address(src)
         db, dp = split_address(dst)
-        size = d.blocks[sb].output_port(sp).size
+        size = d.blocks[db].input_port(dp).size
         for s in range(size):
             for k in range(n_harm):
-                connections.append([f"{db}.{_port_signal(dp, size, s, k)}", f"{sb}.{_port_signal(sp, size, s, k)}"])
+                connections.append([f"{db}.{_port_signal(dp, size, s, k)}", f"{sb}.{_source_signal(d, sb, sp, s, k)}"])
     inplist, inputs = [], []
     for nm, targets in d.exposed_inputs.items():
         size = d.input_port(nm).size
@@ -86,7 +93,7 @@ def _interconnect(d: Diagram, prefix: str, leaves: dict, n_harm: int, top_harm: 
         size = d.output_port(nm).size
         for s in range(size):
             for k in range(top_harm):
-                outlist.append(f"{sb}.{_port_signal(sp, size, s, k)}")
+                outlist.append(f"{sb}.{_source_signal(d, sb, sp, s, k)}")
                 outputs.append(_port_signal(nm, size, s, k))
     states = [f"{sub.name}.{lbl}" for sub in subs for lbl in sub.state_labels]
     kwargs = {} if name is None else {"name": name}

@@ -464,3 +464,18 @@ def test_equilibrium_search_folds_scipy_warnings_into_its_error():
             LinearizationError, match=r"no equilibrium.*singular or ill-conditioned at \d+ of \d+ steps"
         ):
             operating_point(d, x="equilibrium")
+
+
+def test_to_control_follows_an_entry_of_a_vector_port():
+    # "p.y[1]" wired to a gain: the export connects that one python-control signal, as linearize does
+    A, B = np.array([[-1.0, 0.0], [0.0, -3.0]]), np.array([[1.0], [2.0]])
+    d = Diagram()
+    d.add("p", LTI((A, B, np.eye(2), np.zeros((2, 1)))))
+    d.add("g", Gain(5.0))
+    d.connect("p.y[1]", "g.u")
+    d.expose_input("u", "p.u")
+    d.expose_output("y", "g.y")
+    s = np.array([0.5j, 2.0j])
+    want = 5.0 * 2.0 / (s + 3.0)
+    np.testing.assert_allclose(to_control(d)(s, squeeze=True), want, rtol=1e-12)
+    np.testing.assert_allclose(linearize(d, x="initial")(s, squeeze=True), want, rtol=1e-12)
