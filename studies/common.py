@@ -273,24 +273,32 @@ class StudyContext:
         (self.out / "report.md").write_text(f"# Study `{self.name}`\n\n" + "\n".join(self.report))
 
 
+def warm_up(diagram, engine: str) -> None:
+    """Compile ``diagram`` now unless ``engine`` is ``"interpreted"``: once per diagram shape in a process
+    (the compiler keeps it), so that ``engine="auto"`` picks the same engine for a run whatever ran
+    before it in the process (it weighs the compile it would pay). A diagram that cannot compile is
+    left to ``engine="auto"``'s fallback (with its warning) or ``"compiled"``'s error."""
+    from systems import compiler
+
+    if engine != "interpreted":
+        with contextlib.suppress(compiler.NotCompilableError):
+            compiler.compile_diagram(diagram)
+
+
 def simulate_loop(build, t_final: float, dt: float, record: list[str], record_every: int, engine: str) -> dict:
     """Simulate the loop ``build()`` builds; keep a partial run on failure (the compute of :func:`loop_case`).
 
     ``build()`` returns a diagram with ``run(t_final, dt, record=, record_every=, engine=)`` (a
-    :class:`systems.maglev.loops.ClosedLoop`). Unless ``engine`` is ``"interpreted"`` the loop is
-    compiled first, outside the timing: once per diagram shape in a process (the compiler keeps it),
-    so that ``engine="auto"`` chooses the same engine for a case whatever ran before it in the process.
+    :class:`systems.maglev.loops.ClosedLoop`), compiled first (:func:`warm_up`), outside the timing.
     Returns the recorded arrays plus ``t``, and scalars ``_engine``, ``_wall_s``, ``_stop_t`` (NaN
     when the run finished), ``_stop_msg`` and ``_warnings`` (engine fallbacks, to report). A run that
     stops with a :class:`systems.SimulationError` (the ball reached the magnet) keeps what it recorded.
     """
-    from systems import SimulationError, compiler
+    from systems import SimulationError
     from systems.simulate import EngineFallbackWarning
 
     loop = build()
-    if engine != "interpreted":
-        with contextlib.suppress(compiler.NotCompilableError):  # "auto" falls back, with a warning, below
-            compiler.compile_diagram(loop)
+    warm_up(loop, engine)
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", EngineFallbackWarning)

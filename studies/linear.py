@@ -55,10 +55,11 @@ from systems.floquet import NEUTRAL, floquet
 from systems.maglev.loops import IDA_PBC_GAINS
 from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
 
-from .common import StudyContext, matplotlib_pyplot, table
+from .common import StudyContext, matplotlib_pyplot, table, warm_up
 from .metrics import error_db_deg, lock_in
 from .paper import state_feedback_polynomial
 from .settings import ENGINE, Setting, SettingError, Settings, each, non_negative, nonempty, positive, whole_steps
+from .sweep import Case
 
 P, T = SIMULATION_PARAMS, SIMULATION_TUNING
 
@@ -305,6 +306,7 @@ def ce_simulation(Kp: float, alpha: float, tuning: ObserverTuning, t_end: float,
     top.add("ref", Constant(0.0))
     top.add("loop", reference_loop("sensorless", tuning=tuning, Kp=Kp, alpha=alpha))
     top.connect("ref.y", "loop.q_ref")
+    warm_up(top, engine)
     try:
         res, magnet = simulate(top, t_end, dt, record=["loop.q"], engine=engine), 0.0
     except SimulationError as e:
@@ -344,11 +346,13 @@ def run(ctx: StudyContext) -> None:
     plain = plain_analysis(s, sf)
     avg = averaged_analysis(s, sf)
     avg["floquet"] = floquet_analysis(ctx, s, avg)
-    tones = [run_tone(ctx, s, case) for case in tone_cases(s)]
+    tones = ctx.map([tone_case(s, case) for case in tone_cases(s)])
     freq = frequency_analysis(s, sf, avg["op"], tones)
     ce = certainty_equivalence(s, sf, avg["op"])
     smap = stability_map(ctx, s, avg["op"])
-    sims = [run_ce_point(ctx, s, case) for case in ce_point_cases(s, smap)]
+    points = ce_point_cases(s, smap)
+    runs = ctx.map([ce_point_case(s, case) for case in points])
+    sims = [ce_point_row(case, r) for case, r in zip(points, runs)]
     headline(ctx, plain, avg, freq, ce, smap, sims)
     report_plain(ctx, plain)
     report_averaged(ctx, s, avg)
@@ -450,18 +454,20 @@ def tone_cases(s: dict) -> list[dict]:
     return [{"f": f, "amp": s["amplitude"], "t_sim": s["t_sim"], "dt": s["dt"]} for f in s["freqs_hz"]]
 
 
-def run_tone(ctx: StudyContext, s: dict, case: dict) -> dict:
-    """The state-feedback loop with the reference ``amp sin(2 pi f t)``: ``t``, ``q``, ``q_hat`` (cached)."""
+def tone_run(f: float, amp: float, t_sim: float, dt: float, engine: str) -> dict:
+    """The state-feedback loop with the reference ``amp sin(2 pi f t)``: ``t``, ``q``, ``q_hat``."""
+    top = Diagram()
+    top.add("ref", Sine(amp, f))
+    top.add("loop", reference_loop("state-feedback"))
+    top.connect("ref.y", "loop.q_ref")
+    warm_up(top, engine)
+    res = simulate(top, t_sim, dt, record=["loop.q", "loop.q_hat"], engine=engine)
+    return {"t": res.t, "q": res["loop.q"], "q_hat": res["loop.q_hat"]}
 
-    def compute():
-        top = Diagram()
-        top.add("ref", Sine(case["amp"], case["f"]))
-        top.add("loop", reference_loop("state-feedback"))
-        top.connect("ref.y", "loop.q_ref")
-        res = simulate(top, case["t_sim"], case["dt"], record=["loop.q", "loop.q_hat"], engine=s["engine"])
-        return {"t": res.t, "q": res["loop.q"], "q_hat": res["loop.q_hat"]}
 
-    return ctx.cached({"study": "linear", **case, "pade": s["pade_order"]}, compute)
+def tone_case(s: dict, case: dict) -> Case:
+    """The :class:`studies.sweep.Case` of one tone (:func:`tone_run`)."""
+    return Case({"study": "linear", **case, "pade": s["pade_order"]}, tone_run, {**case, "engine": s["engine"]})
 
 
 def frequency_analysis(s: dict, sf: Diagram, op, tones: list[dict]) -> dict:
@@ -674,11 +680,21 @@ def ce_point_cases(s: dict, smap: dict) -> list[dict]:
     return [{"Kp": kp, "alpha": al, "max_re": g, "t": s["t_sim_ce"], "dt": s["dt"]} for kp, al, g in sample]
 
 
-def run_ce_point(ctx: StudyContext, s: dict, case: dict) -> dict:
-    """One point of item 6: the nonlinear sensorless loop simulated (cached), and its table row."""
-    kp, al, g = case["Kp"], case["alpha"], case["max_re"]
+def ce_point_run(Kp: float, alpha: float, t: float, dt: float, engine: str) -> dict:
+    """:func:`ce_simulation` of the study's tuning at the gains ``Kp``, ``alpha``."""
+    return ce_simulation(Kp, alpha, T, t, dt, engine)
+
+
+def ce_point_case(s: dict, case: dict) -> Case:
+    """The :class:`studies.sweep.Case` of one point of item 6 (:func:`ce_point_run`)."""
+    kp, al = case["Kp"], case["alpha"]
     key = {"study": "linear", "ce_sim": [kp, al], "t": case["t"], "dt": case["dt"]}
-    r = ctx.cached(key, lambda: ce_simulation(kp, al, T, case["t"], case["dt"], s["engine"]))
+    return Case(key, ce_point_run, {"Kp": kp, "alpha": al, "t": case["t"], "dt": case["dt"], "engine": s["engine"]})
+
+
+def ce_point_row(case: dict, r: dict) -> dict:
+    """One point of item 6: the prediction against the simulation ``r``, a table row."""
+    kp, al, g = case["Kp"], case["alpha"], case["max_re"]
     return {
         "Kp": kp,
         "alpha": al,

@@ -29,9 +29,10 @@ from systems.floquet import NEUTRAL, floquet
 from systems.maglev.sensorless import SENSORLESS_TUNING
 from systems.maglev.sensorless_loop import POLES, sensorless_loop
 
-from .common import StudyContext, table
+from .common import StudyContext, table, warm_up
 from .linear import cut_margins, damping, fmt_pole, participation
 from .metrics import error_db_deg, lock_in
+from .sweep import Case
 
 P, T = SIMULATION_PARAMS, SENSORLESS_TUNING
 #: Harmonics of the averaged models of this study, and the count they are checked against.
@@ -88,24 +89,28 @@ def _fit_slow_pair(t: np.ndarray, R: np.ndarray) -> tuple[tuple[complex, complex
     return best
 
 
-def slow_decay(
-    ctx: StudyContext, mode: str, A0: float = T.A0, t_end: float = 30.0, t_from: float = 8.0, dt: float = 1e-4
-) -> dict:
-    """The simulated decay of ``R_hat`` (noise-free, reference 0, ``R_hat(0) = 2``) after ``t_from``, fitted
-    by a damped pair or two real decays, whichever fits: the slow observer pair seen in the nonlinear loop;
-    and the first and second harmonics of ``x2f`` in the last second (lock-in).
+def slow_decay_run(mode: str, A0: float, t_end: float, dt: float) -> dict:
+    """``R_hat`` and ``x2f`` of ``sensorless_loop(mode)``, noise-free, reference 0, ``R_hat(0) = 2``."""
+    loop = sensorless_loop(mode, reference=Constant(0.0), tuning=T.with_(A0=A0))
+    warm_up(loop, "auto")
+    res = loop.run(t_end, dt, record=["R_hat", "obs.pos.x2f"], record_every=1)
+    return {"t": res.t, "R_hat": res["R_hat"], "x2f": res["obs.pos.x2f"]}
+
+
+def slow_decay_case(mode: str, A0: float = T.A0, t_end: float = 30.0, dt: float = 1e-4) -> Case:
+    """The :class:`studies.sweep.Case` of :func:`slow_decay_run`."""
+    key = {"study": "sensorless", "slow_decay": mode, "A0": A0, "t_end": t_end, "dt": dt}
+    return Case(key, slow_decay_run, {"mode": mode, "A0": A0, "t_end": t_end, "dt": dt}, label=f"decay, {mode}")
+
+
+def slow_decay(data: dict, t_end: float = 30.0, t_from: float = 8.0) -> dict:
+    """The simulated decay of ``R_hat`` (:func:`slow_decay_run`) after ``t_from``, fitted by a damped pair
+    or two real decays, whichever fits: the slow observer pair seen in the nonlinear loop; and the first
+    and second harmonics of ``x2f`` in the last second (lock-in).
 
     ``t_from = 8 s``: the gains' schedule (``tau = 0.5 s``) is then within 2e-6 of its final value. A fit
     from 3 s, where the flux gain is still 5 % above it, saw a time-varying pair and missed the model's by
     7-12 %."""
-
-    def compute():
-        res = sensorless_loop(mode, reference=Constant(0.0), tuning=T.with_(A0=A0)).run(
-            t_end, dt, record=["R_hat", "obs.pos.x2f"], record_every=1
-        )
-        return {"t": res.t, "R_hat": res["R_hat"], "x2f": res["obs.pos.x2f"]}
-
-    data = ctx.cached({"study": "sensorless", "slow_decay": mode, "A0": A0, "t_end": t_end, "dt": dt}, compute)
     t, R = data["t"], data["R_hat"]
     m = t >= t_from
     last = t >= t_end - 1.0
@@ -123,18 +128,24 @@ def slow_decay(
     }
 
 
-def floquet_slow(ctx: StudyContext, mode: str, A0: float, settle: float, dt: float = 1e-4) -> dict:
-    """The loop's periodic orbit by its Floquet multipliers (``systems.floquet``), the exact reference.
+def floquet_run(mode: str, A0: float, settle: float, dt: float) -> dict:
+    """The Floquet multipliers of ``sensorless_loop(mode)``'s periodic orbit (``systems.floquet``)."""
+    loop = sensorless_loop(mode, reference=Constant(0.0), tuning=T.with_(A0=A0))
+    f = floquet(loop, T.eps, dt, settle=settle, n=8)
+    return {"exponents": f.exponents, "multipliers": f.multipliers, "closure": f.closure}
+
+
+def floquet_case(mode: str, A0: float, settle: float, dt: float = 1e-4) -> Case:
+    """The :class:`studies.sweep.Case` of :func:`floquet_run`."""
+    key = {"study": "sensorless", "floquet": mode, "A0": A0, "settle": settle, "dt": dt}
+    return Case(key, floquet_run, {"mode": mode, "A0": A0, "settle": settle, "dt": dt}, label=f"Floquet, {mode}")
+
+
+def floquet_slow(r: dict) -> dict:
+    """The loop's periodic orbit by its Floquet multipliers (:func:`floquet_run`), the exact reference.
 
     ``pair``: the slow pair of exponents; ``largest``: the largest multiplier's modulus but for the
     conserved combinations at 1 (the WZOH's integral, the noise counter); ``closure`` of the orbit."""
-
-    def compute() -> dict:
-        loop = sensorless_loop(mode, reference=Constant(0.0), tuning=T.with_(A0=A0))
-        f = floquet(loop, T.eps, dt, settle=settle, n=8)
-        return {"exponents": f.exponents, "multipliers": f.multipliers, "closure": f.closure}
-
-    r = ctx.cached({"study": "sensorless", "floquet": mode, "A0": A0, "settle": settle, "dt": dt}, compute)
     moving = np.abs(np.abs(r["multipliers"]) - 1.0) >= NEUTRAL  # not the conserved combinations at 1
     ex = r["exponents"][moving]
     slow = sorted(ex[np.abs(ex) < 5.0], key=lambda z: (-z.real, -z.imag))[:2]
@@ -147,24 +158,32 @@ def floquet_slow(ctx: StudyContext, mode: str, A0: float, settle: float, dt: flo
     }
 
 
-def delay_check(ctx: StudyContext, voltage: str, tau: float, t_end: float = 8.0, dt: float = 1e-4) -> str:
-    """Simulate the loop with a delay ``tau`` between the controller's output and the voltage sum (the
-    margins' cut closed through ``Delay(tau)``, noise-free, reference 0): ``"held"`` or when it was lost."""
+def delay_run(voltage: str, tau: float, t_end: float, dt: float) -> dict:
+    """The loop with a delay ``tau`` between the controller's output and the voltage sum (the margins' cut
+    closed through ``Delay(tau)``, noise-free, reference 0): when it was lost (NaN: held), and ``max |q|``
+    over the last 2 s of a run that held."""
+    d = Diagram()
+    d.add("loop", sensorless_loop(cut=True, voltage=voltage))
+    d.add("lag", Delay(tau, initial=0.0))
+    d.connect("loop.u_C", "lag.u")
+    d.connect("lag.y", "loop.u_C_in")
+    warm_up(d, "auto")
+    try:
+        res = simulate(d, t_end, dt, record=["loop.q"], record_every=100)
+        return {"lost": np.nan, "q_max": np.max(np.abs(res["loop.q"][res.t > t_end - 2.0]))}
+    except SimulationError as err:
+        return {"lost": err.t, "q_max": np.nan}
 
-    def compute():
-        d = Diagram()
-        d.add("loop", sensorless_loop(cut=True, voltage=voltage))
-        d.add("lag", Delay(tau, initial=0.0))
-        d.connect("loop.u_C", "lag.u")
-        d.connect("lag.y", "loop.u_C_in")
-        try:
-            res = simulate(d, t_end, dt, record=["loop.q"], record_every=100)
-            return {"lost": np.nan, "q_max": np.max(np.abs(res["loop.q"][res.t > t_end - 2.0]))}
-        except SimulationError as err:
-            return {"lost": err.t, "q_max": np.nan}
 
+def delay_case(voltage: str, tau: float, t_end: float = 8.0, dt: float = 1e-4) -> Case:
+    """The :class:`studies.sweep.Case` of :func:`delay_run`."""
     key = {"study": "sensorless", "delay_check": voltage, "tau": tau, "t_end": t_end, "dt": dt}
-    out = ctx.cached(key, compute)
+    args = {"voltage": voltage, "tau": tau, "t_end": t_end, "dt": dt}
+    return Case(key, delay_run, args, label=f"delay {1e3 * tau:g} ms, {voltage}")
+
+
+def delay_verdict(out: dict, t_end: float = 8.0) -> str:
+    """A run of :func:`delay_run`: ``"held"`` or when it was lost."""
     lost = float(out["lost"])
     if math.isnan(lost):
         return f"held ({t_end:g} s; max abs(q) {1e3 * float(out['q_max']):.3g} mm in the last 2 s)"
@@ -196,6 +215,17 @@ def averaged_loop(
     return op, linearize(loop, x=op.x, outputs=outputs, **kw)
 
 
+def tone_run(f: float, amp: float, t_sim: float, dt: float) -> dict:
+    """The sensorless loop with a tone of ``amp`` m at ``f`` Hz on its reference: ``t``, ``r``, ``q``."""
+    top = Diagram()
+    top.add("tone", Sine(amp, f))
+    top.add("loop", sensorless_loop("sensorless", reference=Gain(1.0)))
+    top.connect("tone.y", "loop.r")
+    warm_up(top, "auto")
+    res = simulate(top, t_sim, dt, record=["tone.y", "loop.q"], record_every=5)
+    return {"t": res.t, "r": res["tone.y"], "q": res["loop.q"]}
+
+
 def frequency_check(
     ctx: StudyContext,
     t_lin: float,
@@ -215,17 +245,16 @@ def frequency_check(
         for h in (1, HARMONICS)
     }
     rows = []
-    for f in freqs:
-
-        def compute(f=f):
-            top = Diagram()
-            top.add("tone", Sine(amp, f))
-            top.add("loop", sensorless_loop("sensorless", reference=Gain(1.0)))
-            top.connect("tone.y", "loop.r")
-            res = simulate(top, t_sim, dt, record=["tone.y", "loop.q"], record_every=5)
-            return {"t": res.t, "r": res["tone.y"], "q": res["loop.q"]}
-
-        run = ctx.cached({"study": "sensorless", "q_over_r": f, "amp": amp, "t_sim": t_sim, "dt": dt}, compute)
+    cases = [
+        Case(
+            {"study": "sensorless", "q_over_r": f, "amp": amp, "t_sim": t_sim, "dt": dt},
+            tone_run,
+            {"f": f, "amp": amp, "t_sim": t_sim, "dt": dt},
+            label=f"tone {f:g} Hz",
+        )
+        for f in freqs
+    ]
+    for f, run in zip(freqs, ctx.map(cases)):
         keep = run["t"] >= t_sim - max(1, math.floor(6.0 * f)) / f
         tk = run["t"][keep]
         Q = lock_in(tk, run["q"][keep], f) / lock_in(tk, run["r"][keep], f)
@@ -319,19 +348,16 @@ def margins(ctx: StudyContext, models: AveragedModels, band: float) -> tuple[lis
         cut = sensorless_loop("sensorless", reference=ref, cut=True, voltage=voltage)
         rows.append({"observer fed": voltage, **cut_margins(cut, op_ce, t_lin, pade, band, H)})
         first[voltage] = cut_margins(cut, models("sensorless", 1)[0], t_lin, pade, band, 1)["delay margin [ms]"]
-    checks = []
+    checks, taus = [], []
     for row in rows:
         dm = row["delay margin [ms]"]
         for factor in (0.9, 1.1, 2.0):
-            tau = round(factor * dm * 10) / 1e4  # whole steps of 0.1 ms
-            checks.append(
-                {
-                    "observer fed": row["observer fed"],
-                    "delay [ms]": 1e3 * tau,
-                    "model's delay margin [ms]": dm,
-                    "simulation": delay_check(ctx, row["observer fed"], tau),
-                }
-            )
+            taus.append(round(factor * dm * 10) / 1e4)  # whole steps of 0.1 ms
+            checks.append({"observer fed": row["observer fed"], "delay [ms]": 1e3 * taus[-1]})
+            checks[-1]["model's delay margin [ms]"] = dm
+    runs = ctx.map([delay_case(c["observer fed"], tau) for c, tau in zip(checks, taus)])
+    for c, r in zip(checks, runs):
+        c["simulation"] = delay_verdict(r)
     cut_sf = sensorless_loop("state-feedback", reference=ref, cut=True)
     rows.append({"observer fed": "(state feedback)", **cut_margins(cut_sf, op_sf, t_lin, pade, band, H)})
     return rows, first, checks
@@ -343,7 +369,9 @@ def harmonic_decay(ctx: StudyContext, models: AveragedModels, band: float) -> tu
     ``HARMONICS`` harmonics, ``HARMONICS`` to the check)."""
     H, A0_small = HARMONICS, 2.0
     decay, spread, exact_rows = [], {}, {}
-    for mode, A0 in (("state-feedback", T.A0), ("sensorless", T.A0), ("sensorless", A0_small)):
+    loops = (("state-feedback", T.A0), ("sensorless", T.A0), ("sensorless", A0_small))
+    runs = ctx.map([c for mode, A0 in loops for c in (floquet_case(mode, A0, models.t_lin), slow_decay_case(mode, A0))])
+    for j, (mode, A0) in enumerate(loops):
         row = {"loop": mode, "A0 [V]": A0}
         poles = {h: slowest(models(mode, h, A0)[1], 2, band) for h in (1, H, HARMONICS_CHECK)}
         for h, ps in poles.items():
@@ -353,12 +381,12 @@ def harmonic_decay(ctx: StudyContext, models: AveragedModels, band: float) -> tu
         )
         first = slowest(models(mode, H, A0)[1], 2, band)
         pair = (first[0], first[0].conjugate()) if first[0].imag > 1e-9 else tuple(first)
-        fl = floquet_slow(ctx, mode, A0, models.t_lin)
+        fl = floquet_slow(runs[2 * j])
         exact = fl["pair"]
         row["Floquet, slowest"] = ", ".join(fmt_pole(p) for p in exact if p.imag >= 0)
         fl["off"] = max(abs(a - b) for a, b in zip(sorted(pair, key=_order), sorted(exact, key=_order)))
         exact_rows[(mode, A0)] = fl
-        fit = slow_decay(ctx, mode, A0)
+        fit = slow_decay(runs[2 * j + 1])
         if "_fit" in fit:
             # the slow pair's characteristic polynomial s^2 - sum s + product, model against fit
             f = fit.pop("_fit")
@@ -392,7 +420,7 @@ def _order(z: complex) -> tuple[float, float]:
 def linear_analysis(ctx: StudyContext, t_lin: float = 20.0, pade: int = 5) -> str:
     """Poles of the averaged state-feedback and sensorless loops and margins; the report section.
 
-    Sets ``ctx.headline["linear"]``; the runs it simulates are cached (``ctx.cached``).
+    Sets ``ctx.headline["linear"]``; the runs it simulates are cases of the study's sweep (``ctx.map``).
     """
     band = math.pi / T.eps  # half the probing frequency [rad/s]
     H, models = HARMONICS, AveragedModels(t_lin, pade)
