@@ -24,6 +24,12 @@
   and the floor of that many calls of the cheapest kernel (:func:`interpreted_bound`);
 * a cold compile and a warm start of the paper's loop, each in a fresh
   process (targets <= 15 s and <= 1 s),
+* the sweep runner (:mod:`studies.sweep`) on ``sweep_runs`` runs of the
+  sensorless loop of ``sweep_t`` seconds (256 x 4 s), in this process, on
+  ``sweep_workers`` local processes and on a dask ``LocalCluster`` of as many
+  workers: cases per second, the speed-up over this process (target >= 1.8x
+  with 2 processes on 2 cores), and the overhead per case of each executor
+  (trivial cases, one per task and as the sweep chunks them),
 
 and writes them to ``out_dir/bench.json``. Timings are the best of a few
 repeats, a reference and what is held to it run alternately; on a shared
@@ -66,9 +72,10 @@ from blocks import (
 from systems import Diagram, compiler
 from systems.simulate import simulate
 
+from .common import table
 from .settings import Setting, Settings, positive, whole_steps
 
-__all__ = ["chain", "generic25", "interpreted_bound", "measure", "run"]
+__all__ = ["chain", "generic25", "interpreted_bound", "measure", "run", "sweep_scaling"]
 
 
 def check_settings(s: dict) -> None:
@@ -77,6 +84,7 @@ def check_settings(s: dict) -> None:
     whole_steps(s["paper_t"], dtp, "setting 'paper_t' (with eps / 300)")
     whole_steps(s["batch_t"], dtp, "setting 'batch_t' (with eps / 300)")
     whole_steps(s["chain_t"], s["chain_dt"], "setting 'chain_t' (with chain_dt)")
+    whole_steps(s["sweep_t"], SWEEP_DT, "setting 'sweep_t' (with dt = 1e-4 s)")
 
 
 SETTINGS = Settings(
@@ -87,10 +95,16 @@ SETTINGS = Settings(
     Setting("chain_t", 10.0, "simulated time of the 10-block chain [s]", check=positive),
     Setting("chain_dt", 1e-4, "the chain's step [s]", check=positive),
     Setting("repeats", 3, "each timing is the best of this many runs", check=positive),
+    Setting("sweep_runs", 256, "runs of the sensorless loop in the sweep measurement", check=positive),
+    Setting("sweep_t", 4.0, "simulated time of each sweep run [s] (dt = 1e-4 s)", check=positive),
+    Setting("sweep_workers", 2, "local processes and dask workers of the sweep measurement", check=positive),
+    Setting("sweep", True, "measure the sweep runner (section 6)"),
     check=check_settings,
 )
 #: Recording decimation of the fused-against-compiled paper runs (both record q and q_hat).
 PAPER_RECORD_EVERY = 30
+#: The sweep measurement's step [s] and trivial cases per overhead measurement.
+SWEEP_DT, OVERHEAD_CASES = 1e-4, 200
 
 
 def chain(noise: float = 0.05) -> Diagram:
@@ -367,6 +381,8 @@ def measure(out_dir: str | Path, **settings) -> dict:
     res.update(paper_loop_costs(cfg, loop, cl))
     res.update(interpreted_costs(cfg))
     res.update(compile_times())
+    if cfg["sweep"]:
+        res.update(sweep_scaling(cfg))
     targets = target_rows(res)
     print_summary(res, targets)
     (out / "bench.json").write_text(json.dumps(res, indent=2, default=str))
@@ -488,6 +504,88 @@ def compile_times() -> dict:
     }
 
 
+def warm_worker(build, hold: float) -> dict:
+    """A sweep's warm-up case: compile the loop ``build()`` in this worker, then hold it ``hold`` seconds so
+    that each worker of the pool takes one warm-up case."""
+    from .common import warm_up
+
+    warm_up(build(), "compiled")
+    time.sleep(hold)
+    return {"pid": np.array(os.getpid())}
+
+
+def _sweep_cases(n: int, t: float, tag: str) -> list:
+    from systems.maglev.sensorless_loop import sensorless_loop
+
+    from .common import loop_case
+    from .sweep import Builder
+
+    return [
+        loop_case(
+            {"bench": tag, "seed": k},
+            Builder.of(sensorless_loop, noise=0.003, noise_period=SWEEP_DT, seed=k),
+            t,
+            SWEEP_DT,
+            ["q"],
+            100,
+            "compiled",
+        )
+        for k in range(n)
+    ]
+
+
+def _timed_sweep(runner, folder: Path, n: int, t: float) -> dict:
+    """On ``runner`` (started and warmed here, outside the timing): the sweep of ``n`` runs of ``t`` s, and
+    :data:`OVERHEAD_CASES` trivial cases one per task and chunked as the sweep chunks them."""
+    from systems.maglev.sensorless_loop import sensorless_loop
+
+    from .sweep import Builder, Case, chunk_size, demo_square, run_cases
+
+    t0 = time.perf_counter()
+    warm = [Case({"warm": j}, warm_worker, {"build": Builder.of(sensorless_loop, noise=0.003, noise_period=SWEEP_DT),
+                                            "hold": 1.0}) for j in range(runner.workers)]  # fmt: skip
+    pids = {int(d["pid"]) for d in run_cases(warm, folder / "warm", runner, progress=False, chunk=1)}
+    start = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run_cases(_sweep_cases(n, t, "sweep"), folder / "runs", runner, progress=False)
+    wall = time.perf_counter() - t0
+    out = {"start_s": start, "warmed_workers": len(pids), "wall_s": wall, "cases_per_s": n / wall}
+    trivial = [Case({"trivial": j}, demo_square, {"x": float(j)}) for j in range(OVERHEAD_CASES)]
+    for label, chunk in (("task", 1), ("case", chunk_size(OVERHEAD_CASES, runner.workers))):
+        t0 = time.perf_counter()
+        run_cases(trivial, folder / f"trivial_{label}", runner, progress=False, chunk=chunk)
+        out[f"overhead_ms_per_{label}"] = (time.perf_counter() - t0) * runner.workers / OVERHEAD_CASES * 1e3
+    return out
+
+
+def sweep_scaling(cfg: dict) -> dict:
+    """6. The sweep runner on the sensorless loop: in this process, on local processes, on a dask LocalCluster.
+
+    Each executor is started and warmed (the loop compiled in each worker) outside the timing, which then
+    covers the sweep as a study runs it: chunks submitted, results returned, each case written to runs/.
+    The overheads are worker-seconds per trivial case (``demo_square``), one case per task and as chunked.
+    """
+    from .sweep import Runner
+
+    n, t, w = int(cfg["sweep_runs"]), float(cfg["sweep_t"]), int(cfg["sweep_workers"])
+    out: dict = {"sweep_runs": n, "sweep_t": t, "sweep_workers": w, "sweep_cores": compiler._cpu_count()}
+    out["sweep_measured_at"] = time.strftime("%Y-%m-%d %H:%M:%S %Z")
+    out["sweep_load_average_before"] = os.getloadavg()[0]
+    for name, options in (
+        ("in_process", {"jobs": 0}),
+        ("processes", {"jobs": w}),
+        ("dask", {"dask": "local", "jobs": w}),
+    ):
+        with Runner(**options) as runner, tempfile.TemporaryDirectory() as tmp:
+            for key, value in _timed_sweep(runner, Path(tmp), n, t).items():
+                out[f"sweep_{name}_{key}"] = value
+    base = out["sweep_in_process_cases_per_s"]
+    out["sweep_processes_speedup"] = out["sweep_processes_cases_per_s"] / base
+    out["sweep_dask_speedup"] = out["sweep_dask_cases_per_s"] / base
+    out["sweep_load_average_after"] = os.getloadavg()[0]
+    return out
+
+
 def target_rows(res: dict) -> list[tuple[str, float, str]]:
     """``(what, measured, target)`` of each headline number (target ``"-"``: none)."""
     return [
@@ -506,6 +604,26 @@ def target_rows(res: dict) -> list[tuple[str, float, str]]:
         ("  ... 25 generic blocks, euler [us/step]", res["interpreted25_euler_us_per_step"], "-"),
         ("cold compile of the paper loop [s]", res["cold_compile_s"], "<= 15"),
         ("warm start of the paper loop [s]", res["warm_start_s"], "<= 1"),
+        *sweep_rows(res),
+    ]
+
+
+def sweep_rows(res: dict) -> list[tuple[str, float, str]]:
+    """The sweep measurement's rows of :func:`target_rows` (none when it did not run)."""
+    if "sweep_in_process_cases_per_s" not in res:
+        return []
+    w = res["sweep_workers"]
+    return [
+        ("sweep, in this process [cases/s]", res["sweep_in_process_cases_per_s"], "-"),
+        (
+            f"sweep, {w} processes: speed-up over in-process",
+            res["sweep_processes_speedup"],
+            ">= 1.8" if w == 2 else "-",
+        ),
+        (f"sweep, dask LocalCluster of {w}: speed-up", res["sweep_dask_speedup"], "-"),
+        ("  ... dask overhead per case, chunked [ms]", res["sweep_dask_overhead_ms_per_case"], "-"),
+        ("  ... dask overhead per task (one case) [ms]", res["sweep_dask_overhead_ms_per_task"], "-"),
+        ("  ... processes' overhead per task (one case) [ms]", res["sweep_processes_overhead_ms_per_task"], "-"),
     ]
 
 
@@ -527,12 +645,11 @@ def run(ctx) -> None:
     res = measure(ctx.out, **{s.name: ctx.setting(s.name) for s in SETTINGS})
     ctx.headline.update({k: v for k, v in res.items() if k not in ("settings", "targets")})
     report(ctx, res)
+    report_sweep(ctx, res)
 
 
 def report(ctx, res: dict) -> None:
     """``report.md``: the targets, which were met, and what bounds the two engines."""
-    from .common import table
-
     ctx.write(
         "All timings in one process on this machine; ratios are against reference runs in the same process "
         "(a hand-fused numba loop of the same equations and integration method, python-control's "
@@ -561,6 +678,38 @@ def report(ctx, res: dict) -> None:
         f"loop, take {p['floor_us_per_step']:.0f} us. An engine that calls the blocks' numpy kernels from "
         "Python cannot go below that, however little it does itself; long runs belong to the compiled "
         'engine (`engine="auto"` picks it).'
+    )
+
+
+def report_sweep(ctx, res: dict) -> None:
+    """The sweep measurement's paragraph: what ran, when, on how loaded a machine."""
+    if "sweep_in_process_cases_per_s" not in res:
+        return
+    w, n, t = res["sweep_workers"], res["sweep_runs"], res["sweep_t"]
+    rows = [
+        {
+            "executor": name,
+            "cases/s": res[f"sweep_{key}_cases_per_s"],
+            "wall [s]": res[f"sweep_{key}_wall_s"],
+            "speed-up": res[f"sweep_{key}_cases_per_s"] / res["sweep_in_process_cases_per_s"],
+            "start + warm-up [s]": res[f"sweep_{key}_start_s"],
+            "overhead per task [ms]": res[f"sweep_{key}_overhead_ms_per_task"],
+            "overhead per case, chunked [ms]": res[f"sweep_{key}_overhead_ms_per_case"],
+        }
+        for name, key in (
+            ("this process", "in_process"),
+            (f"{w} processes", "processes"),
+            (f"dask, {w} workers", "dask"),
+        )
+    ]
+    ctx.write(
+        f"## The sweep runner\n\n{n} runs of the sensorless loop of {t:g} s (dt = {SWEEP_DT:g} s, compiled, 3 mA "
+        f"noise, seeds 0..{n - 1}) through `studies.sweep`, each case written to runs/ by the client, on "
+        f"{res['sweep_cores']} cores, measured {res['sweep_measured_at']} (load average "
+        f"{res['sweep_load_average_before']:.2f} before, {res['sweep_load_average_after']:.2f} after: other work "
+        "on the machine takes cores from the workers). Each executor was started and its workers warmed (the "
+        "loop compiled in each) before the timing. The overheads are worker-milliseconds per trivial case, one "
+        "case per task and chunked as a sweep chunks them.\n\n" + table(rows)
     )
 
 

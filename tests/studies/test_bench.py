@@ -32,3 +32,17 @@ def test_bound_counts_the_calls_of_the_step_semantics_and_restores_the_kernels()
         assert not {"output", "derivative", "update", "guard"} & set(vars(blk))
     after = simulate(d, 0.01, 1e-3, engine="interpreted")
     assert np.array_equal(before["lp.y"], after["lp.y"])
+
+
+@pytest.mark.slow
+def test_the_sweep_section_measures_every_executor_on_warmed_workers():
+    from studies.bench import SETTINGS, sweep_rows, sweep_scaling
+
+    cfg = SETTINGS.resolve({"sweep_runs": 6, "sweep_t": 0.05, "sweep_workers": 2})
+    res = sweep_scaling(cfg)
+    for name in ("in_process", "processes", "dask"):
+        assert res[f"sweep_{name}_cases_per_s"] > 0 and res[f"sweep_{name}_overhead_ms_per_task"] > 0
+    # each worker of a pool took one warm-up case: the timed sweep compiles nothing
+    assert res["sweep_processes_warmed_workers"] == res["sweep_dask_warmed_workers"] == 2
+    assert res["sweep_processes_speedup"] == res["sweep_processes_cases_per_s"] / res["sweep_in_process_cases_per_s"]
+    assert [row[2] for row in sweep_rows(res)].count(">= 1.8") == 1
