@@ -38,6 +38,7 @@ machine they move by tens of percent.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -534,28 +535,25 @@ def _sweep_cases(n: int, t: float, tag: str) -> list:
     ]
 
 
-def _timed_sweep(runner, folder: Path, n: int, t: float) -> dict:
-    """On ``runner`` (started and warmed here, outside the timing): the sweep of ``n`` runs of ``t`` s, and
-    :data:`OVERHEAD_CASES` trivial cases one per task and chunked as the sweep chunks them."""
+def _warm(runner, folder: Path) -> tuple[float, int]:
+    """Start ``runner`` and compile the loop in each of its workers: the seconds it took and the workers warmed."""
     from systems.maglev.sensorless_loop import sensorless_loop
 
-    from .sweep import Builder, Case, chunk_size, demo_square, run_cases
+    from .sweep import Builder, Case, run_cases
 
     t0 = time.perf_counter()
-    warm = [Case({"warm": j}, warm_worker, {"build": Builder.of(sensorless_loop, noise=0.003, noise_period=SWEEP_DT),
-                                            "hold": 1.0}) for j in range(runner.workers)]  # fmt: skip
-    pids = {int(d["pid"]) for d in run_cases(warm, folder / "warm", runner, progress=False, chunk=1)}
-    start = time.perf_counter() - t0
+    build = Builder.of(sensorless_loop, noise=0.003, noise_period=SWEEP_DT)
+    warm = [Case({"warm": j}, warm_worker, {"build": build, "hold": 1.0}) for j in range(runner.workers)]
+    pids = {int(d["pid"]) for d in run_cases(warm, folder, runner, progress=False, chunk=1)}
+    return time.perf_counter() - t0, len(pids)
+
+
+def _timed(runner, cases: list, folder: Path, chunk: int | None = None) -> float:
+    from .sweep import run_cases
+
     t0 = time.perf_counter()
-    run_cases(_sweep_cases(n, t, "sweep"), folder / "runs", runner, progress=False)
-    wall = time.perf_counter() - t0
-    out = {"start_s": start, "warmed_workers": len(pids), "wall_s": wall, "cases_per_s": n / wall}
-    trivial = [Case({"trivial": j}, demo_square, {"x": float(j)}) for j in range(OVERHEAD_CASES)]
-    for label, chunk in (("task", 1), ("case", chunk_size(OVERHEAD_CASES, runner.workers))):
-        t0 = time.perf_counter()
-        run_cases(trivial, folder / f"trivial_{label}", runner, progress=False, chunk=chunk)
-        out[f"overhead_ms_per_{label}"] = (time.perf_counter() - t0) * runner.workers / OVERHEAD_CASES * 1e3
-    return out
+    run_cases(cases, folder, runner, progress=False, chunk=chunk)
+    return time.perf_counter() - t0
 
 
 def sweep_scaling(cfg: dict) -> dict:
@@ -563,22 +561,40 @@ def sweep_scaling(cfg: dict) -> dict:
 
     Each executor is started and warmed (the loop compiled in each worker) outside the timing, which then
     covers the sweep as a study runs it: chunks submitted, results returned, each case written to runs/.
-    The overheads are worker-seconds per trivial case (``demo_square``), one case per task and as chunked.
+    The executors take turns over ``repeats`` rounds (the best of each kept), so that a change of the
+    machine's load hits all of them. The overheads are worker-milliseconds per trivial case
+    (``demo_square``), one case per task and as a sweep chunks them.
     """
-    from .sweep import Runner
+    from .sweep import Case, Runner, chunk_size, demo_square
 
-    n, t, w = int(cfg["sweep_runs"]), float(cfg["sweep_t"]), int(cfg["sweep_workers"])
+    n, t, w, repeats = int(cfg["sweep_runs"]), float(cfg["sweep_t"]), int(cfg["sweep_workers"]), int(cfg["repeats"])
     out: dict = {"sweep_runs": n, "sweep_t": t, "sweep_workers": w, "sweep_cores": compiler._cpu_count()}
+    out["sweep_repeats"] = repeats
     out["sweep_measured_at"] = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     out["sweep_load_average_before"] = os.getloadavg()[0]
-    for name, options in (
-        ("in_process", {"jobs": 0}),
-        ("processes", {"jobs": w}),
-        ("dask", {"dask": "local", "jobs": w}),
-    ):
-        with Runner(**options) as runner, tempfile.TemporaryDirectory() as tmp:
-            for key, value in _timed_sweep(runner, Path(tmp), n, t).items():
-                out[f"sweep_{name}_{key}"] = value
+    runners = {"in_process": Runner(jobs=0), "processes": Runner(jobs=w), "dask": Runner(dask="local", jobs=w)}
+    trivial = [Case({"trivial": j}, demo_square, {"x": float(j)}) for j in range(OVERHEAD_CASES)]
+    best: dict = {}
+    with contextlib.ExitStack() as stack, tempfile.TemporaryDirectory() as tmp:
+        for name, runner in runners.items():
+            stack.enter_context(runner)
+            out[f"sweep_{name}_start_s"], out[f"sweep_{name}_warmed_workers"] = _warm(runner, Path(tmp) / name)
+        for r in range(repeats):
+            for name, runner in runners.items():
+                where = Path(tmp) / f"{name}{r}"
+                timed = {
+                    "wall_s": _timed(runner, _sweep_cases(n, t, "sweep"), where / "runs"),
+                    "task": _timed(runner, trivial, where / "task", 1),
+                    "case": _timed(runner, trivial, where / "case", chunk_size(OVERHEAD_CASES, runner.workers)),
+                }
+                for key, value in timed.items():
+                    best[(name, key)] = min(best.get((name, key), math.inf), value)
+        workers = {name: runner.workers for name, runner in runners.items()}
+    for name in runners:
+        out[f"sweep_{name}_wall_s"] = best[(name, "wall_s")]
+        out[f"sweep_{name}_cases_per_s"] = n / best[(name, "wall_s")]
+        for key in ("task", "case"):
+            out[f"sweep_{name}_overhead_ms_per_{key}"] = best[(name, key)] * workers[name] / OVERHEAD_CASES * 1e3
     base = out["sweep_in_process_cases_per_s"]
     out["sweep_processes_speedup"] = out["sweep_processes_cases_per_s"] / base
     out["sweep_dask_speedup"] = out["sweep_dask_cases_per_s"] / base
@@ -708,7 +724,8 @@ def report_sweep(ctx, res: dict) -> None:
         f"{res['sweep_cores']} cores, measured {res['sweep_measured_at']} (load average "
         f"{res['sweep_load_average_before']:.2f} before, {res['sweep_load_average_after']:.2f} after: other work "
         "on the machine takes cores from the workers). Each executor was started and its workers warmed (the "
-        "loop compiled in each) before the timing. The overheads are worker-milliseconds per trivial case, one "
+        f"loop compiled in each) before the timing; the executors took turns over {res['sweep_repeats']} rounds, "
+        "the best of each kept. The overheads are worker-milliseconds per trivial case, one "
         "case per task and chunked as a sweep chunks them.\n\n" + table(rows)
     )
 

@@ -259,7 +259,7 @@ class Runner:
         self.jobs = cpu_count() if jobs is None else jobs
         self._executor: futures.Executor | None = None
         self._client = self._cluster = None
-        self._workers = 1
+        self._workers, self._counted = 1, -math.inf
 
     @property
     def kind(self) -> str:
@@ -268,8 +268,11 @@ class Runner:
 
     @property
     def workers(self) -> int:
-        """How many cases run at once (a dask cluster's threads once connected)."""
+        """How many cases run at once: the jobs, or a dask cluster's threads now (a cluster may grow)."""
         self.executor()
+        if self._client is not None and time.monotonic() - self._counted > 2.0:
+            self._counted = time.monotonic()
+            self._workers = max(1, sum(self._client.nthreads().values()))
         return self._workers
 
     def executor(self) -> futures.Executor:
@@ -300,7 +303,6 @@ class Runner:
         else:
             self._client = Client(self.dask)
         self._executor = self._client.get_executor(pure=False)
-        self._workers = max(1, sum(self._client.nthreads().values()))
 
     def restart(self) -> None:
         """A new pool of local processes, after one of them died."""
@@ -506,7 +508,8 @@ def run_cases(
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     sweep = _Sweep(cases, folder, runner, fresh, written if written is not None else set())
-    sweep.chunk = chunk_size(len(sweep.todo), runner.workers if sweep.todo else 1, chunk)
+    chunk_size(1, 1, chunk)  # checked before anything runs
+    sweep.chunk = chunk
     sweep.bar = _bar(len(sweep.paths), len(sweep.paths) - len(sweep.todo), progress, name, runner)
     try:
         sweep.loop()
@@ -538,6 +541,7 @@ class _Sweep:
                 if got is not None:
                     self.data[path] = got
         self.todo = deque(p for p in self.paths if p not in self.data)
+        self.missing = len(self.todo)
         self.elsewhere: list[Path] = []
         self.inflight: dict[futures.Future, tuple[list[Path], int]] = {}
         self.error: str | None = None
@@ -562,10 +566,15 @@ class _Sweep:
             raise SweepError(self.error)
 
     def fill(self) -> None:
-        """Claim and submit chunks while workers are free (two chunks per worker in flight)."""
-        while self.todo and len(self.inflight) < (1 if self.runner.kind == "in-process" else 2 * self.runner.workers):
+        """Claim and submit chunks while workers are free (two chunks per worker in flight; the workers counted
+        anew, as a dask cluster may grow)."""
+        if not self.todo:
+            return
+        workers = self.runner.workers
+        size = chunk_size(self.missing, workers, self.chunk)
+        while self.todo and len(self.inflight) < (1 if self.runner.kind == "in-process" else 2 * workers):
             chunk: list[Path] = []
-            while self.todo and (len(chunk) < self.chunk or self.same_group(chunk[-1], self.todo[0])):
+            while self.todo and (len(chunk) < size or self.same_group(chunk[-1], self.todo[0])):
                 path = self.todo.popleft()
                 if not self.claims.take(path.with_suffix(".claim")):
                     self.elsewhere.append(path)
