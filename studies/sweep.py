@@ -139,6 +139,29 @@ def reference(fn: Callable, what: str = "function") -> str:
     return f"{module}:{qual}"
 
 
+def check_plain(value, what: str) -> None:
+    """Raise ``TypeError`` naming ``what`` unless ``value`` is plain data that any worker rebuilds the same:
+    None, numbers, strings, numpy arrays, lists, tuples and dicts (string keys) of them, and builders."""
+    if value is None or isinstance(value, (bool, int, float, complex, str, np.generic, Builder)):
+        return
+    if isinstance(value, np.ndarray) and value.dtype.kind in "biufcU":
+        return
+    if isinstance(value, (list, tuple)):
+        for j, v in enumerate(value):
+            check_plain(v, f"{what}[{j}]")
+        return
+    if isinstance(value, dict):
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise TypeError(f"{what}: key {k!r} is not a string")
+            check_plain(v, f"{what}[{k!r}]")
+        return
+    raise TypeError(
+        f"{what} is a {type(value).__name__}, not plain data (numbers, strings, arrays, lists, dicts): pass what "
+        "builds it, and build it in the builder, where the case runs"
+    )
+
+
 @dataclass(frozen=True)
 class Builder:
     """What builds a diagram where it runs: the module-level function ``target`` (``"module:function"``)
@@ -162,6 +185,9 @@ class Builder:
         """The builder calling ``fn(**kwargs)``; ``fn`` must be a module-level function (:func:`reference`)."""
         return cls(reference(fn, "Builder: the builder"), kwargs)
 
+    def __post_init__(self) -> None:
+        check_plain(self.kwargs, f"Builder {self.target}: kwargs")
+
     def __call__(self):
         return resolve(self.target)(**self.kwargs)
 
@@ -184,7 +210,9 @@ class Case:
     group: str | None = None
 
     def __post_init__(self) -> None:
-        reference(self.compute, f"Case {self.label or self.key}: compute")
+        who = f"Case {self.label or self.key}"
+        reference(self.compute, f"{who}: compute")
+        check_plain(self.args, f"{who}: args")
 
 
 def demo_square(x: float) -> dict:

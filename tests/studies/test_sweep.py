@@ -45,9 +45,14 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _finished(out: Path) -> set[str]:
-    """The finished runs in ``out`` (not a temporary file a killed writer left)."""
-    return {p.name for p in out.glob("*.npz") if ".tmp" not in p.name}
+def _finished(out: Path) -> dict[str, str]:
+    """The finished runs in ``out`` (not a temporary file a killed writer left): file -> its case ``x``."""
+    done = {}
+    for p in out.glob("*.npz"):
+        if ".tmp" not in p.name:
+            with np.load(p) as z:
+                done[p.name] = f"{np.sqrt(float(z['y'])):g}"
+    return done
 
 
 def _gone(pids, timeout: float = 15.0) -> bool:
@@ -93,6 +98,14 @@ def test_only_module_level_functions_travel():
         Builder.of(lambda: None)
     with pytest.raises(AttributeError, match="has no 'nowhere'"):
         Builder("studies.common:nowhere")()
+    from blocks import Constant
+    from systems.maglev.sensorless_loop import sensorless_loop
+
+    # a block (or a diagram) is not plain data: the builder builds it where the case runs
+    with pytest.raises(TypeError, match=r"kwargs\['reference'\] is a Constant, not plain data"):
+        Builder.of(sensorless_loop, reference=Constant(0.0))
+    with pytest.raises(TypeError, match=r"Case x: args\['fn'\] is a function"):
+        Case({"x": 1}, sweep_cases.square, {"x": 1.0, "fn": sweep_cases.square}, label="x")
 
 
 @pytest.mark.slow
@@ -198,9 +211,10 @@ def test_a_killed_client_resumes_losing_no_finished_case(tmp_path, jobs):
         got = run_cases(sweep_cases.cases(n, 0.0, str(log)), out, runner, progress=False)
     assert [float(d["y"]) for d in got] == [float(x * x) for x in range(n)]
     after = sweep_cases.computed(log)
-    keys = {f"{run_key({'x': float(x)})}.npz": str(x) for x in range(n)}
-    for name in finished:  # what was finished before the kill was read, not computed again
-        assert after[keys[name]] == before[keys[name]]
+    # what was finished before the kill was read, not computed again (the files name the runs by the
+    # library's sources too: a tree edited meanwhile would be a new key, and computed anew by design)
+    for x in finished.values():
+        assert after[x] == before[x], x
     assert not list(out.glob("*.claim"))
 
 
