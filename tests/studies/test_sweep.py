@@ -51,7 +51,7 @@ def _finished(out: Path) -> dict[str, str]:
     for p in out.glob("*.npz"):
         if ".tmp" not in p.name:
             with np.load(p) as z:
-                done[p.name] = f"{np.sqrt(float(z['y'])):g}"
+                done[p.name] = f"{np.sqrt(float(z['y'])):g}" if "y" in z.files else None
     return done
 
 
@@ -216,6 +216,41 @@ def test_a_killed_client_resumes_losing_no_finished_case(tmp_path, jobs):
     for x in finished.values():
         assert after[x] == before[x], x
     assert not list(out.glob("*.claim"))
+
+
+def _children(pid: int) -> set[int]:
+    """The processes whose parent is ``pid`` (Linux)."""
+    out = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rpartition(")")[2].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.add(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc").exists(), reason="reads the process table in /proc")
+def test_a_terminated_study_gives_up_its_claims_and_stops_its_workers(tmp_path):
+    out = tmp_path / "study"
+    short = ["t_final=0.3", "seeds=2", "resistances=[2.52]", "engine=interpreted", "linear_analysis=false"]
+    cmd = [sys.executable, "-m", "studies", "run", "sensorless", "--out", str(out), "--jobs", "2", "--no-progress"]
+    client = subprocess.Popen(cmd + [a for kv in short for a in ("--set", kv)], stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not _finished(out / "runs") and time.monotonic() < deadline and client.poll() is None:
+            time.sleep(0.1)
+        workers = _children(client.pid)
+        client.send_signal(signal.SIGTERM)
+        err = client.communicate(timeout=60)[1]
+    finally:
+        if client.poll() is None:
+            client.kill()
+    assert client.returncode == 128 + signal.SIGTERM, err
+    assert _finished(out / "runs") and not list((out / "runs").glob("*.claim"))
+    assert len(workers) >= 2 and _gone(workers), "the terminated study's workers still run"
 
 
 @pytest.mark.slow
