@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
+import io
 import json
 import math
 import os
@@ -80,8 +81,26 @@ def run_key(key: dict) -> str:
     return hashlib.sha256(json.dumps(_jsonable(keyed), sort_keys=True).encode()).hexdigest()[:16]
 
 
-def store_run(path: Path, data: dict) -> None:
-    """Write the arrays of ``data`` to ``path``, atomically; if another process wrote ``path`` first, keep its file.
+def pack_run(data: dict) -> bytes:
+    """The arrays of ``data`` as the bytes of a compressed ``.npz`` file (what runs/ keeps).
+
+    A sweep's worker packs its runs, so that the compression is done where the run was and the client
+    only writes and reads them back (:func:`unpack_run`, lossless).
+    """
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **{k: np.asarray(v) for k, v in data.items()})
+    return buf.getvalue()
+
+
+def unpack_run(blob: bytes) -> dict:
+    """The arrays of :func:`pack_run`'s bytes."""
+    with np.load(io.BytesIO(blob), allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def store_run(path: Path, data: dict | bytes) -> None:
+    """Write ``data`` (arrays, or :func:`pack_run`'s bytes) to ``path``, atomically; if another process wrote
+    ``path`` first, keep its file.
 
     Each writer has a temporary file of its own (its pid and a random part) and links it into place
     only once complete, so an interrupted run leaves no half-written file and concurrent writers of one
@@ -89,7 +108,7 @@ def store_run(path: Path, data: dict) -> None:
     """
     tmp = path.with_name(f"{path.stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp.npz")
     try:
-        np.savez_compressed(tmp, **{k: np.asarray(v) for k, v in data.items()})
+        tmp.write_bytes(data if isinstance(data, bytes) else pack_run(data))
         try:
             os.link(tmp, path)  # atomic, and never replaces: the first writer's file stays
         except FileExistsError:

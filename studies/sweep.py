@@ -63,7 +63,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import load_run, run_key, store_run
+from .common import load_run, pack_run, run_key, store_run, unpack_run
 
 #: Seconds after which a claim from another host, not refreshed by its owner, is taken over.
 CLAIM_TIMEOUT = 600.0
@@ -221,12 +221,13 @@ def demo_square(x: float) -> dict:
 
 
 def run_chunk(chunk: Sequence[tuple[Callable, dict]]) -> list[tuple]:
-    """What a worker runs: each ``compute(**args)`` of ``chunk``, as ``("ok", arrays)`` or
-    ``("error", message, traceback)``; one failing case does not stop the others."""
+    """What a worker runs: each ``compute(**args)`` of ``chunk``, as ``("ok", the arrays packed as a run file)``
+    (:func:`studies.common.pack_run`: the worker compresses, the client writes) or ``("error", message,
+    traceback)``; one failing case does not stop the others."""
     out = []
     for compute, args in chunk:
         try:
-            out.append(("ok", {k: np.asarray(v) for k, v in compute(**args).items()}))
+            out.append(("ok", pack_run(compute(**args))))
         except Exception as err:  # noqa: BLE001 - sent back to the client, which names the case
             out.append(("error", f"{type(err).__name__}: {err}", traceback.format_exc()))
     return out
@@ -651,7 +652,7 @@ class _Sweep:
             if result[0] == "ok":
                 store_run(path, result[1])
                 self.written.add(path)
-                self.data[path] = result[1]
+                self.data[path] = unpack_run(result[1])  # as a rerun reads it from the file
                 self.computed += 1
                 self.bar.update(1)
             else:

@@ -24,7 +24,7 @@ import pytest
 
 from blocks import Function
 from studies import run_study, sweep
-from studies.common import loop_case, run_key, simulate_loop
+from studies.common import loop_case, run_key, simulate_loop, unpack_run
 from studies.sweep import Builder, Case, Runner, SweepError, reference, run_cases
 
 HERE = Path(__file__).resolve().parent
@@ -126,6 +126,7 @@ def test_the_paper_and_sensorless_loops_built_from_pickled_builders_in_a_fresh_p
         remote = pool.submit(sweep_cases.unpickle_and_run, pickle.dumps(cases)).result()
     for (ok_l, here), (ok_r, there) in zip(local, remote):
         assert ok_l == ok_r == "ok", (here, there)
+        here, there = unpack_run(here), unpack_run(there)
         assert str(here["_engine"]) == str(there["_engine"]) == "compiled"
         for name in ["t", *record]:
             assert np.array_equal(here[name], there[name]), name  # bitwise: the same compiled loop, the same seeds
