@@ -47,7 +47,9 @@ import sys
 import tempfile
 import textwrap
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -75,6 +77,9 @@ from systems.simulate import simulate
 
 from .common import table
 from .settings import Setting, Settings, positive, whole_steps
+
+if TYPE_CHECKING:
+    from .sweep import Runner
 
 __all__ = ["chain", "generic25", "interpreted_bound", "measure", "run", "sweep_scaling"]
 
@@ -505,7 +510,7 @@ def compile_times() -> dict:
     }
 
 
-def warm_worker(build, hold: float) -> dict:
+def warm_worker(build: Callable[[], Any], hold: float) -> dict:
     """A sweep's warm-up case: compile the loop ``build()`` in this worker, then hold it ``hold`` seconds so
     that each worker of the pool takes one warm-up case."""
     from .common import warm_up
@@ -535,7 +540,7 @@ def _sweep_cases(n: int, t: float, tag: str) -> list:
     ]
 
 
-def _warm(runner, folder: Path) -> tuple[float, int]:
+def _warm(runner: Runner, folder: Path) -> tuple[float, int]:
     """Start ``runner`` and compile the loop in each of its workers: the seconds it took and the workers warmed."""
     from systems.maglev.sensorless_loop import sensorless_loop
 
@@ -548,7 +553,7 @@ def _warm(runner, folder: Path) -> tuple[float, int]:
     return time.perf_counter() - t0, len(pids)
 
 
-def _timed(runner, cases: list, folder: Path, chunk: int | None = None) -> float:
+def _timed(runner: Runner, cases: list, folder: Path, chunk: int | None = None) -> float:
     from .sweep import run_cases
 
     t0 = time.perf_counter()

@@ -26,10 +26,14 @@ import zlib
 from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .settings import SettingError
+
+if TYPE_CHECKING:  # the sweep module imports this one
+    from .sweep import Builder, Case, Runner
 
 PACKAGES = ("numpy", "scipy", "control", "numba", "filterpy", "matplotlib")
 #: The packages whose versions can change the numbers of a finished run (matplotlib only draws them).
@@ -198,7 +202,7 @@ class StudyContext:
         out: Path,
         settings: dict,
         *,
-        runner=None,
+        runner: Runner | None = None,
         fresh: bool = False,
         chunk: int | None = None,
         progress: bool = True,
@@ -240,7 +244,7 @@ class StudyContext:
         self.written.add(path)
         return data
 
-    def map(self, cases: list) -> list[dict]:
+    def map(self, cases: list[Case]) -> list[dict]:
         """The arrays of each :class:`studies.sweep.Case`, in order: from runs/, or computed on the
         context's runner and kept in runs/ as each finishes (:func:`studies.sweep.run_cases`)."""
         from .sweep import Runner, run_cases
@@ -292,7 +296,7 @@ class StudyContext:
         (self.out / "report.md").write_text(f"# Study `{self.name}`\n\n" + "\n".join(self.report))
 
 
-def warm_up(diagram, engine: str) -> None:
+def warm_up(diagram: Any, engine: str) -> None:
     """Compile ``diagram`` now unless ``engine`` is ``"interpreted"``: once per diagram shape in a process
     (the compiler keeps it), so that ``engine="auto"`` picks the same engine for a run whatever ran
     before it in the process (it weighs the compile it would pay). A diagram that cannot compile is
@@ -304,7 +308,9 @@ def warm_up(diagram, engine: str) -> None:
             compiler.compile_diagram(diagram)
 
 
-def simulate_loop(build, t_final: float, dt: float, record: list[str], record_every: int, engine: str) -> dict:
+def simulate_loop(
+    build: Callable[[], Any], t_final: float, dt: float, record: list[str], record_every: int, engine: str
+) -> dict:
     """Simulate the loop ``build()`` builds; keep a partial run on failure (the compute of :func:`loop_case`).
 
     ``build()`` returns a diagram with ``run(t_final, dt, record=, record_every=, engine=)`` (a
@@ -339,14 +345,14 @@ def simulate_loop(build, t_final: float, dt: float, record: list[str], record_ev
 
 def loop_case(
     key: dict,
-    build,
+    build: Builder,
     t_final: float,
     dt: float,
     record: list[str],
     record_every: int,
     engine: str,
     label: str = "",
-):
+) -> Case:
     """The :class:`studies.sweep.Case` of one loop run: :func:`simulate_loop` of the
     :class:`studies.sweep.Builder` ``build``, named in runs/ by ``key`` plus the run's own settings."""
     from .sweep import Case
@@ -373,7 +379,7 @@ def loop_result(data: dict) -> dict:
     return data
 
 
-def run_loops(ctx: StudyContext, cases: list) -> list[dict]:
+def run_loops(ctx: StudyContext, cases: list[Case]) -> list[dict]:
     """The runs of :func:`loop_case` cases (``ctx.map``), each as :func:`loop_result` gives it."""
     return [loop_result(d) for d in ctx.map(cases)]
 

@@ -60,6 +60,7 @@ from concurrent import futures
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -82,7 +83,7 @@ class SweepError(RuntimeError):
 
 
 # -- what travels to a worker ------------------------------------------------------------------------
-def resolve(target: str):
+def resolve(target: str) -> Any:
     """The object ``"module:qualified.name"`` names (imported here).
 
     Examples
@@ -139,7 +140,7 @@ def reference(fn: Callable, what: str = "function") -> str:
     return f"{module}:{qual}"
 
 
-def check_plain(value, what: str) -> None:
+def check_plain(value: Any, what: str) -> None:
     """Raise ``TypeError`` naming ``what`` unless ``value`` is plain data that any worker rebuilds the same:
     None, numbers, strings, numpy arrays, lists, tuples and dicts (string keys) of them, and builders."""
     if value is None or isinstance(value, (bool, int, float, complex, str, np.generic, Builder)):
@@ -188,7 +189,7 @@ class Builder:
     def __post_init__(self) -> None:
         check_plain(self.kwargs, f"Builder {self.target}: kwargs")
 
-    def __call__(self):
+    def __call__(self) -> Any:
         return resolve(self.target)(**self.kwargs)
 
 
