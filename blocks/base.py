@@ -189,7 +189,13 @@ def param_index(block: str, *fields: str | tuple[str, int | None]) -> tuple:
         offset = None if size is None else offset + size
     cls = namedtuple(f"{block}Params", names)
     cls._sizes = tuple(sizes)
+    cls._fields_declared = (block, *fields)
+    cls.__reduce__ = _remake_index  # the class is made here, not found by name: pickle remakes it
     return cls(*offsets)
+
+
+def _remake_index(index) -> tuple:
+    return (param_index, type(index)._fields_declared)
 
 
 def _check_index(kind: str, index, slices: Mapping[str, slice]) -> None:

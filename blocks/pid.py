@@ -92,8 +92,17 @@ def _declare(who: str, kp, ki, kd, N, limits, kb, feedthrough) -> tuple[dict, li
         "has_integral": Param(float(has_i), _FLAG, structural="whether it has an integral state, which ki= sets"),
         "has_derivative": Param(float(has_d), _FLAG, structural="whether it has a filter state, which kd= sets"),
     }
-    ordered = Relation(("limited", "lower", "upper"), lambda on, lo, hi: on == 0.0 or lo < hi, "lower < upper")
+    ordered = Relation(("limited", "lower", "upper"), _limits_ordered, "lower < upper")
     return params, [ordered], ["integral"] * has_i + ["filter"] * has_d
+
+
+# module-level, not lambdas: a block's relations pickle with it (a sweep sends diagrams to workers)
+def _limits_ordered(limited: float, lower: float, upper: float) -> bool:
+    return limited == 0.0 or lower < upper
+
+
+def _forward_filter_stable(has_derivative: float, n: float, period: float, method: float) -> bool:
+    return has_derivative == 0.0 or method != 0.0 or n * period < 2.0
 
 
 class PID(Block):
@@ -221,7 +230,7 @@ class DiscretePID(Block):
         params["method"] = Param(float(_METHODS[method]), structural="the discretization, which method= sets")
         stable = Relation(
             ("has_derivative", "N", "sample_period", "method"),
-            lambda on, n, t, m: on == 0.0 or m != 0.0 or n * t < 2.0,
+            _forward_filter_stable,
             "N sample_period < 2 for method='forward' (a stable derivative filter)",
         )
         super().__init__(

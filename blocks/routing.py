@@ -7,6 +7,8 @@ Demux copy ``u`` to ``y``; they differ in the ports they declare.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .base import Block, Param, param_index
@@ -86,19 +88,21 @@ class Demux(Block):
 _SELECTOR = param_index("Selector", ("indices", None))
 
 
+def _indices(who: str, name: str, value) -> np.ndarray:
+    arr = np.atleast_1d(real_array(who, name, value))
+    if arr.ndim != 1 or arr.size < 1:
+        raise ValueError(f"{who}: {name} must be a 1-D sequence of at least one index, got shape {arr.shape}")
+    return arr
+
+
+def _indices_below(size: int, arr: np.ndarray) -> bool:
+    return bool(np.all(np.isfinite(arr) & (arr == np.round(arr)) & (arr >= 0) & (arr < size)))
+
+
 def _index_check(size: int) -> Check:
     """The check of entry indices of a port of ``size`` entries: whole numbers in ``[0, size)``."""
-
-    def convert(who: str, name: str, value) -> np.ndarray:
-        arr = np.atleast_1d(real_array(who, name, value))
-        if arr.ndim != 1 or arr.size < 1:
-            raise ValueError(f"{who}: {name} must be a 1-D sequence of at least one index, got shape {arr.shape}")
-        return arr
-
-    def accepts(arr: np.ndarray) -> bool:
-        return bool(np.all(np.isfinite(arr) & (arr == np.round(arr)) & (arr >= 0) & (arr < size)))
-
-    return Check(f"whole numbers in [0, {size})", convert, accepts)
+    # partial, not a closure: a block's checks pickle with it (a sweep sends diagrams to workers)
+    return Check(f"whole numbers in [0, {size})", _indices, functools.partial(_indices_below, size))
 
 
 class Selector(Block):

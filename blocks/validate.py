@@ -89,40 +89,117 @@ def _real_array(who: str, name: str, value) -> np.ndarray:
     return arr
 
 
+class Within:
+    """``low <= v <= high`` (``high_open``: ``v < high``), a predicate that pickles, unlike a lambda.
+
+    A diagram sent to another process (a sweep's worker) carries its blocks' checks, so that an
+    override there is checked as it is here.
+
+    Examples
+    --------
+    >>> Within(0, 10, high_open=True)(10)
+    False
+    """
+
+    def __init__(self, low: float = -math.inf, high: float = math.inf, *, high_open: bool = False) -> None:
+        self.low, self.high, self.high_open = low, high, high_open
+
+    def __call__(self, v) -> bool:
+        return self.low <= v and (v < self.high if self.high_open else v <= self.high)
+
+    def __repr__(self) -> str:
+        return f"Within({self.low!r}, {self.high!r}, high_open={self.high_open!r})"
+
+
+class Above:
+    """``v > low``: the strict lower bound :class:`Within` does not state.
+
+    Examples
+    --------
+    >>> Above(0.0)(0.0)
+    False
+    """
+
+    def __init__(self, low: float) -> None:
+        self.low = low
+
+    def __call__(self, v) -> bool:
+        return v > self.low
+
+
+class Below:
+    """``v < high``.
+
+    Examples
+    --------
+    >>> Below(0.0)(-1.0)
+    True
+    """
+
+    def __init__(self, high: float) -> None:
+        self.high = high
+
+    def __call__(self, v) -> bool:
+        return v < self.high
+
+
+class OneOf:
+    """Every entry of an array is one of ``values``.
+
+    Examples
+    --------
+    >>> OneOf((0.0, 1.0))(np.array([1.0, 0.0]))
+    True
+    """
+
+    def __init__(self, values: tuple[float, ...]) -> None:
+        self.values = np.asarray(values, dtype=float)
+
+    def __call__(self, arr) -> bool:
+        return bool(np.all(np.isin(arr, self.values)))
+
+
+class WholeNumber:
+    """The conversion of :func:`integer`: an ``int`` from an integral number (not a bool), else an error."""
+
+    def __init__(self, valid: str) -> None:
+        self.valid = valid
+
+    def __call__(self, who: str, name: str, value) -> int:
+        if isinstance(value, np.ndarray) and value.shape == ():
+            value = value.item()
+        if not isinstance(value, numbers.Real):
+            raise TypeError(f"{who}: parameter {name} must be {self.valid}, got {value!r}")
+        whole = isinstance(value, numbers.Integral) or (math.isfinite(value) and int(value) == value)
+        if isinstance(value, bool) or not whole:
+            raise ValueError(f"{who}: parameter {name} must be {self.valid}, got {value!r}")
+        return int(value)
+
+
 def integer(valid: str, accepts: Callable[[int], bool]) -> Check:
     """The check of an integer (an integral float passes, a bool does not) for which ``accepts`` holds.
 
     A non-number is a ``TypeError``, a bool, a fraction or a rejected integer a ``ValueError``.
+    ``accepts`` should pickle (a :class:`Within`, not a lambda) for a block sent to another process.
 
     Examples
     --------
-    >>> integer("an integer in [0, 10)", lambda v: 0 <= v < 10)("Block", "n", 3.0)
+    >>> integer("an integer in [0, 10)", Within(0, 10, high_open=True))("Block", "n", 3.0)
     3
     """
-
-    def convert(who: str, name: str, value) -> int:
-        if isinstance(value, np.ndarray) and value.shape == ():
-            value = value.item()
-        if not isinstance(value, numbers.Real):
-            raise TypeError(f"{who}: parameter {name} must be {valid}, got {value!r}")
-        whole = isinstance(value, numbers.Integral) or (math.isfinite(value) and int(value) == value)
-        if isinstance(value, bool) or not whole:
-            raise ValueError(f"{who}: parameter {name} must be {valid}, got {value!r}")
-        return int(value)
-
-    return Check(valid, convert, accepts)
+    return Check(valid, WholeNumber(valid), accepts)
 
 
 #: Any finite real number.
 finite = Check("finite", _real)
 #: A scalar or an array, every entry finite; returns the array.
 finite_array = Check("finite", _real_array)
-positive = Check("> 0", _real, lambda v: v > 0)
-nonnegative = Check(">= 0", _real, lambda v: v >= 0)
-negative = Check("< 0", _real, lambda v: v < 0)
-positive_int = integer("a positive integer", lambda v: v >= 1)
+positive = Check("> 0", _real, Above(0.0))
+nonnegative = Check(">= 0", _real, Within(0.0))
+negative = Check("< 0", _real, Below(0.0))
+positive_int = integer("a positive integer", Within(1))
 #: A noise stream's seed: a whole number the kernels hold exactly as a float.
-seed = integer("an integer in [0, 2**53)", lambda v: 0 <= v < 2**53)
+seed = integer("an integer in [0, 2**53)", Within(0, 2**53, high_open=True))
 
 
 def in_range(low: float, high: float) -> Check:
@@ -133,13 +210,12 @@ def in_range(low: float, high: float) -> Check:
     >>> in_range(0.0, 1.0).valid
     'in [0.0, 1.0]'
     """
-    return Check(f"in [{low}, {high}]", _real, lambda v: low <= v <= high)
+    return Check(f"in [{low}, {high}]", _real, Within(low, high))
 
 
 def each_of(values: tuple[float, ...], valid: str) -> Check:
     """The check of an array whose every entry is one of ``values`` (``valid`` says so in words)."""
-    allowed = np.asarray(values, dtype=float)
-    return Check(valid, _real_array, lambda arr: bool(np.all(np.isin(arr, allowed))))
+    return Check(valid, _real_array, OneOf(values))
 
 
 def instance(who: str, name: str, value, cls: type, example: str):

@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from blocks.rng import sample_bits
-from blocks.validate import integer
+from blocks.validate import Within, integer
 
 from . import interpreted
 from .diagram import Diagram
@@ -27,7 +27,7 @@ from .simulate import check_engine, choose_engine, feed_inputs
 
 __all__ = ["run_seed", "seed_params", "simulate_batch"]
 
-_SEED64 = integer("an integer in [0, 2**64)", lambda v: 0 <= v < 2**64)
+_SEED64 = integer("an integer in [0, 2**64)", Within(0, 2**64, high_open=True))
 
 
 def run_seed(seed: int, block_seed: int) -> int:

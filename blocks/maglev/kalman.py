@@ -17,6 +17,7 @@ re-seeded from that state at every sample hit.
 
 from __future__ import annotations
 
+import functools
 import threading
 
 import numpy as np
@@ -67,15 +68,16 @@ def _spd_check(shape: tuple[int, int], what: str) -> Check:
     n = shape[0]
     return Check(
         f"a {n}x{n} symmetric positive-definite matrix (or its {n} diagonal entries): {what}",
-        lambda who, name, value: _spd(who, name, value, shape, what),
+        functools.partial(_spd, shape=shape, what=what),
     )
 
 
+def _variance(who: str, name: str, value) -> float:
+    return _spd(who, name, value, (1, 1), "the current's variance [A^2]")[0, 0]
+
+
 _Q = _spd_check((4, 4), "process noise per sample of (lambda, q - c, p, R)")
-_VARIANCE = Check(
-    "> 0 (the current's variance [A^2])",
-    lambda who, name, value: _spd(who, name, value, (1, 1), "the current's variance [A^2]")[0, 0],
-)
+_VARIANCE = Check("> 0 (the current's variance [A^2])", _variance)
 
 
 class KalmanObserver(Block):
