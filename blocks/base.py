@@ -239,6 +239,16 @@ def _ports(kind: str, spec, block: str) -> tuple[Port, ...]:
     return tuple(ports)
 
 
+def _units(block: str, units: Mapping[str, str], ports: tuple[Port, ...]) -> dict[str, str]:
+    names = [p.name for p in ports]
+    for name, unit in units.items():
+        if name not in names:
+            raise ValueError(f"{block}: units name unknown port {name!r}; ports are {names}")
+        if not isinstance(unit, str) or not unit:
+            raise ValueError(f"{block}: the unit of port {name!r} must be a non-empty string, got {unit!r}")
+    return dict(units)
+
+
 class Block:
     """Base class of every leaf block.
 
@@ -275,6 +285,10 @@ class Block:
         the class's ``param_index`` by default (a :class:`blocks.Function`
         passes its function's). Checked against ``params``: the same names in
         the same order at the same offsets.
+    units : mapping port name -> str, optional
+        The unit of input and output ports (``{"q": "m"}``): shown in the block
+        catalogue, and on the axes of :meth:`systems.Result.plot` for the
+        outputs a run records.
     """
 
     python_only: ClassVar[bool] = False
@@ -314,10 +328,12 @@ class Block:
         hold_output: bool = True,
         relations: Sequence[Relation] = (),
         param_index: tuple | None = None,
+        units: Mapping[str, str] | None = None,
     ) -> None:
         kind = type(self).__name__
         self.inputs = _ports("input", inputs, kind)
         self.outputs = _ports("output", outputs, kind)
+        self.port_units = _units(kind, units or {}, self.inputs + self.outputs)
         if state not in ("none", "continuous", "discrete"):
             raise ValueError(f"{kind}: state must be 'none', 'continuous' or 'discrete', got {state!r}")
         self.state_kind = state
@@ -398,6 +414,11 @@ class Block:
     @property
     def kind(self) -> str:
         return type(self).__name__
+
+    @property
+    def output_units(self) -> dict[str, str]:
+        """The declared units of the output ports, by port name."""
+        return {p.name: self.port_units[p.name] for p in self.outputs if p.name in self.port_units}
 
     @property
     def n_states(self) -> int:

@@ -125,8 +125,10 @@ EXAMPLES: dict[str, Callable[[], Block]] = {
 }
 
 
-def _ports(ports) -> str:
-    return ", ".join(f"`{p.name}`[{p.size}]" for p in ports) or "none"
+def _ports(ports, units) -> str:
+    return (
+        ", ".join(f"`{p.name}`[{p.size}]" + (f" [{units[p.name]}]" if p.name in units else "") for p in ports) or "none"
+    )
 
 
 def _layout(blk: Block) -> str:
@@ -181,8 +183,8 @@ def describe(blk: Block) -> dict[str, str]:
     return {
         "block": blk.kind,
         "summary": (type(blk).__doc__ or "").strip().splitlines()[0] if type(blk).__doc__ else "",
-        "inputs": _ports(blk.inputs),
-        "outputs": _ports(blk.outputs),
+        "inputs": _ports(blk.inputs, blk.port_units),
+        "outputs": _ports(blk.outputs, blk.port_units),
         "parameters": _params(blk),
         "layout of p": _layout(blk) or "empty",
         "states": f"{states} ({blk.state_kind})" if states else "none",

@@ -16,6 +16,7 @@ IDA_PBC_GAINS = {"Kp": 200.7, "alpha": 33.4}
 #: Section VI-C: the backstepping + integral controller's ``Ki``, ``gamma1``, ``gamma2``.
 BACKSTEPPING_GAINS = {"Ki": 1.0, "gamma1": 340.0, "gamma2": 3.0}
 
+_UNITS = {"lam": "Wb", "q": "m", "p": "kg m/s", "i": "A", "R": "Ohm", "q_ref": "m", "u": "V"}
 _IDAPBC = param_index("IDAPBC", "m", "g", "k", "Kp", "alpha")
 _BACKSTEPPING = param_index("BacksteppingIntegral", "m", "g", "R", "c", "k", "Ki", "gamma1", "gamma2")
 _FEEDBACK = param_index("IntegralStateFeedback", "lam_star", "k1", "k2", "k3", "ki")
@@ -53,6 +54,7 @@ class IDAPBC(Block):
         super().__init__(
             inputs={"lam": 1, "q": 1, "p": 1, "i": 1, "R": 1, "q_ref": 1},
             outputs={"u": 1},
+            units=_UNITS,
             params={**params.declared("m", "g", "k"), "Kp": Param(Kp, positive), "alpha": Param(alpha, positive)},
         )
 
@@ -87,6 +89,7 @@ class BacksteppingIntegral(Block):
         super().__init__(
             inputs={"q": 1, "p": 1, "q_ref": 1},
             outputs={"u": 1},
+            units={"q": "m", "p": "kg m/s", "q_ref": "m", "u": "V"},
             params={
                 **params.declared(),
                 "Ki": Param(Ki, nonnegative),
@@ -151,6 +154,7 @@ class IntegralStateFeedback(Block):
         super().__init__(
             inputs={"lam": 1, "q": 1, "p": 1, "i": 1, "R": 1, "q_ref": 1},
             outputs={"u": 1},
+            units=_UNITS,
             params={
                 "lam_star": Param(params.flux_eq, positive, unit="Wb"),
                 "k1": Param(k1, finite),

@@ -185,6 +185,7 @@ class KalmanObserver(Block):
         super().__init__(
             inputs={"u": 1, "i": 1},
             outputs={"lam_hat": 1, "q_hat": 1, "p_hat": 1, "R_hat": 1, "yv_hat": 1, "std": _N},
+            units={"u": "V", "i": "A", "lam_hat": "Wb", "q_hat": "m", "p_hat": "kg m/s", "R_hat": "Ohm", "yv_hat": "m"},
             params={
                 **P.declared("m", "g", "c", "k"),
                 "Q": Param(np.diag([1e-6**2, 1e-8**2, 1e-7**2, 1e-4**2]) if Q is None else Q, _Q),

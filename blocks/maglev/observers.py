@@ -74,6 +74,7 @@ class VirtualOutput(Block):
         super().__init__(
             inputs={"theta2": 1},
             outputs={"yv_hat": 1},
+            units={"theta2": "m s", "yv_hat": "m"},
             params={"eps": Param(eps, positive, unit="s"), "l": Param(l, negative, unit="m")},
         )
 
@@ -104,6 +105,7 @@ class AlgebraicFlux(Block):
         super().__init__(
             inputs={"y": 1, "yv_hat": 1},
             outputs={"lam_alg": 1},
+            units={"y": "A", "yv_hat": "m", "lam_alg": "Wb"},
             params={"l": Param(l, negative, unit="m")},
         )
 
@@ -142,6 +144,7 @@ class FluxObserver(Block):
         super().__init__(
             inputs={"u": 1, "y": 1, "yv_hat": 1, "R_hat": 1},
             outputs={"lam_hat": 1},
+            units={"u": "V", "y": "A", "yv_hat": "m", "R_hat": "Ohm", "lam_hat": "Wb"},
             params={**params.declared("k"), "gamma_lambda": Param(gamma_lambda, positive)},
             state="continuous",
             x0=[finite("FluxObserver", "lam0", lam0)],
@@ -196,6 +199,7 @@ class KKLMomentumObserver(Block):
         super().__init__(
             inputs={"lam_hat": 1, "yv_hat": 1},
             outputs={"p_hat": 1},
+            units={"lam_hat": "Wb", "yv_hat": "m", "p_hat": "kg m/s"},
             params={
                 **params.declared("m", "g", "k"),
                 "gamma_p": Param(gamma_p, positive),
@@ -254,6 +258,7 @@ class LuenbergerMomentumObserver(Block):
         super().__init__(
             inputs={"lam_hat": 1, "yv_hat": 1},
             outputs={"p_hat": 1},
+            units={"lam_hat": "Wb", "yv_hat": "m", "p_hat": "kg m/s"},
             params={**params.declared("m", "g", "k"), "c1": Param(c1, positive), "c2": Param(c2, positive)},
             state="continuous",
             x0=[finite("LuenbergerMomentumObserver", f"z0[{j}]", v) for j, v in enumerate(z0)],

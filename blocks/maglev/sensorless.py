@@ -155,6 +155,7 @@ class AdaptiveFlux(Block):
         super().__init__(
             inputs={"u": 1, "y": 1, "Llt": 1, "rlt": 1},
             outputs={"lam_hat": 1, "R_hat": 1},
+            units={"u": "V", "y": "A", "lam_hat": "Wb", "R_hat": "Ohm"},
             params=params.declared("k"),
             state="continuous",
             x0=[finite("AdaptiveFlux", "lam0", lam0), finite("AdaptiveFlux", "R0", R0)],
