@@ -3,6 +3,8 @@
 import re
 from pathlib import Path
 
+import pytest
+
 DOC = Path(__file__).resolve().parents[1] / "docs" / "architecture.md"
 
 
@@ -19,6 +21,7 @@ def test_architecture_examples_run():
     np.testing.assert_array_equal(res["filt.y"], 2 * res["filt.f.y"])
 
 
+@pytest.mark.slow  # runs every docstring example, compiled ones included
 def test_docstring_examples_run():
     # every Examples section of the library is a doctest: an example that drifts from the code fails here
     import doctest

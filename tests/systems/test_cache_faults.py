@@ -20,6 +20,8 @@ from blocks import Constant, Gain, LowPass
 from systems import Diagram, compiler
 from systems.simulate import simulate
 
+pytestmark = pytest.mark.slow  # each test compiles a loop cold and damages its cache
+
 
 def _diagram(k: float = 2.0) -> Diagram:
     d = Diagram()

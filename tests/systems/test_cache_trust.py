@@ -26,6 +26,8 @@ from blocks import Constant, Gain, LowPass
 from systems import Diagram, cache, compiler
 from systems.simulate import simulate
 
+pytestmark = pytest.mark.slow  # each test compiles a loop cold into a cache of its own
+
 ROOT = Path(__file__).resolve().parents[2]
 OTHER_UID = 4242  # a user that is not this process's
 

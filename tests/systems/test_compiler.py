@@ -343,6 +343,7 @@ print(json.dumps({{"before": before, "hits": sum(stats.cache_hits.values()),
 """
 
 
+@pytest.mark.slow  # compiles in two fresh processes
 def test_disk_cache_is_reused_across_processes(tmp_path):
     import json
 

@@ -101,6 +101,7 @@ def _counting():
     return d, calls
 
 
+@pytest.mark.slow  # allocates until the memory check refuses
 @pytest.mark.parametrize("engine", ["interpreted", "auto"])
 def test_a_record_that_does_not_fit_fails_before_the_run(monkeypatch, engine):
     d, calls = _counting()

@@ -29,7 +29,8 @@ from systems.simulate import EngineFallbackWarning, simulate
 
 simulate_mod = importlib.import_module("systems.simulate")
 
-pytestmark = pytest.mark.usefixtures("cache_dir")  # tests/systems/conftest.py: a fresh disk cache
+# slow: each test compiles several loops cold, in fresh caches
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("cache_dir")]  # tests/systems/conftest.py: a fresh disk cache
 
 GAIN = np.array([2.0])
 SCALE = np.array([10.0])

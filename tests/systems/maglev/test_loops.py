@@ -12,6 +12,8 @@ from systems import SimulationError
 from systems.maglev.loops import IDA_PBC_GAINS, REFERENCE_HIGH, experiment_loop, paper_loop, pulse_reference
 from systems.maglev.observer import EXPERIMENT_TUNING, SIMULATION_TUNING
 
+pytestmark = pytest.mark.slow  # the paper's loops, compiled and run for seconds
+
 P = SIMULATION_PARAMS
 DT = SIMULATION_TUNING.eps / 20
 

@@ -17,6 +17,8 @@ from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver
 from systems.maglev.sensorless import SENSORLESS_TUNING, SensorlessObserver, SensorlessTuning
 from systems.maglev.sensorless_loop import sensorless_loop
 
+pytestmark = pytest.mark.slow  # whole sensorless loops, compiled and run for seconds
+
 P = SIMULATION_PARAMS
 T = SENSORLESS_TUNING
 DT = 1e-4  # eps / 100
