@@ -1,0 +1,837 @@
+"""Study ``replay``: a recording of ``t``, ``u``, ``i`` (and ``q``) through any of the observers, offline.
+
+``python -m studies run replay --set file=PATH --set 'observers=["adaptive","ekf"]'`` reads a CSV
+(a header ``t,u,i[,q]``, ``#`` comment lines) or an NPZ (arrays ``t``, ``u``, ``i``, optionally ``q``),
+checks it (:func:`load_recording`, the checks in :data:`CHECKS`), replays the measured voltage and
+current into each observer (a case of the sweep runner each) and reports the estimates, and the
+position errors where ``q`` was recorded. Without ``file`` it replays the shipped recording
+(:mod:`studies.recording`, :data:`studies.recording.SHIPPED`).
+
+How the samples reach the observers (``docs/replay.md``)
+---------------------------------------------------------
+* The nominal sample period ``T`` is the median of the differences of ``t``, snapped to the nearest
+  whole fraction ``eps / N`` of the probing period; each sample gets the nominal index
+  ``n_j = round((t_j - t_0) / T)``; gaps in ``n`` are the dropped samples, and the clock's jitter is
+  ``t_j - n_j T`` minus its mean.
+* Continuous observers (``adaptive``, ``sliding``, ``sliding_R0``): the recorded ``u``, ``i`` are held
+  (:class:`blocks.playback.Playback`, ``hold=True``) from their recorded times, on RK4 steps of
+  ``dt = T / substeps``. A sample takes effect at the first step at or after its recorded time: late by
+  less than ``dt`` (exactly on time where ``t_j`` is a step, as with a clean clock); the report gives
+  the mean and largest lateness. Over a dropped sample the last one is held. Their estimates are read
+  at the recorded times (linear interpolation between steps).
+* Kalman filters (``ekf``, ``ukf``): fixed-period discrete filters, so they take sample ``j`` at their
+  hit ``n_j`` (period ``T``): the filter's timing error is the clock's jitter, and at the hit of a
+  dropped sample the held previous sample is used again (updated with twice). Its estimate at sample
+  ``j`` is its posterior after hit ``n_j``.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from blocks.maglev import SIMULATION_PARAMS
+from blocks.timing import TOL
+from systems import SimulationError, simulate
+from systems.maglev.observer import SIMULATION_TUNING
+
+from .baselines import estimator_makers, replay_diagram
+from .common import StudyContext, matplotlib_pyplot, table
+from .metrics import mean_ci, with_interval
+from .recording import SHIPPED
+from .settings import ENGINE, Setting, SettingError, Settings, each, length, non_negative, nonempty, positive
+from .sweep import Case
+
+#: Bump to invalidate cached runs when the computation changes.
+VERSION = 1
+P, TU = SIMULATION_PARAMS, SIMULATION_TUNING
+OBSERVERS = ("adaptive", "sliding", "sliding_R0", "ekf", "ukf")
+KALMAN = ("ekf", "ukf")
+LABELS = {
+    "adaptive": "adaptive (paper)",
+    "sliding": "sliding window, R = 2.52",
+    "sliding_R0": "sliding window, R = R0",
+    "ekf": "EKF",
+    "ukf": "UKF",
+}
+QUANTITIES = ("q", "lam", "p", "R")
+REQUIRED, OPTIONAL = ("t", "u", "i"), ("q",)
+#: Bounds a recording of this rig must respect (docs/replay.md says why).
+I_MAX, U_MAX, T0_MAX = 10.0, 50.0, 60.0
+#: The fewest samples per probing period the demodulating observers can be fed.
+MIN_SAMPLES_PER_PERIOD = 10
+#: What :func:`load_recording` checks, as the report and the docs state it.
+CHECKS = (
+    "columns t, u, i present (q optional), 1-D, of equal length, at least 20 rows",
+    "every value finite (no NaN, no inf)",
+    "t [s]: strictly increasing, t[0] in [0, 60] s (the observers' probing reference starts at t = 0)",
+    f"t: the median sample period T gives at least {MIN_SAMPLES_PER_PERIOD} samples per probing period eps "
+    "(a t in ms fails here), the jitter stays under T/2, no gap is longer than eps",
+    f"i [A]: |i| < {I_MAX:g} A (a column in mA fails), median i > 0 (i = lambda (c - q) / k > 0 for the "
+    "levitated ball; a negative one is a flipped sign)",
+    f"u [V]: |u| < {U_MAX:g} V (a column in mV fails)",
+    "q [m]: |q| < c, the air gap (a column in mm fails)",
+)
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be replayed; the message names the file, the column, the row and what is valid."""
+
+
+@dataclass(frozen=True)
+class Recording:
+    """A checked recording: its columns and what :func:`sample_timing` found of its clock."""
+
+    path: str
+    t: np.ndarray
+    u: np.ndarray
+    i: np.ndarray
+    q: np.ndarray | None
+    meta: str
+    timing: dict
+
+
+# -- reading and checking -----------------------------------------------------
+def _read_npz(path: Path) -> tuple[dict, str, str]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            cols = {k: np.asarray(z[k]) for k in z.files if k != "meta"}
+            meta = str(z["meta"]) if "meta" in z.files else ""
+    except (OSError, ValueError) as err:
+        raise RecordingError(f"{path}: not a readable .npz file ({err})") from None
+    for name, v in cols.items():
+        if name in REQUIRED + OPTIONAL and (v.ndim != 1 or not np.issubdtype(v.dtype, np.number)):
+            raise RecordingError(
+                f"{path}: column {name!r} must be a 1-D numeric array, got {v.dtype} of shape {v.shape}"
+            )
+    return cols, meta, "row"
+
+
+def _read_csv(path: Path) -> tuple[dict, str, str]:
+    meta, header, rows = "", None, []
+    with open(path, newline="") as f:
+        for line_no, row in enumerate(csv.reader(f), start=1):
+            if not row or (row[0].lstrip().startswith("#")):
+                if row and not meta and header is None:
+                    meta = ",".join(row).lstrip("# ").strip()
+                continue
+            if header is None:
+                header = [c.strip() for c in row]
+                continue
+            if len(row) != len(header):
+                raise RecordingError(f"{path}: line {line_no} has {len(row)} fields, the header {len(header)}")
+            vals = []
+            for name, text in zip(header, row):
+                try:
+                    vals.append(float(text))
+                except ValueError:
+                    raise RecordingError(
+                        f"{path}: column {name!r}, line {line_no}: {text.strip()!r} is not a number"
+                    ) from None
+            rows.append(vals)
+    if header is None:
+        raise RecordingError(f"{path}: no header line (expected t,u,i[,q])")
+    data = np.array(rows, dtype=float).reshape(-1, len(header))
+    return {name: data[:, j] for j, name in enumerate(header)}, meta, "row"
+
+
+def _where(path, name: str, j: int, t: np.ndarray | None) -> str:
+    at = f" (t = {t[j]:.9g} s)" if t is not None and name != "t" and j < t.size else ""
+    return f"{path}: column {name!r}, row {j}{at}"
+
+
+def load_recording(path: str | Path, params=P, tuning=TU) -> Recording:
+    """Read and check a recording (``.npz`` or ``.csv``): :data:`CHECKS`, each failure a :class:`RecordingError`.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file. Rows are counted from 0, the first data row of a CSV being row 0.
+    params : BallParams
+        The plant (its air gap ``c`` bounds ``q``).
+    tuning : ObserverTuning
+        The probing (``eps`` bounds the sample period).
+
+    Returns
+    -------
+    Recording
+        The columns as float64 and the clock's :func:`sample_timing`.
+
+    Examples
+    --------
+    >>> rec = load_recording(SHIPPED)
+    >>> rec.timing["dropped"], rec.t.size
+    (5, 8995)
+    """
+    path = Path(path)
+    if not path.exists():
+        raise RecordingError(f"{path}: no such file")
+    if path.suffix.lower() == ".npz":
+        cols, meta, _ = _read_npz(path)
+    elif path.suffix.lower() == ".csv":
+        cols, meta, _ = _read_csv(path)
+    else:
+        raise RecordingError(f"{path}: the recording must be a .csv or .npz file, got {path.suffix!r}")
+    missing = [c for c in REQUIRED if c not in cols]
+    if missing:
+        raise RecordingError(
+            f"{path}: missing column(s) {', '.join(map(repr, missing))}; it has {sorted(cols)}, "
+            "needs t [s], u [V], i [A] and optionally q [m]"
+        )
+    n = cols["t"].size
+    for name in REQUIRED + OPTIONAL:
+        if name in cols and cols[name].size != n:
+            raise RecordingError(f"{path}: column {name!r} has {cols[name].size} rows, column 't' {n}")
+    if n < 20:
+        raise RecordingError(f"{path}: {n} rows; a replay needs at least 20")
+    c = {k: np.asarray(v, dtype=float) for k, v in cols.items() if k in REQUIRED + OPTIONAL}
+    t = c["t"]
+    for name, v in c.items():
+        bad = np.flatnonzero(~np.isfinite(v))
+        if bad.size:
+            j = int(bad[0])
+            raise RecordingError(
+                f"{_where(path, name, j, t if name != 't' else None)}: {v[j]!r} ({bad.size} non-finite value(s)); "
+                "every value must be finite"
+            )
+    d = np.diff(t)
+    if np.any(d <= 0):
+        j = int(np.flatnonzero(d <= 0)[0])
+        raise RecordingError(
+            f"{_where(path, 't', j + 1, None)}: t = {t[j + 1]!r} s after t = {t[j]!r} s at row {j}; "
+            "t must be strictly increasing (seconds)"
+        )
+    if not 0.0 <= t[0] <= T0_MAX:
+        raise RecordingError(
+            f"{_where(path, 't', 0, None)}: t[0] = {t[0]!r} s; it must be in [0, {T0_MAX:g}] s: the observers "
+            "generate their probing reference S(t) from t = 0, so t must be the time of the recording's probing "
+            "s(t) = A0 sin(2 pi t / eps)"
+        )
+    check_bounds(path, c, params)
+    timing = sample_timing(t, tuning.eps, path)
+    return Recording(str(path), t, c["u"], c["i"], c.get("q"), meta, timing)
+
+
+def check_bounds(path, c: dict, params=P) -> None:
+    """The unit checks of :data:`CHECKS` on the columns ``c`` (``i``, ``u``, and ``q`` if present).
+
+    Parameters
+    ----------
+    path : str or Path
+        Named in the errors.
+    c : dict
+        The float columns.
+    params : BallParams
+        Its ``c`` bounds ``q``.
+    """
+    t = c["t"]
+    big = np.flatnonzero(np.abs(c["i"]) >= I_MAX)
+    if big.size:
+        j = int(big[0])
+        raise RecordingError(
+            f"{_where(path, 'i', j, t)}: i = {c['i'][j]!r}; the current must be in A with |i| < {I_MAX:g} A "
+            f"(this coil carries about {params.current_eq(0.0):.3g} A at rest): a column in mA? divide it by 1000"
+        )
+    if np.median(c["i"]) <= 0:
+        raise RecordingError(
+            f"{path}: column 'i': median {np.median(c['i']):.4g} A; the current must be positive "
+            "(i = lambda (c - q) / k > 0 for the levitated ball): a flipped sign?"
+        )
+    big = np.flatnonzero(np.abs(c["u"]) >= U_MAX)
+    if big.size:
+        j = int(big[0])
+        raise RecordingError(
+            f"{_where(path, 'u', j, t)}: u = {c['u'][j]!r}; the voltage must be in V with |u| < {U_MAX:g} V: "
+            "a column in mV? divide it by 1000"
+        )
+    if "q" in c:
+        big = np.flatnonzero(np.abs(c["q"]) >= params.c)
+        if big.size:
+            j = int(big[0])
+            mm = float(np.max(np.abs(c["q"])))
+            hint = " (the values look like millimetres: divide by 1000)" if params.c <= mm < 1000 * params.c else ""
+            raise RecordingError(
+                f"{_where(path, 'q', j, t)}: q = {c['q'][j]!r}; the position must be in m with |q| < c = "
+                f"{params.c:g} m, the air gap{hint}"
+            )
+
+
+def sample_timing(t: np.ndarray, eps: float = TU.eps, path="recording") -> dict:
+    """The recording's clock: nominal period, nominal indices, dropped samples and jitter.
+
+    Parameters
+    ----------
+    t : ndarray
+        Strictly increasing sample times [s].
+    eps : float
+        The probing period [s]; the nominal period is snapped to ``eps / N``.
+    path : str or Path
+        Named in the errors.
+
+    Returns
+    -------
+    dict
+        ``period_median`` (median of the differences), ``period`` (snapped to ``eps / N``),
+        ``per_probing_period`` (``N``), ``index`` (nominal index of each sample), ``offset`` [s],
+        ``dropped`` (count), ``gaps`` (rows after which samples are missing, and how many),
+        ``jitter`` (per sample [s]), ``jitter_std``, ``jitter_max``.
+
+    Examples
+    --------
+    >>> tm = sample_timing(np.array([0.0, 1.0, 2.0, 4.0, 5.0]) * TU.eps / 20)
+    >>> tm["per_probing_period"], tm["dropped"], tm["gaps"]
+    (20, 1, [[2, 1]])
+    """
+    med = float(np.median(np.diff(t)))
+    N = round(eps / med)
+    if N < MIN_SAMPLES_PER_PERIOD:
+        ms = " (a t in ms? it must be in s)" if eps / (med / 1000.0) >= MIN_SAMPLES_PER_PERIOD else ""
+        raise RecordingError(
+            f"{path}: column 't': median sample period {med:.6g} s is {eps / med:.3g} samples per probing period "
+            f"eps = {eps:.6g} s; the observers need at least {MIN_SAMPLES_PER_PERIOD} "
+            f"(a period <= {eps / MIN_SAMPLES_PER_PERIOD:.4g} s){ms}"
+        )
+    T = eps / N
+    n = np.round((t - t[0]) / T).astype(np.int64)
+    jit = t - t[0] - n * T
+    offset = float(t[0] + np.mean(jit))
+    jit = t - offset - n * T
+    step = np.diff(n)
+    if np.any(step < 1) or np.any(np.abs(jit) >= 0.5 * T):
+        bad = np.flatnonzero(np.abs(jit) >= 0.5 * T)
+        j = int(bad[0]) if bad.size else int(np.flatnonzero(step < 1)[0]) + 1
+        raise RecordingError(
+            f"{path}: column 't', row {j}: t = {t[j]!r} s is {jit[j]:.3g} s off the nominal clock of period "
+            f"{T:.6g} s; the jitter must stay under half a period ({T / 2:.4g} s)"
+        )
+    long = np.flatnonzero(step * T > eps * (1 + 1e-9))
+    if long.size:
+        j = int(long[0])
+        raise RecordingError(
+            f"{path}: column 't', rows {j}-{j + 1}: a gap of {t[j + 1] - t[j]:.6g} s ({step[j] - 1} samples "
+            f"missing); a replay holds a sample over at most one probing period eps = {eps:.6g} s"
+        )
+    gaps = [[int(j), int(step[j] - 1)] for j in np.flatnonzero(step > 1)]
+    return {
+        "period_median": med,
+        "period": T,
+        "per_probing_period": int(N),
+        "index": n,
+        "offset": offset,
+        "dropped": int(np.sum(step - 1)),
+        "gaps": gaps,
+        "jitter": jit,
+        "jitter_std": float(np.std(jit)),
+        "jitter_max": float(np.max(np.abs(jit))),
+    }
+
+
+def probing_component(t: np.ndarray, u: np.ndarray, eps: float = TU.eps) -> dict:
+    """The least-squares fit ``u ~ a sin(2 pi t / eps) + b cos(2 pi t / eps) + c0``: the recording's probing.
+
+    The observers generate ``S(t)`` from the engine's time; a recording whose probing is not in phase
+    with ``s(t) = A0 sin(2 pi t / eps)`` (``b`` not small against ``a``) cannot be demodulated by them.
+
+    Parameters
+    ----------
+    t, u : ndarray
+        The samples.
+    eps : float
+        The probing period [s].
+
+    Returns
+    -------
+    dict
+        ``amplitude`` [V] and ``phase`` [rad] (0 for the observers' phase).
+    """
+    w = 2.0 * math.pi * t / eps
+    A = np.column_stack([np.sin(w), np.cos(w), np.ones_like(t)])
+    (a, b, _), *_ = np.linalg.lstsq(A, u - np.mean(u), rcond=None)
+    return {"amplitude": float(math.hypot(a, b)), "phase": float(math.atan2(b, a))}
+
+
+def resolve_file(name: str) -> Path:
+    """The recording a ``file`` setting names: ``"shipped"`` is :data:`studies.recording.SHIPPED`.
+
+    Parameters
+    ----------
+    name : str
+        ``"shipped"`` or a path.
+
+    Returns
+    -------
+    Path
+        The absolute path.
+    """
+    return SHIPPED if name == "shipped" else Path(name).expanduser().resolve()
+
+
+# -- settings ----------------------------------------------------------------
+def _check(s: dict) -> None:
+    try:
+        load_recording(resolve_file(s["file"]))
+    except RecordingError as err:
+        raise SettingError(f"setting 'file' = {s['file']!r}: {err}") from None
+
+
+SETTINGS = Settings(
+    Setting("file", "shipped", "the recording (.csv or .npz with t, u, i[, q]); 'shipped': studies/data/recording.npz"),
+    Setting(
+        "observers",
+        ["adaptive", "sliding", "ekf", "ukf"],
+        "the observers replayed ('sliding' assumes the model's R = 2.52 Ohm, 'sliding_R0' assumes R0)",
+        type=list[Literal[OBSERVERS]],
+        check=nonempty,
+    ),
+    Setting("substeps", 4, "RK4 steps per nominal sample period for the continuous observers", check=positive),
+    Setting("t_max", -1.0, "replay only the samples with t <= t_max; negative: all [s]"),
+    Setting("rms_from", 0.5, "the error statistics over t >= rms_from [s]", check=non_negative),
+    Setting("blocks", 5, "the mean error's interval: Student-t over this many consecutive blocks", check=positive),
+    Setting("q0", 0.0, "every observer's initial position estimate [m]"),
+    Setting("lam0", P.flux_eq, "every observer's initial flux estimate [Wb]"),
+    Setting("p0", 0.0, "every observer's initial momentum estimate [kg m/s]"),
+    Setting("R0", 1.0, "the initial resistance estimate [Ohm]", check=positive),
+    Setting(
+        "kf_Q_diag",
+        [1e-6**2, 1e-8**2, 1e-7**2, 1e-4**2],
+        "the Kalman filters' process-noise variances of (lambda, q, p, R) per sample",
+        check=(length(4), each(non_negative)),
+    ),
+    Setting("kf_R_meas", 3e-6, "the Kalman filters' current-noise variance [A^2]", check=positive),
+    Setting(
+        "kf_P0_std",
+        [0.01, 1e-3, 1e-3, 1.5],
+        "the Kalman filters' initial standard deviations of (lambda, q, p, R)",
+        check=(length(4), each(positive)),
+    ),
+    Setting("engine", "compiled", "the continuous observers' engine (Kalman filters: interpreted)", type=ENGINE),
+    check=_check,
+)
+
+
+# -- the replays ---------------------------------------------------------------
+def file_digest(path: Path) -> str:
+    """The SHA-256 of the file's bytes (the cached runs are keyed by it).
+
+    Parameters
+    ----------
+    path : Path
+        The file.
+
+    Returns
+    -------
+    str
+        The hex digest.
+    """
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def truncated(rec: Recording, t_max: float) -> Recording:
+    """``rec`` up to ``t_max`` (all of it for a negative ``t_max``), its timing recomputed.
+
+    Parameters
+    ----------
+    rec : Recording
+        The checked recording.
+    t_max : float
+        Last time kept [s].
+
+    Returns
+    -------
+    Recording
+        The shorter recording.
+    """
+    if t_max < 0 or t_max >= rec.t[-1]:
+        return rec
+    k = rec.t <= t_max
+    t = rec.t[k]
+    return Recording(
+        rec.path, t, rec.u[k], rec.i[k], None if rec.q is None else rec.q[k], rec.meta, sample_timing(t, TU.eps)
+    )
+
+
+def lateness(t: np.ndarray, dt: float) -> np.ndarray:
+    """How late each held sample takes effect on steps of ``dt``: the first step ``k dt >= t_j`` (``reached``).
+
+    Parameters
+    ----------
+    t : ndarray
+        Sample times [s].
+    dt : float
+        Engine step [s].
+
+    Returns
+    -------
+    ndarray
+        ``k_j dt - t_j`` [s], in ``[0, dt)`` (0 for a sample within the engine's time tolerance of a step).
+
+    Examples
+    --------
+    >>> lateness(np.array([0.0, 0.25, 0.5]), 0.5).tolist()
+    [0.0, 0.25, 0.0]
+    """
+    k = np.ceil((t - TOL * (1.0 + np.abs(t))) / dt)
+    return np.maximum(k * dt - t, 0.0)
+
+
+def _makers(s: dict, period: float) -> dict:
+    return estimator_makers({**s, "kf_period": period})
+
+
+def replay_observer(s: dict, name: str) -> dict:
+    """One observer replayed on the recording of ``s["file"]`` (the compute of :func:`replay_case`).
+
+    Parameters
+    ----------
+    s : dict
+        The study's settings.
+    name : str
+        One of :data:`OBSERVERS`.
+
+    Returns
+    -------
+    dict
+        ``t`` (the recorded times), ``q``, ``lam``, ``p``, ``R``: the estimates at them; ``seconds``,
+        ``engine``, ``note`` (a filter failure: NaN after it).
+    """
+    rec = truncated(load_recording(resolve_file(s["file"])), s["t_max"])
+    tm = rec.timing
+    T = tm["period"]
+    rec_names = [f"est.{x}_hat" for x in QUANTITIES]
+    note = ""
+    t0 = time.perf_counter()
+    if name in KALMAN:
+        m = tm["index"] + int(round(tm["offset"] / T))  # the filter's hit of each sample
+        d = replay_diagram(m * T, rec.u, rec.i, _makers(s, T)[name](), hold=True)
+        steps, dt, engine = int(m[-1]) + 1, T, "interpreted"
+    else:
+        dt = T / s["substeps"]
+        d = replay_diagram(rec.t, rec.u, rec.i, _makers(s, T)[name](), hold=True)
+        steps, engine = int(math.ceil(rec.t[-1] / dt - TOL)) + 1, s["engine"]
+    try:
+        out = simulate(d, steps * dt, dt, engine=engine, record=rec_names)
+    except SimulationError as err:  # a UKF whose covariance lost definiteness: keep what it did, say so
+        out, note = err.result, str(err)
+    seconds = time.perf_counter() - t0
+    data = {"t": rec.t}
+    for x, key in zip(QUANTITIES, rec_names):
+        got = np.asarray(out[key], dtype=float)
+        if name in KALMAN:  # the output held from hit k + 1 is the posterior after hit k
+            full = np.full(steps + 1, np.nan)
+            full[: got.size] = got
+            data[x] = full[np.minimum(m + 1, steps)]
+        else:
+            te = np.asarray(out.t, dtype=float)
+            data[x] = np.interp(rec.t, te, got, right=np.nan) if got.size else np.full(rec.t.size, np.nan)
+    data.update(seconds=seconds, engine=str(out.info.get("engine", engine)), note=note)
+    return data
+
+
+def replay_case(s: dict, name: str) -> Case:
+    """The :class:`studies.sweep.Case` of one observer, keyed by the settings it reads and the file's bytes.
+
+    Parameters
+    ----------
+    s : dict
+        The study's settings.
+    name : str
+        The observer.
+
+    Returns
+    -------
+    Case
+        Its compute is :func:`replay_observer`.
+    """
+    key = {k: v for k, v in s.items() if k not in ("observers", "rms_from", "blocks", "file")}
+    key.update(observer=name, file_sha256=file_digest(resolve_file(s["file"])), version=VERSION)
+    args = {"s": {**s, "file": str(resolve_file(s["file"]))}, "name": name}
+    return Case(key, replay_observer, args, label=f"replay {name}")
+
+
+# -- metrics -------------------------------------------------------------------
+def error_stats(t: np.ndarray, e: np.ndarray, t_from: float, blocks: int) -> dict:
+    """RMS, mean (with a Student-t interval over ``blocks`` consecutive blocks), std and max of ``e`` for ``t >= t_from``.
+
+    The errors of one replay are strongly correlated in time; the interval of the mean treats the
+    means of ``blocks`` consecutive blocks as independent (batch means), which holds when the blocks
+    are long against the error's correlation time (the observers' time constants, tens of ms).
+
+    Parameters
+    ----------
+    t, e : ndarray
+        Times and errors.
+    t_from : float
+        Start of the window [s].
+    blocks : int
+        Blocks of the batch means.
+
+    Returns
+    -------
+    dict
+        ``rms``, ``mean`` (an ``Estimate.as_dict()``), ``std``, ``max_abs``, ``n``.
+    """
+    k = (t >= t_from) & np.isfinite(e)
+    v = e[k]
+    if v.size < blocks:
+        nan = math.nan
+        return {"rms": nan, "mean": mean_ci([]).as_dict(), "std": nan, "max_abs": nan, "n": int(v.size)}
+    means = [float(np.mean(b)) for b in np.array_split(v, blocks)]
+    return {
+        "rms": float(np.sqrt(np.mean(v**2))),
+        "mean": mean_ci(means).as_dict(),
+        "std": float(np.std(v)),
+        "max_abs": float(np.max(np.abs(v))),
+        "n": int(v.size),
+    }
+
+
+# -- the study -------------------------------------------------------------------
+def run(ctx: StudyContext) -> None:
+    """Run the study into ``ctx`` (see the module docstring).
+
+    Parameters
+    ----------
+    ctx : StudyContext
+        The study's folder and settings.
+    """
+    s = dict(ctx.settings)
+    t_wall = time.perf_counter()
+    path = resolve_file(s["file"])
+    rec = truncated(load_recording(path), s["t_max"])
+    names = list(dict.fromkeys(s["observers"]))
+    data = dict(zip(names, ctx.map([replay_case(s, n) for n in names])))
+    tm = rec.timing
+    T = tm["period"]
+    late = lateness(rec.t, T / s["substeps"])
+    probe = probing_component(rec.t, rec.u)
+    h = ctx.headline
+    h["recording"] = {
+        "file": str(path) if s["file"] != "shipped" else "shipped (studies/data/recording.npz)",
+        "sha256": file_digest(path),
+        "rows": int(rec.t.size),
+        "duration_s": float(rec.t[-1] - rec.t[0]),
+        "period_median_s": tm["period_median"],
+        "period_s": T,
+        "samples_per_probing_period": tm["per_probing_period"],
+        "dropped_samples": tm["dropped"],
+        "gaps": tm["gaps"],
+        "jitter_std_s": tm["jitter_std"],
+        "jitter_max_s": tm["jitter_max"],
+        "current_lsb_A": smallest_step(rec.i),
+        "voltage_lsb_V": smallest_step(rec.u),
+        "probing_amplitude_V": probe["amplitude"],
+        "probing_phase_rad": probe["phase"],
+        "has_q": rec.q is not None,
+    }
+    h["timing"] = {
+        "continuous_dt_s": T / s["substeps"],
+        "continuous_lateness_mean_s": float(np.mean(late)),
+        "continuous_lateness_max_s": float(np.max(late)),
+        "hold_delay_s": T / 2,
+        "kalman_period_s": T,
+        "kalman_timing_error_max_s": tm["jitter_max"],
+    }
+    h["estimates"], h["errors"], h["seconds"], h["notes"] = {}, {}, {}, {}
+    last = rec.t >= rec.t[-1] - min(0.2, 0.25 * (rec.t[-1] - rec.t[0]))
+    for n, d in data.items():
+        h["estimates"][n] = {x: float(np.nanmean(np.asarray(d[x])[last])) for x in QUANTITIES}
+        h["seconds"][n] = float(d["seconds"])
+        if str(d["note"]):
+            h["notes"][n] = str(d["note"])
+        if rec.q is not None:
+            h["errors"][n] = error_stats(rec.t, np.asarray(d["q"], dtype=float) - rec.q, s["rms_from"], s["blocks"])
+    report(ctx, s, rec, data, late)
+    ctx.write(f"Study wall time: {time.perf_counter() - t_wall:.0f} s.")
+
+
+def smallest_step(x: np.ndarray) -> float:
+    """The smallest nonzero difference between distinct values of ``x``: the LSB of a quantized column.
+
+    Parameters
+    ----------
+    x : ndarray
+        The column.
+
+    Returns
+    -------
+    float
+        The step (for an unquantized column, a tiny one).
+
+    Examples
+    --------
+    >>> smallest_step(np.array([0.5, 0.25, 0.75, 0.5]))
+    0.25
+    """
+    v = np.unique(x)
+    return float(np.min(np.diff(v))) if v.size > 1 else math.nan
+
+
+# -- report ----------------------------------------------------------------------
+def report(ctx: StudyContext, s: dict, rec: Recording, data: dict, late: np.ndarray) -> None:
+    """``report.md``: the recording, how it was replayed, the estimates and errors, the figures.
+
+    Parameters
+    ----------
+    ctx : StudyContext
+        Where it is written.
+    s : dict
+        The settings.
+    rec : Recording
+        The recording replayed.
+    data : dict
+        Observer -> the arrays of :func:`replay_observer`.
+    late : ndarray
+        Each sample's lateness on the continuous observers' steps [s].
+    """
+    h = ctx.headline
+    r, tmg = h["recording"], h["timing"]
+    T = r["period_s"]
+    rows = [
+        ("file", f"`{r['file']}`"),
+        ("rows, duration", f"{r['rows']}, {r['duration_s']:.4g} s"),
+        ("nominal period", f"{T * 1e6:.2f} us (median difference {r['period_median_s'] * 1e6:.2f} us; "
+         f"{r['samples_per_probing_period']} samples per probing period)"),
+        ("dropped samples", f"{r['dropped_samples']} (gaps after rows {[g[0] for g in r['gaps']]})"),
+        ("clock jitter", f"std {r['jitter_std_s'] * 1e6:.2f} us, max {r['jitter_max_s'] * 1e6:.2f} us "
+         f"({r['jitter_max_s'] / T * 100:.0f} % of T)"),
+        ("smallest step of i, u", f"{r['current_lsb_A']:.4g} A, {r['voltage_lsb_V']:.4g} V"),
+        ("probing in u", f"{r['probing_amplitude_V']:.3g} V at phase {r['probing_phase_rad']:.3g} rad "
+         "(the observers expect A0 = 1 V at phase 0)"),
+        ("q recorded", "yes" if r["has_q"] else "no: estimates only"),
+    ]  # fmt: skip
+    ctx.write(
+        "## The recording\n\n"
+        + table([{"": a, "value": b} for a, b in rows])
+        + "\nChecked before the replay: "
+        + "; ".join(CHECKS)
+        + "."
+        + (f"\n\nFile's own description: `{rec.meta[:300]}`" if rec.meta else "")
+    )
+    w = 2 * math.pi / TU.eps
+    ctx.write(
+        "## How it was replayed\n\n"
+        f"- Continuous observers: `u`, `i` held from each recorded time, RK4 at dt = T / {s['substeps']} = "
+        f"{tmg['continuous_dt_s'] * 1e6:.2f} us ({s['engine']} engine). Each sample takes effect at the first step at "
+        f"or after its time: late by {tmg['continuous_lateness_mean_s'] * 1e6:.2f} us on average, "
+        f"{tmg['continuous_lateness_max_s'] * 1e6:.2f} us at most. The hold itself delays the signals by T/2 = "
+        f"{T / 2 * 1e6:.1f} us on average: at the probing frequency a phase lag of "
+        f"{w * (T / 2 + tmg['continuous_lateness_mean_s']):.3g} rad and an amplitude factor sinc = "
+        f"{np.sinc(T / TU.eps):.4f}, which the demodulation turns into a relative error of "
+        f"{(1 - math.cos(w * (T / 2 + tmg['continuous_lateness_mean_s'])) * np.sinc(T / TU.eps)) * 100:.2g} % of the "
+        "virtual output (its in-phase part).\n"
+        f"- Kalman filters: one hit per nominal period T (interpreted), sample j at hit n_j: the filter's timing "
+        f"error is the jitter (at most {tmg['kalman_timing_error_max_s'] * 1e6:.2f} us); at the hit of a dropped "
+        "sample it updates again with the previous one (held).\n"
+        f"- Dropped samples: {r['dropped_samples']}, the last sample held over each gap.\n"
+        f"- Initial estimates: lam0 = {s['lam0']:.5g} Wb, q0 = {s['q0']:g} m, p0 = {s['p0']:g} kg m/s, "
+        f"R0 = {s['R0']:g} Ohm. Errors over t >= {s['rms_from']:g} s."
+    )
+    out = []
+    for n in data:
+        e = h["errors"].get(n)
+        est = h["estimates"][n]
+        row = {"observer": LABELS[n]}
+        if e:
+            m = e["mean"]
+            row.update(
+                {
+                    "q error RMS [mm]": f"{e['rms'] * 1e3:.3g}",
+                    "mean [mm]": with_interval(m["value"] * 1e3, m["low"] * 1e3, m["high"] * 1e3, ".3g"),
+                    "std [mm]": f"{e['std'] * 1e3:.3g}",
+                    "max [mm]": f"{e['max_abs'] * 1e3:.3g}",
+                }
+            )
+        row.update(
+            {
+                "R_hat at the end [Ohm]": f"{est['R']:.3g}",
+                "lam_hat [Wb]": f"{est['lam']:.4g}",
+                "wall [s]": f"{h['seconds'][n]:.2g}",
+            }
+        )
+        out.append(row)
+    ctx.write(
+        "## Estimates and errors\n\n"
+        f"Position error `q_hat - q` over t >= {s['rms_from']:g} s (the mean with its 95 % Student-t interval over "
+        f"{s['blocks']} consecutive blocks); `R_hat`, `lam_hat`: means over the last "
+        f"{min(0.2, 0.25 * r['duration_s']):.2g} s.\n\n" + table(out)
+    )
+    if h["notes"]:
+        ctx.write("## Failures\n\n" + "\n".join(f"- {n}: {v}" for n, v in h["notes"].items()))
+    figures(ctx, s, rec, data)
+
+
+def figures(ctx: StudyContext, s: dict, rec: Recording, data: dict) -> None:
+    """The recording around its first gap; the position estimates and errors; the resistance estimates.
+
+    Parameters
+    ----------
+    ctx : StudyContext
+        Where they are written.
+    s : dict
+        The settings.
+    rec : Recording
+        The recording.
+    data : dict
+        Observer -> its estimates.
+    """
+    plt = matplotlib_pyplot()
+    T = rec.timing["period"]
+    gaps = rec.timing["gaps"]
+    j0 = gaps[0][0] if gaps else rec.t.size // 2
+    k = slice(max(0, j0 - 40), min(rec.t.size, j0 + 40))
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7.5, 4.5), sharex=True)
+    a1.plot(rec.t[k] * 1e3, rec.i[k] * 1e3, ".-", lw=0.6, ms=3)
+    a1.set_ylabel("i [mA]")
+    a2.plot(rec.t[k] * 1e3, rec.u[k], ".-", lw=0.6, ms=3, color="C1")
+    a2.set_ylabel("u [V]")
+    a2.set_xlabel("t [ms]")
+    for ax in (a1, a2):
+        ax.grid(alpha=0.3)
+        if gaps:
+            ax.axvspan(rec.t[j0] * 1e3, rec.t[j0 + 1] * 1e3, color="0.85")
+    fig.suptitle(f"the recording around {'its first gap (shaded)' if gaps else 'its middle'}; T = {T * 1e6:.1f} us")
+    fig.tight_layout()
+    ctx.figure(fig, "recording", "Recorded current and voltage around the first dropped sample (shaded)")
+
+    fig, axes = plt.subplots(2 if rec.q is not None else 1, 1, figsize=(7.5, 5.5), sharex=True, squeeze=False)
+    ax = axes[0, 0]
+    if rec.q is not None:
+        ax.plot(rec.t, rec.q * 1e3, "k", lw=1.2, label="q (recorded)")
+    for n, d in data.items():
+        ax.plot(rec.t, np.asarray(d["q"]) * 1e3, lw=0.7, label=LABELS[n])
+    ax.set_ylabel("position [mm]")
+    ax.set_ylim(-1e3 * P.c, 1e3 * P.c)
+    ax.legend(fontsize=7, ncol=3)
+    ax.grid(alpha=0.3)
+    if rec.q is not None:
+        ax = axes[1, 0]
+        for n, d in data.items():
+            ax.plot(rec.t, (np.asarray(d["q"]) - rec.q) * 1e3, lw=0.7, label=LABELS[n])
+        ax.axvline(s["rms_from"], color="k", ls=":", lw=0.8)
+        ax.set_ylabel("q_hat - q [mm]")
+        ax.set_ylim(-2.0, 2.0)
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("t [s]")
+    fig.tight_layout()
+    ctx.figure(
+        fig, "position", "Position estimates on the recording and their errors (dotted: start of the statistics)"
+    )
+
+    fig, ax = plt.subplots(figsize=(7.5, 3.0))
+    for n, d in data.items():
+        ax.plot(rec.t, np.asarray(d["R"]), lw=0.8, label=LABELS[n])
+    ax.axhline(P.R, color="k", ls=":", lw=0.8, label=f"R of the model, {P.R:g} Ohm")
+    ax.set_ylabel("R_hat [Ohm]")
+    ax.set_xlabel("t [s]")
+    ax.set_ylim(0.0, 2.0 * P.R)
+    ax.legend(fontsize=7, ncol=3)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    ctx.figure(fig, "resistance", "Resistance estimates on the recording")

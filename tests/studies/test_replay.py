@@ -1,0 +1,161 @@
+"""The replay study: the shipped recording, its generator, the checks of bad files, the timing of a held
+replay, and the study on a short stretch of the recording."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from blocks.maglev import SIMULATION_PARAMS as P
+from blocks.playback import Playback
+from studies import recording as R
+from studies import run_study
+from studies.replay import SETTINGS, RecordingError, lateness, load_recording, sample_timing
+from studies.settings import SettingError
+from systems import simulate
+from systems.maglev.observer import SIMULATION_TUNING as TU
+
+T = TU.eps / 20
+
+
+def synthetic_truth(n_periods: int = 400) -> dict:
+    """A smooth ``u``, ``i``, ``q`` on the generator's grid (``TICKS`` steps per nominal period)."""
+    t = np.arange(n_periods * R.TICKS + 1) * (T / R.TICKS)
+    w = 2 * math.pi / TU.eps
+    return {
+        "t": t,
+        "u": 0.2 + np.sin(w * t),
+        "i": 0.08 + 4e-4 * np.cos(w * t),
+        "q": -5e-4 * np.sin(2 * math.pi * t),
+    }
+
+
+def test_shipped_recording_is_small_and_has_its_artefacts():
+    assert R.SHIPPED.stat().st_size <= 200_000
+    rec = load_recording(R.SHIPPED)
+    meta = json.loads(rec.meta)
+    tm = rec.timing
+    assert rec.q is not None and rec.t.size == 9000 - 5
+    assert tm["period"] == pytest.approx(T, rel=1e-12) and tm["per_probing_period"] == 20
+    # the dropped rows, found from the times alone, are the ones the generator dropped
+    n = np.round(rec.t / T).astype(int)
+    assert sorted(set(range(n[-1] + 1)) - set(n.tolist())) == meta["dropped_nominal_samples"]
+    assert tm["dropped"] == 5
+    # jitter: whole ticks of T/10, at most 2
+    ticks = (rec.t - n * T) / (T / R.TICKS)
+    assert np.allclose(ticks, np.round(ticks), atol=1e-6) and np.max(np.abs(ticks)) <= 2 + 1e-6
+    assert 0.5 < np.std(ticks) < 1.0
+    # 12-bit ADCs: i on multiples of 2^-13 A within +-0.25 A, u of 2^-9 V within +-4 V
+    assert np.array_equal(rec.i * 2**13, np.round(rec.i * 2**13)) and np.max(np.abs(rec.i)) < 0.25
+    assert np.array_equal(rec.u * 2**9, np.round(rec.u * 2**9)) and np.max(np.abs(rec.u)) < 4.0
+    assert -1e-3 < rec.q.min() < -5e-4 and rec.q.max() < 1e-5  # the -1 mm step of the reference
+
+
+def test_artefacts_are_seeded_bounded_and_written_bitwise(tmp_path):
+    truth = synthetic_truth()
+    a, b = R.add_artefacts(truth, seed=3), R.add_artefacts(truth, seed=3)
+    assert all(np.array_equal(a[k], b[k]) for k in "tuiq") and a["meta"] == b["meta"]
+    assert not np.array_equal(a["i"], R.add_artefacts(truth, seed=4)["i"])
+    idx = np.round(a["t"] / (T / R.TICKS)).astype(int)
+    assert np.array_equal(truth["t"][idx], a["t"]) and np.array_equal(truth["q"][idx], a["q"])
+    lsb_i = 2 * R.I_RANGE / 2**R.BITS
+    assert np.max(np.abs(a["i"] - truth["i"][idx])) <= R.NOISE + lsb_i / 2 + 1e-15
+    assert np.max(np.abs(a["u"] - truth["u"][idx])) <= R.U_RANGE / 2**R.BITS + 1e-15
+    assert a["t"].size == 400 - R.DROPS
+    p1, p2 = tmp_path / "a.npz", tmp_path / "b.npz"
+    R.save_recording(p1, a)
+    R.save_recording(p2, b)
+    assert p1.read_bytes() == p2.read_bytes()
+    with np.load(p1, allow_pickle=False) as z:
+        assert all(np.array_equal(z[k], a[k]) for k in "tuiq")
+
+
+def test_csv_and_npz_give_the_same_columns(tmp_path):
+    a = R.add_artefacts(synthetic_truth(), seed=1)
+    R.save_recording(tmp_path / "r.csv", a)
+    R.save_recording(tmp_path / "r.npz", a)
+    c, z = load_recording(tmp_path / "r.csv"), load_recording(tmp_path / "r.npz")
+    for k in "tuiq":
+        assert np.array_equal(getattr(c, k), getattr(z, k))
+    assert c.timing["dropped"] == R.DROPS
+
+
+def _write(tmp_path, name: str, cols: dict) -> str:
+    path = tmp_path / name
+    np.savez(path, **cols)
+    return str(path)
+
+
+BAD = {
+    "missing": (lambda c: {k: v for k, v in c.items() if k != "i"}, ["missing column", "'i'", "i [A]"]),
+    "non-monotonic": (
+        lambda c: {**c, "t": np.r_[c["t"][:30], c["t"][29], c["t"][31:]]},
+        ["'t'", "row 30", "strictly increasing"],
+    ),
+    "nan": (lambda c: {**c, "i": np.where(np.arange(c["i"].size) == 17, np.nan, c["i"])}, ["'i'", "row 17", "finite"]),
+    "mA": (lambda c: {**c, "i": c["i"] * 1e3}, ["'i'", "row 0", "mA", "10 A"]),
+    "negative i": (lambda c: {**c, "i": -c["i"]}, ["'i'", "positive", "sign"]),
+    "mV": (lambda c: {**c, "u": c["u"] * 1e3}, ["'u'", "mV", "50 V"]),
+    "mm": (lambda c: {**c, "q": c["q"] * 1e3}, ["'q'", "millimetres", "c = 0.005 m"]),
+    "ms": (lambda c: {**c, "t": c["t"] * 1e3}, ["'t'", "in ms", "samples per probing period"]),
+    "gap": (lambda c: {k: np.r_[v[:100], v[130:]] for k, v in c.items()}, ["'t'", "rows 99-100", "probing period"]),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_files_get_errors_naming_file_column_row(tmp_path, case):
+    good = R.add_artefacts(synthetic_truth(), seed=2)
+    cols = {k: good[k] for k in "tuiq"}
+    make, words = BAD[case]
+    path = _write(tmp_path, "bad.npz", make(cols))
+    with pytest.raises(RecordingError) as err:
+        load_recording(path)
+    msg = str(err.value)
+    assert msg.startswith(path)
+    for w in words:
+        assert w in msg, (w, msg)
+
+
+def test_settings_name_unknown_observers_and_bad_files(tmp_path):
+    with pytest.raises(SettingError, match="did you mean 'ekf'"):
+        SETTINGS.resolve({"observers": ["ekff"]}, study="replay")
+    with pytest.raises(SettingError, match="no such file"):
+        SETTINGS.resolve({"file": str(tmp_path / "none.npz")}, study="replay")
+
+
+def test_a_held_replay_shows_each_sample_from_the_first_step_at_or_after_its_time():
+    rec = R.add_artefacts(synthetic_truth(150), seed=5, drops=2)
+    t, i = rec["t"], rec["i"]
+    dt = T / 4
+    res = simulate(Playback(t, i, hold=True), 149 * T, dt, engine="interpreted")
+    # independent of the engine: the sample held at step k is the last with t_j <= k dt (to rounding)
+    j = np.searchsorted(t, res.t + 1e-12, side="right") - 1
+    assert np.array_equal(res["block.y"], i[np.maximum(j, 0)])
+    late = lateness(t, dt)
+    assert np.all(late >= -1e-12) and np.all(late < dt)
+    first = np.round((t + late) / dt).astype(int)  # the step each sample first shows at
+    keep = first < res.t.size
+    changed = np.r_[True, np.diff(i) != 0][keep]
+    assert np.array_equal(res["block.y"][first[keep]][changed], i[keep][changed])
+    assert sample_timing(t)["dropped"] == 2
+
+
+@pytest.mark.slow
+def test_replay_study_on_the_shipped_recording(tmp_path):
+    s = {"t_max": 0.25, "rms_from": 0.1, "engine": "interpreted", "observers": ["adaptive", "ekf"]}
+    out = run_study("replay", tmp_path / "replay", s, jobs=0, progress=False)
+    summary = json.loads((out / "summary.json").read_text())
+    h = summary["headline"]
+    for name in ("recording", "position", "resistance"):
+        assert (out / f"{name}.png").exists()
+    assert (out / "report.md").read_text().startswith("# Study `replay`")
+    assert h["recording"]["dropped_samples"] == 1  # the first drop is at nominal sample 525 (0.0875 s)
+    assert h["recording"]["probing_amplitude_V"] == pytest.approx(TU.A0, rel=0.01)
+    # the EKF on +-3 mA noise: position errors of tens of um (its claimed std is ~1e-5 m)
+    assert h["errors"]["ekf"]["rms"] < 1e-4
+    # the adaptive observer with the paper's noise white at 6 kHz: errors of the order of a mm, within the gap
+    assert 1e-4 < h["errors"]["adaptive"]["rms"] < P.c
+    assert h["estimates"]["ekf"]["R"] == pytest.approx(P.R, rel=0.05)
