@@ -7,7 +7,7 @@ The paper's blocks (the levitated ball, its observers and controllers) are in
 from .base import Block, DelayedInput, Param, Port, Relation, param_index
 from .continuous import LTI, HighPass, Integrator, LowPass, TransferFunction
 from .delays import WZOH, Delay
-from .discrete import DiscreteLTI, DiscreteTransferFunction, ZeroOrderHold
+from .discrete import DiscreteLTI, DiscreteObserver, DiscreteTransferFunction, ZeroOrderHold
 from .estimators import GradientEstimator
 from .functions import Function, Gain, Product, ScheduledGain, Sum, TimeSwitch
 from .lookup import Lookup1D
@@ -56,6 +56,7 @@ __all__ = [
     "LowPass",
     "HighPass",
     "DiscreteLTI",
+    "DiscreteObserver",
     "DiscreteTransferFunction",
     "ZeroOrderHold",
     "PID",

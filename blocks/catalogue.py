@@ -27,6 +27,7 @@ from . import (
     Delay,
     Demux,
     DiscreteLTI,
+    DiscreteObserver,
     DiscretePID,
     DiscreteTransferFunction,
     Function,
@@ -110,6 +111,9 @@ EXAMPLES: dict[str, Callable[[], Block]] = {
     "HighPass": lambda: HighPass(5.0, x0=0.2),
     "PID": lambda: PID(2.0, 1.5, 0.1, N=50.0, limits=(-0.5, 0.5), kb=2.0, integral0=0.2),
     "DiscreteLTI": lambda: DiscreteLTI((_A * 0.1, _B, _C, _D), 0.01, x0=[0.3, -0.4]),
+    "DiscreteObserver": lambda: DiscreteObserver(
+        (np.eye(2) + 0.01 * _A, 0.01 * _B, _C, _D), [[0.2, 0.0, 0.0], [0.1, 0.0, 0.05]], 0.01, form="current"
+    ),
     "DiscreteTransferFunction": lambda: DiscreteTransferFunction([0.5, 0.2], [1.0, -0.9, 0.2], 0.01),
     "DiscretePID": lambda: DiscretePID(
         2.0, 1.5, 0.1, sample_period=0.01, method="tustin", N=50.0, limits=(-0.5, 0.5), kb=2.0
