@@ -28,6 +28,7 @@ STUDIES: dict[str, tuple[str, str]] = {
         "a flux-based sensorless loop that holds the ball, against state feedback and the paper's design",
     ),
     "kalman-loop": ("studies.kalman_loop", "sensorless loops on the EKF's, UKF's estimates, probing or not"),
+    "robustness": ("studies.robustness", "what a rig does to each estimator and the sensorless loop: where each breaks"),
     "replay": ("studies.replay", "a recording of t, u, i (and q) through any observer, offline, with its artefacts"),
 }
 
