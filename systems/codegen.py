@@ -31,6 +31,8 @@ from .schedule import Leaf, Schedule
 
 __all__ = [
     "GENERATOR_VERSION",
+    "PYHIT",
+    "PYSTEP",
     "SHAPE",
     "STEP_OPTIONS",
     "NoAliasCompiler",
@@ -38,6 +40,7 @@ __all__ = [
     "RunData",
     "Source",
     "generate",
+    "is_python",
     "row",
     "scratch",
     "uncached",
@@ -45,10 +48,16 @@ __all__ = [
 ]
 
 #: Bump when the generated code changes meaning; part of every cache key.
-GENERATOR_VERSION = 7
+GENERATOR_VERSION = 8
 
 #: Status of a step loop given arrays of the wrong size (beside ``runtime``'s ``OK``, ``GUARD``, ``DIVERGED``).
 SHAPE = 3
+#: Status at stage 0 of a sample hit of a Python-only leaf whose output is not ready in ``pyout``
+#: (the step returned before that leaf's output; the caller computes it and calls the step again).
+PYHIT = 4
+#: Status after a step with a sample hit of a Python-only leaf (the returned step is the next one):
+#: the caller runs the leaves' updates, then goes on.
+PYSTEP = 5
 
 #: Options of the generated step loop (see docs/compiler.md, "What makes the loop fast"):
 #: ``_nrt=False``, the loop allocates nothing (every array is an argument) and needs no reference counts on the views it hands the kernels;
@@ -92,6 +101,10 @@ class RunArrays(NamedTuple):
     kst: np.ndarray  #: the stage derivatives, ``(stages, continuous states)``
     delay_buf: np.ndarray  #: every delay line's ring buffer ``(N, stages, size)``, flat
     rec: np.ndarray  #: the record, ``(samples, recorded values)``
+    pyout: np.ndarray  #: the Python-only leaves' outputs at their next hit (``Source.python_out``)
+    pyflag: (
+        np.ndarray
+    )  #: per Python-only leaf ``j``: ``[2j]`` its output in ``pyout`` is ready, ``[2j + 1]`` its guard code
 
 
 def uncached(text: str) -> str:
@@ -218,6 +231,8 @@ class Source:
     guards: set[int] = field(default_factory=set)  # kernel indices that are guards (4 arguments)
     periods: list[str] = field(default_factory=list)  # leaf names, index i is RunData.period[i]
     pruned: dict[str, list[int]] = field(default_factory=dict)  # leaf -> output entries skipped at stages > 0
+    python: list[str] = field(default_factory=list)  # Python-only leaves, index j in RunArrays.pyflag
+    python_out: list[tuple[int, int]] = field(default_factory=list)  # leaf j's slice of RunArrays.pyout
 
 
 def _runs(dst, src) -> list[tuple[int, int, int]]:
@@ -261,6 +276,11 @@ def _indent(lines: list[str], levels: int) -> list[str]:
     return [pad + line for line in lines]
 
 
+def is_python(leaf: Leaf) -> bool:
+    """Whether ``leaf``'s block is Python-only (``python_only = True``): its kernels run in Python between segments."""
+    return bool(getattr(leaf.block, "python_only", False))
+
+
 def _sl(s: slice) -> str:
     return f"{s.start}:{s.stop}"
 
@@ -287,6 +307,7 @@ class _Leaves:
         self.updates: list[str] = []  # the discrete updates, at the end of the step
         self.commits: list[str] = []  # unheld discrete states shown from the next hit on
         self.guards: list[str] = []
+        self.python_hits: list[str] = []  # the hit flags of the Python-only leaves
 
     def kernel(self, fn, leaf_name: str) -> str:
         """The global ``K{j}`` that holds ``fn``'s dispatcher."""
@@ -315,6 +336,9 @@ class _Leaves:
         if leaf.state_kind == "discrete":
             hit = len(self.src.periods)
             self.src.periods.append(leaf.name)
+        if is_python(leaf):
+            self._python(i, leaf, hit)
+            return
         self._outputs(leaf, (xv, uv, pv, yv), hit)
         blk = leaf.block
         if leaf.state_kind == "continuous" and blk.derivative is not no_derivative:
@@ -329,6 +353,36 @@ class _Leaves:
             self.guards.append(f"code = {g}(t, {xv}, {uv}, {pv})")
             self.guards.append("if code != 0:")
             self.guards.append(f"    return {GUARD}, k, n_rec, {i}, float(code)")
+
+    def _python(self, i: int, leaf: Leaf, hit: int) -> None:
+        """A Python-only leaf (discrete, held): at its hits the step returns to Python for its output and update.
+
+        At stage 0 of a hit, after gathering its inputs, the step returns
+        ``PYHIT`` unless the caller has put the output in ``pyout`` (flag
+        ``pyflag[2j]``); the caller computes it from the arrays as they are and
+        calls the step again from the same step, whose stage 0 recomputes the
+        same values (output kernels have no side effects). A step with a hit
+        ends with ``PYSTEP``, for the caller to run the update; the guard is the
+        code the caller left in ``pyflag[2j + 1]``.
+        """
+        j = len(self.src.python)
+        self.src.python.append(leaf.name)
+        y0, ny = leaf.y.start, leaf.y.stop - leaf.y.start
+        o = sum(hi - lo for lo, hi in self.src.python_out)
+        self.src.python_out.append((o, o + ny))
+        fed = leaf.gather_dst.size and leaf.block.has_feedthrough()
+        body = _copy("ub", "sig", (leaf.gather_dst, leaf.gather_src)) if fed else []
+        if leaf.block.output is not no_output:
+            body += [f"if pyflag[{2 * j}] == 0.0:", f"    return {PYHIT}, k, n_rec, {i}, 0.0"]
+            body += _copy("sig", "pyout", (range(y0, y0 + ny), range(o, o + ny)))
+        self.stage0 += [
+            f"# {leaf.name} ({leaf.block.kind}, Python-only)",
+            f"if hit{hit}:",
+            *_indent(body or ["pass"], 1),
+        ]
+        self.python_hits.append(f"hit{hit}")
+        if leaf.block.guard is not None:
+            self.guards += [f"code = pyflag[{2 * j + 1}]", "if code != 0:", f"    return {GUARD}, k, n_rec, {i}, code"]
 
     def _outputs(self, leaf: Leaf, views: tuple[str, str, str, str], hit: int | None) -> None:
         blk = leaf.block
@@ -465,6 +519,8 @@ def _prologue(sched: Schedule, leaves: _Leaves, counters: list[tuple[str, str]])
     # constant, so the kernels' loops over their ports unroll completely.
     NC, ND, NU = sched.n_cont, sched.n_disc, sched.n_inputs
     sizes = {"P": sched.n_params, "xc": NC, "xd": ND, "sig": sched.n_signals, "ub": NU, "xs": NC, "xn": ND, "ub0": NU}
+    if leaves.src.python:
+        sizes |= {"pyout": sum(hi - lo for lo, hi in leaves.src.python_out), "pyflag": 2 * len(leaves.src.python)}
     L += ["    if " + " or ".join(f"{n}.size != {v}" for n, v in sizes.items()) + f" or kst.shape != (S, {NC}):"]
     L += [f"        return {SHAPE}, k0, n_rec, -1, 0.0"]
     for e, v in leaves.views.items():
@@ -517,6 +573,8 @@ def generate(sched: Schedule) -> Source:
     ]
     for name, mod in counters:
         L += [f"        {name} += 1", f"        if {name} == {mod}:", f"            {name} = 0"]
+    if leaves.python_hits:  # the Python-only leaves update in Python, after the step
+        L += [f"        if {' or '.join(leaves.python_hits)}:", f"            return {PYSTEP}, k + 1, n_rec, -1, 0.0"]
     L += [f"    return {OK}, k1, n_rec, -1, 0.0", ""]
     src.text = "\n".join(L)
     return src

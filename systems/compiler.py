@@ -40,6 +40,7 @@ import numpy as np
 from numba.core.caching import CompileResultCacheImpl, FunctionCache, IndexDataCacheFile, _CacheLocator
 
 from blocks import Block
+from blocks.base import no_update
 
 from . import codegen
 from .diagram import Diagram
@@ -65,6 +66,7 @@ __all__ = [
     "CacheWarning",
     "CompiledDiagram",
     "NotCompilableError",
+    "PythonLeaves",
     "UntrustedCacheError",
     "cache_dir",
     "cache_problems",
@@ -918,7 +920,7 @@ def step_signature() -> tuple:
 
     v, m, iv = float64[::1], float64[:, ::1], int64[::1]
     data = BaseTuple.from_types((int64, float64, m, v, v, v, iv, iv, iv, v, iv, int64), codegen.RunData)
-    arrays = BaseTuple.from_types((v, v, v, v, v, v, v, m, v, m), codegen.RunArrays)
+    arrays = BaseTuple.from_types((v, v, v, v, v, v, v, m, v, m, v, v), codegen.RunArrays)
     return (int64, int64, int64, data, arrays)
 
 
@@ -1015,6 +1017,8 @@ class CompiledDiagram:
             kst=np.zeros((m.stages, sched.n_cont)),
             delay_buf=np.zeros(int(offsets[-1])),
             rec=record_buffer(plan, n_steps) if rec is None else rec,
+            pyout=np.zeros(sum(hi - lo for lo, hi in self.src.python_out)),
+            pyflag=np.zeros(2 * len(self.src.python)),
         )
         return data, arrays
 
@@ -1095,14 +1099,27 @@ class CompiledDiagram:
             raise ValueError("the plan was built for a diagram of another structure; compile that diagram")
         self.ensure_compiled()
         data, arrays = self.step_arguments(plan, P, n_steps, rec, x0)
+        steps = self.stepper(plan, data, arrays)
+        with np.errstate(all="ignore") if self.src.python else contextlib.nullcontext():
+            return drive(plan, data.P, n_steps, steps, arrays, arrays.rec, "compiled", progress)
 
-        def steps(k0: int, k1: int, n_rec: int) -> tuple:
-            out = self.step(k0, k1, n_rec, data, arrays)
+    def stepper(self, plan: Plan, data: codegen.RunData, arrays: codegen.RunArrays):
+        """``steps(k0, k1, n_rec)`` of ``runtime.drive`` over the step loop, the Python-only leaves run between its segments.
+
+        Call it once the arrays hold the run's start (``pyout`` then takes the
+        held outputs from ``sig``).
+        """
+        step, key = self.step, self.key
+
+        def compiled(k0: int, k1: int, n_rec: int) -> tuple:
+            out = step(k0, k1, n_rec, data, arrays)
             if out[0] == codegen.SHAPE:  # step_arguments sizes them from the same schedule
-                raise RuntimeError(f"compiled step loop {self.key[:12]}: an array of the wrong size")
+                raise RuntimeError(f"compiled step loop {key[:12]}: an array of the wrong size")
             return out
 
-        return drive(plan, data.P, n_steps, steps, arrays, arrays.rec, "compiled", progress)
+        if not self.src.python:
+            return compiled
+        return PythonLeaves(self.sched, self.src, plan, data, arrays, compiled).steps
 
     def advance(self, plan: Plan, P: np.ndarray, state: EngineState, n: int) -> EngineState:
         """The engine state ``n`` steps after ``state`` (``interpreted.advance``, compiled: the same bits)."""
@@ -1113,7 +1130,8 @@ class CompiledDiagram:
         for off, N, past in zip(data.delay_offset, data.delay_steps, state.past):
             ring = arrays.delay_buf[off : off + past.size].reshape(past.shape)
             ring[EngineState.slots(state.k, int(N))] = past
-        status, k, _n_rec, leaf, code = self.step(state.k, state.k + n, 0, data, arrays)
+        with np.errstate(all="ignore") if self.src.python else contextlib.nullcontext():
+            status, k, _n_rec, leaf, code = self.stepper(plan, data, arrays)(state.k, state.k + n, 0)
         if status == GUARD:
             raise guard_error(plan, leaf, code, k, make_result(plan, rec, 0, plan.info(n, "compiled")))
         if status != OK:
@@ -1202,15 +1220,85 @@ class CompiledDiagram:
         return f"<CompiledDiagram {self.key[:12]}: {len(self.sched.leaves)} leaves, {len(self.src.kernels)} kernels>"
 
 
+def _held_discrete(leaf) -> bool:
+    """A discrete leaf with held outputs: a Python-only one runs in Python at its sample hits."""
+    return leaf.state_kind == "discrete" and leaf.block.hold_output
+
+
+class PythonLeaves:
+    """The Python-only leaves of a compiled run: their kernels, called at their sample hits between segments.
+
+    The step loop returns ``codegen.PYHIT`` at stage 0 of a leaf's hit, its
+    inputs gathered: the leaf's output kernel writes into ``pyout`` at the
+    stage time, from the arrays as the interpreted engine has them there,
+    and the step runs again from the start of that step (the same values; it
+    copies ``pyout`` into the signals at the leaf's place). After the step it
+    returns ``codegen.PYSTEP``: each leaf that had a hit updates from
+    ``x[k]`` and ``u(t_k)`` (``ub0``), its state takes ``x[k+1]``, and its
+    guard, a function of its state, is evaluated for the steps up to its
+    next hit. So the run's arithmetic and its order are the interpreted
+    engine's, and each hit costs two returns to Python.
+    """
+
+    def __init__(self, sched: Schedule, src: codegen.Source, plan: Plan, data, arrays, compiled) -> None:
+        self.compiled, self.dt, self.c0, self.flag = compiled, plan.dt, float(plan.method.c[0]), arrays.pyflag
+        self.leaves, self.by_index = [], {}
+        index = {leaf.name: i for i, leaf in enumerate(sched.leaves)}
+        for j, (name, (lo, hi)) in enumerate(zip(src.python, src.python_out)):
+            i, leaf = index[name], sched.leaf(name)
+            views = (arrays.xd[leaf.x], arrays.ub[leaf.u], data.P[leaf.p], arrays.pyout[lo:hi])
+            arrays.pyout[lo:hi] = arrays.sig[leaf.y]  # the held outputs so far
+            one = (leaf.block, plan.period_steps[name], j, views, arrays.ub0[leaf.u], arrays.xn[leaf.x])
+            self.leaves.append(one)
+            self.by_index[i] = one
+        self.guards_set = False
+
+    def _guards(self, t: float) -> None:
+        for blk, _N, j, (x, u, p, _y), _u0, _xn in self.leaves:
+            if blk.guard is not None:
+                self.flag[2 * j + 1] = blk.guard(t, x, u, p)
+
+    def steps(self, k0: int, k1: int, n_rec: int) -> tuple:
+        """Steps ``k0 .. k1 - 1``, as ``runtime.drive`` runs them: the status of the first stop, or ``OK``."""
+        if not self.guards_set:
+            self._guards(k0 * self.dt)
+            self.guards_set = True
+        k, dt, flag = k0, self.dt, self.flag
+        while True:
+            out = self.compiled(k, k1, n_rec)
+            status, k, n_rec = out[0], out[1], out[2]
+            if status == codegen.PYHIT:
+                blk, _N, j, (x, u, p, y), _u0, _xn = self.by_index[out[3]]
+                t = k * dt
+                blk.output(t + self.c0 * dt, x, u, p, y)
+                flag[2 * j] = 1.0
+            elif status == codegen.PYSTEP:
+                kh = k - 1
+                t = kh * dt
+                for blk, N, j, (x, u, p, _y), u0, xn in self.leaves:
+                    if kh % N == 0:
+                        flag[2 * j] = 0.0
+                        if blk.update is not no_update:  # as codegen: no u(t_k) is kept for it
+                            blk.update(t, x, u0, p, xn)
+                            x[:] = xn
+                        if blk.guard is not None:
+                            flag[2 * j + 1] = blk.guard(k * dt, x, u, p)
+                if k >= k1:
+                    return OK, k1, n_rec, -1, 0.0
+            else:
+                return out
+
+
 def _prepare(diagram) -> tuple[Schedule, codegen.Source, str, list[dict]]:
     """The schedule, the generated module, its cache key and the kernels' call graphs (``_graph``)."""
     sched = diagram if isinstance(diagram, Schedule) else Schedule.build(diagram)
-    bad = python_only_blocks(sched)
+    bad = [n for n in python_only_blocks(sched) if not _held_discrete(sched.leaf(n))]
     if bad:
         kinds = sorted({sched.leaf(n).block.kind for n in bad})
         raise NotCompilableError(
             f"block(s) {', '.join(map(repr, bad))} ({', '.join(kinds)}) are Python-only (python_only = True) "
-            "and cannot be compiled; use engine='interpreted'",
+            "and not discrete with held outputs, so the compiled loop cannot run them between its sample hits; "
+            "use engine='interpreted'",
             bad,
         )
     src = codegen.generate(sched)

@@ -119,7 +119,8 @@ def simulate(
     SimulationError
         A non-finite value or a block guard; ``err.result`` holds the partial run.
     systems.compiler.NotCompilableError
-        ``engine="compiled"`` with a Python-only block or a kernel numba rejects.
+        ``engine="compiled"`` with a Python-only block that is not discrete with
+        held outputs (those run in Python at their sample hits), or a kernel numba rejects.
 
     Examples
     --------
