@@ -30,6 +30,10 @@
   workers: cases per second, the speed-up over this process (target >= 1.8x
   with 2 processes on 2 cores), and the overhead per case of each executor
   (trivial cases, one per task and as the sweep chunks them),
+* the EKF loop (filterpy, a Python-only block) compiled, the filter run in
+  Python at its sample hits, against interpreted and against its parts: the
+  loop with a compiled stand-in of the filter plus the filter's own kernels
+  (target <= 1.2x), and the cost of a hit itself (:func:`python_hits`),
 
 and writes them to ``out_dir/bench.json``. Timings are the best of a few
 repeats, a reference and what is held to it run alternately; on a shared
@@ -56,6 +60,7 @@ import numpy as np
 from blocks import (
     LTI,
     WZOH,
+    Block,
     Constant,
     Delay,
     DiscreteLTI,
@@ -91,6 +96,7 @@ def check_settings(s: dict) -> None:
     whole_steps(s["batch_t"], dtp, "setting 'batch_t' (with eps / 300)")
     whole_steps(s["chain_t"], s["chain_dt"], "setting 'chain_t' (with chain_dt)")
     whole_steps(s["sweep_t"], SWEEP_DT, "setting 'sweep_t' (with dt = 1e-4 s)")
+    whole_steps(s["ekf_t"], EKF_DT, "setting 'ekf_t' (with dt = 1e-4 s)")
 
 
 SETTINGS = Settings(
@@ -105,12 +111,15 @@ SETTINGS = Settings(
     Setting("sweep_t", 4.0, "simulated time of each sweep run [s] (dt = 1e-4 s)", check=positive),
     Setting("sweep_workers", 2, "local processes and dask workers of the sweep measurement", check=positive),
     Setting("sweep", True, "measure the sweep runner (section 6)"),
+    Setting("ekf_t", 0.5, "simulated time of the EKF loop compiled with Python hits [s] (dt = 1e-4 s)", check=positive),
     check=check_settings,
 )
 #: Recording decimation of the fused-against-compiled paper runs (both record q and q_hat).
 PAPER_RECORD_EVERY = 30
 #: The sweep measurement's step [s] and trivial cases per overhead measurement.
 SWEEP_DT, OVERHEAD_CASES = 1e-4, 200
+#: The EKF loop's step [s] (its filter samples every 1 ms).
+EKF_DT = 1e-4
 
 
 def chain(noise: float = 0.05) -> Diagram:
@@ -292,6 +301,20 @@ def _best(fn, repeats: int) -> float:
     return best
 
 
+def _best_of(jobs: dict[str, Callable[[], Any]], repeats: int) -> tuple[dict[str, float], dict[str, Any]]:
+    """Best CPU time of each job (this thread's), the jobs taking turns over ``repeats`` rounds, and what each returned last.
+
+    CPU time, not wall time: on a shared machine a job preempted for a while is not charged for it.
+    """
+    best, last = dict.fromkeys(jobs, math.inf), {}
+    for _ in range(repeats):
+        for name, f in jobs.items():
+            t0 = time.thread_time()
+            last[name] = f()
+            best[name] = min(best[name], time.thread_time() - t0)
+    return best, last
+
+
 def _best_pair(ref, fn, repeats: int) -> tuple[float, float, object, object]:
     """Best times of ``ref`` and ``fn`` run alternately, so a change of the machine's load hits both,
     and what each returned last (for the comparison of their results without another run)."""
@@ -386,6 +409,7 @@ def measure(out_dir: str | Path, **settings) -> dict:
     res.update(control_speedup(cfg))
     res.update(paper_loop_costs(cfg, loop, cl))
     res.update(interpreted_costs(cfg))
+    res.update(python_hits(cfg))
     res.update(compile_times())
     if cfg["sweep"]:
         res.update(sweep_scaling(cfg))
@@ -494,6 +518,133 @@ def interpreted_costs(cfg: dict) -> dict:
     for key, value in interpreted_bound(g25, steps, 1e-4, R).items():
         out[f"interpreted25_rk4_{key}"] = value
     return out
+
+
+class HeldStandIn(Block):
+    """A compiled stand-in of a held discrete block: its ports and period, its outputs played from ``table``.
+
+    Row ``m`` of ``table`` (hits x outputs) is held from hit ``m`` on, so the EKF loop with this in
+    place of the filter, played the filter's own outputs, runs the same trajectory: the compiled loop
+    without the EKF.
+    """
+
+    def __init__(self, like: Block, table: np.ndarray) -> None:
+        super().__init__(
+            inputs={p.name: p.size for p in like.inputs},
+            outputs={p.name: p.size for p in like.outputs},
+            params={"table": np.ascontiguousarray(table, dtype=float).ravel()},
+            state="discrete",
+            x0=[0.0],
+            sample_period=like.sample_period,
+            feedthrough=False,
+        )
+
+    @staticmethod
+    def output(t, x, u, p, y):
+        o = int(x[0]) * y.size
+        for j in range(y.size):
+            y[j] = p[o + j]
+
+    @staticmethod
+    def update(t, x, u, p, xn):
+        xn[0] = x[0] + 1.0
+
+
+class PythonStandIn(HeldStandIn):
+    """:class:`HeldStandIn` run in Python (``python_only``): the cost of the Python hits themselves."""
+
+    python_only = True
+
+
+def _kernel_time(blk: Block, x: np.ndarray, u: np.ndarray, P: np.ndarray, reps: int) -> Callable[[], None]:
+    """``reps`` calls of ``blk``'s output and update kernels, on copies of ``x``."""
+    y, xn, x = np.zeros(sum(p.size for p in blk.outputs)), x.copy(), x.copy()
+
+    def calls() -> None:
+        for _ in range(reps):
+            blk.output(0.0, x, u, P, y)
+            blk.update(0.0, x, u, P, xn)
+
+    return calls
+
+
+def python_hits(cfg: dict) -> dict:
+    """7. The EKF loop (a Python-only block) compiled with Python hits, against interpreted and the parts.
+
+    The parts: the compiled loop with a compiled stand-in of the filter (:class:`HeldStandIn`, played
+    the filter's outputs, so the same trajectory), and the filter's own output and update kernels,
+    timed alone as many times as the run has hits, on the state of a run after 100 steps. The cost
+    of a hit itself is the same loop with the stand-in run in Python (:class:`PythonStandIn`) against
+    the compiled stand-in and the Python stand-in's kernels. CPU times, the jobs taking turns.
+    """
+    from systems.interpreted import advance
+    from systems.maglev.kalman_loop import kalman_loop
+    from systems.runtime import EngineState, Plan
+    from systems.schedule import Schedule
+
+    R, T, dt = int(cfg["repeats"]), float(cfg["ekf_t"]), EKF_DT
+    loop = kalman_loop("ekf", noise=0.003, seed=3, noise_period=1e-4)
+    kf = loop.blocks["obs"].blocks["kf"]
+    n, period = round(T / dt), round(kf.sample_period / dt)
+    cd = compiler.compile_diagram(loop)
+    outs = [f"obs.kf.{p.name}" for p in kf.outputs]
+    played = cd.simulate(T, dt, record=outs, record_every=period)
+    table = np.column_stack([played[name].reshape(len(played), -1) for name in outs])
+    loops = []
+    for stand_in in (HeldStandIn, PythonStandIn):
+        other = kalman_loop("ekf", noise=0.003, seed=3, noise_period=1e-4)
+        other.blocks["obs"].blocks["kf"] = stand_in(kf, table)
+        loops.append(other)
+    rec = dict(record=["q", "q_hat"], record_every=10)
+    cb, cp = (compiler.compile_diagram(d) for d in loops)
+    # the filter's kernels and the Python stand-in's, on the state after a hundred steps
+    sched = Schedule.build(loop)
+    plan = Plan(sched, dt, "rk4", [], 1)
+    state = advance(plan, sched.initial_params(), EngineState.initial(plan), 100)
+    leaf = sched.leaf("obs.kf")
+    u = np.zeros(leaf.u.stop - leaf.u.start)
+    u[leaf.gather_dst - leaf.u.start] = state.sig[leaf.gather_src]  # its inputs there
+    hits = n // period + 1
+    reps = hits
+    ekf_calls = _kernel_time(kf, state.xd[leaf.x], u, sched.initial_params()[leaf.p], reps)
+    py_calls = _kernel_time(loops[1].blocks["obs"].blocks["kf"], np.zeros(1), u, table.ravel(), reps)
+    jobs = {
+        "bare": lambda: cb.simulate(T, dt, **rec),
+        "hits": lambda: cd.simulate(T, dt, **rec),
+        "python_stand_in": lambda: cp.simulate(T, dt, **rec),
+        "ekf_kernels": ekf_calls,
+        "py_kernels": py_calls,
+    }
+    for f in jobs.values():
+        f()  # compiled, loaded, warmed
+    best, last = _best_of(jobs, R)
+    t_ekf, t_py = best["ekf_kernels"] / reps, best["py_kernels"] / reps
+    parts = best["bare"] + hits * t_ekf
+    Ti = min(T, 0.02)
+    n_i = round(Ti / dt)
+    t_interp, t_short, ri, rs = _best_pair(
+        lambda: simulate(loop, Ti, dt, engine="interpreted", **rec), lambda: cd.simulate(Ti, dt, **rec), R
+    )
+    return {
+        "ekf_t": T,
+        "ekf_steps": n,
+        "ekf_hits": hits,
+        "ekf_compiled_us_per_step": best["hits"] / n * 1e6,
+        "ekf_interpreted_us_per_step": t_interp / n_i * 1e6,
+        "ekf_interpreted_over_compiled": t_interp / t_short,
+        "ekf_bare_compiled_us_per_step": best["bare"] / n * 1e6,
+        "ekf_kernels_us_per_hit": t_ekf * 1e6,
+        "ekf_compiled_over_parts": best["hits"] / parts,
+        "ekf_overhead_us_per_hit": (best["hits"] - parts) / hits * 1e6,
+        "python_stand_in_us_per_step": best["python_stand_in"] / n * 1e6,
+        "python_stand_in_kernels_us_per_hit": t_py * 1e6,
+        "python_hit_overhead_us": (best["python_stand_in"] - best["bare"] - hits * t_py) / hits * 1e6,
+        "ekf_short_bitwise": bool(all(np.array_equal(ri[k], rs[k]) for k in ri.signals)),
+        "ekf_stand_ins_same_trajectory": bool(
+            np.array_equal(last["bare"]["q"], last["hits"]["q"])
+            and np.array_equal(last["python_stand_in"]["q"], last["hits"]["q"])
+        ),
+    }
 
 
 def compile_times() -> dict:
@@ -623,6 +774,10 @@ def target_rows(res: dict) -> list[tuple[str, float, str]]:
         ),
         ("  ... 25 generic blocks, rk4 [us/step]", res["interpreted25_rk4_us_per_step"], "-"),
         ("  ... 25 generic blocks, euler [us/step]", res["interpreted25_euler_us_per_step"], "-"),
+        ("EKF loop compiled / (compiled without it + its kernels)", res["ekf_compiled_over_parts"], "<= 1.2"),
+        ("  ... compiled with Python hits [us/step]", res["ekf_compiled_us_per_step"], "-"),
+        ("  ... interpreted [us/step]", res["ekf_interpreted_us_per_step"], "-"),
+        ("  ... overhead per hit [us]", res["ekf_overhead_us_per_hit"], "-"),
         ("cold compile of the paper loop [s]", res["cold_compile_s"], "<= 15"),
         ("warm start of the paper loop [s]", res["warm_start_s"], "<= 1"),
         *sweep_rows(res),
@@ -666,6 +821,7 @@ def run(ctx) -> None:
     res = measure(ctx.out, **{s.name: ctx.setting(s.name) for s in SETTINGS})
     ctx.headline.update({k: v for k, v in res.items() if k not in ("settings", "targets")})
     report(ctx, res)
+    report_python_hits(ctx, res)
     report_sweep(ctx, res)
 
 
@@ -699,6 +855,22 @@ def report(ctx, res: dict) -> None:
         f"loop, take {p['floor_us_per_step']:.0f} us. An engine that calls the blocks' numpy kernels from "
         "Python cannot go below that, however little it does itself; long runs belong to the compiled "
         'engine (`engine="auto"` picks it).'
+    )
+
+
+def report_python_hits(ctx, res: dict) -> None:
+    """The EKF loop's paragraph: compiled with Python hits, against interpreted and against its parts."""
+    ctx.write(
+        f"## Python-only blocks in compiled runs\n\nThe EKF loop (`systems.maglev.kalman_loop`, filterpy's EKF at "
+        f"1 kHz, dt = {EKF_DT:g} s, {res['ekf_t']:g} s: {res['ekf_steps']} steps, {res['ekf_hits']} hits) compiled, "
+        f"the filter run in Python at its hits: {res['ekf_compiled_us_per_step']:.1f} us/step, against "
+        f"{res['ekf_interpreted_us_per_step']:.0f} interpreted ({res['ekf_interpreted_over_compiled']:.1f}x; "
+        f"bitwise equal: {res['ekf_short_bitwise']}). Its parts: the loop with a compiled stand-in of the filter "
+        f"{res['ekf_bare_compiled_us_per_step']:.2f} us/step, the filter's kernels "
+        f"{res['ekf_kernels_us_per_hit']:.0f} us per hit; the run takes {res['ekf_compiled_over_parts']:.2f} times "
+        f"their sum (target <= 1.2). A hit itself (the stand-in run in Python) costs "
+        f"{res['python_hit_overhead_us']:.1f} us beyond its kernels: two returns from the loop and the repeated "
+        "stage-0 prefix. CPU times, the jobs taking turns."
     )
 
 
