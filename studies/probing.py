@@ -1,0 +1,520 @@
+"""Study ``probing``: claim 5, a higher probing frequency gives a more accurate but more jittery position.
+
+The position error ``e = q_hat - q`` is split over one probing period ``eps`` (``e_avg`` its causal
+one-period moving average, :func:`studies.metrics.moving_average`), in the hold windows of the pulse
+reference (the last ``ss_window`` s of each level after the first):
+
+* **bias**: the mean of ``e_avg`` over the windows [m] (the steady offset of the estimate);
+* **slow error**: the RMS of ``e_avg`` over the windows (bias and the slow wander of the noise the
+  demodulation lets through): the accuracy a controller slower than the probing sees;
+* **jitter**: the RMS of ``e - e_avg`` over the windows (what moves within a probing period);
+* **total**: the RMS of ``e`` (``total^2 ~ slow^2 + jitter^2``), the trade-off's single number.
+
+Sweeps, on each column of Table I (``simulation``: the paper's plant and tuning, A0 = 1 V, eps = 1/300 s;
+``experiment``: the rig's, A0 = 1.5 V, eps = 0.03 s):
+
+* ``eps``: the probing period at the column's ``A0``;
+* ``power``: the probing period at fixed probing power, ``A0 eps`` constant (docs/probing.md derives it:
+  the current ripple ``eps A0 (c - q) / (2 pi k)``, hence the ohmic power of the probing, ``R <i~^2>``,
+  and the signal the demodulator reads, ``eps S yv``, are then the same at every eps);
+* ``A0``: the amplitude, at the column's ``eps``, as multiples ``A0_factors`` of its ``A0``.
+
+Gain rules: ``fixed``, the column's published gains; ``scaled``, ``gamma <S^2> eps`` kept at the
+column's value, ``gamma = gamma0 (eps0 / eps) (A00 / A0)^2`` (at fixed A0 the eps-order study's
+``gamma ~ 1/eps``). The other gains stay the column's (the eps-order study explains why they need no
+scaling).
+
+Loops: the observer's accuracy in the state-feedback loop (``paper_loop``, IDA-PBC on the true
+states; the rig: ``experiment_loop``, backstepping on the measured position), the observer watching,
+from the averaged start. The tracking error in the sensorless loop that holds the ball
+(``sensorless_loop``, docs/sensorless.md), at its own probing (simulation: 5 V, 1/100 s; rig's plant:
+10 V, 1/100 s, ``i_star`` the rig's levitation current, ``R_hat(0) = 8 Ohm``; at the rig's 1.5 V, 30 Hz it
+loses the ball), swept the same way. Its rule ``fixed`` keeps the flux-error rate ``gamma <S^2>``
+(100 1/s), ``scaled`` keeps ``rate eps``. Each point runs noise-free and with the paper's 3 mA uniform
+current noise sampled every ``noise_period`` (a 10 kHz sensor: the noise's density does not change with
+eps) for each seed; intervals are :func:`studies.metrics.mean_ci` over the seeds.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+
+from blocks.maglev import EXPERIMENT_PARAMS, SIMULATION_PARAMS
+from systems import SimulationError
+from systems.maglev.loops import experiment_loop, paper_loop
+from systems.maglev.observer import EXPERIMENT_TUNING, SIMULATION_TUNING, ObserverTuning
+from systems.maglev.sensorless import SENSORLESS_TUNING, SensorlessTuning
+from systems.maglev.sensorless_loop import sensorless_loop
+
+from .common import StudyContext, matplotlib_pyplot, table, warm_up
+from .kalman_loop import held_interval
+from .metrics import Estimate, mean_ci, moving_average, rms, steady_windows, window_mask
+from .paper import averaged_start_flux
+from .settings import ENGINE, Setting, SettingError, Settings, each, nonempty, positive, whole_steps
+from .sweep import Case
+
+#: Bump to invalidate the cached runs when what they compute changes.
+VERSION = 1
+COLUMNS = ("simulation", "experiment")
+SWEEPS = ("eps", "power", "A0")
+RULES = ("fixed", "scaled")
+LOOPS = ("observer", "scheme")
+PARAMS = {"simulation": SIMULATION_PARAMS, "experiment": EXPERIMENT_PARAMS}
+OBSERVER = {"simulation": SIMULATION_TUNING, "experiment": EXPERIMENT_TUNING}
+_RIG = EXPERIMENT_PARAMS
+#: The sensorless scheme on each column's plant (module docstring).
+SCHEME = {
+    "simulation": SENSORLESS_TUNING,
+    "experiment": SENSORLESS_TUNING.with_(A0=10.0, i_star=_RIG.flux_eq * _RIG.c / _RIG.k, R0=8.0),
+}
+METRICS = ("bias", "slow", "jitter", "total", "track", "ball_ripple", "R_err")
+NAMES = {"eps": "eps at fixed A0", "power": "eps at fixed power (A0 eps const)", "A0": "A0 at fixed eps"}
+STEPS_MIN = 20
+REFERENCE = (1.0, 4.0)  # the pulse reference's delay and period [s]
+
+
+# -- settings ----------------------------------------------------------------------------------
+def check_settings(s: dict) -> None:
+    """Every eps against its step (>= 20 steps, ``d`` and the noise period whole steps) and the horizons."""
+    for column in s["columns"]:
+        for loop, tun in (("observer", OBSERVER[column]), ("scheme", SCHEME[column])):
+            dt, t_final = step(s, column, loop), horizon(s, column, loop)
+            whole_steps(t_final, dt, f"setting for {column}/{loop}: t_final")
+            whole_steps(s["noise_period"], dt, f"setting 'noise_period' ({column}/{loop})")
+            for eps in eps_list(s, column, loop):
+                n = whole_steps(eps, dt, f"setting '{key(column, loop)}' ({column}/{loop})")
+                if n < STEPS_MIN:
+                    raise SettingError(f"eps = {eps:g} s has {n} steps of {dt:g} s: at least {STEPS_MIN} needed")
+                whole_steps(tun.n * eps, dt, f"the delay d = n eps ({column}/{loop}, eps = {eps:g})")
+            if not steady_windows(t_final, *REFERENCE, s["ss_window"]):
+                raise SettingError(f"{column}/{loop}: t_final = {t_final:g} s leaves no hold window after the first")
+
+
+SETTINGS = Settings(
+    Setting("columns", list(COLUMNS), "Table I's columns run", type=list[Literal[COLUMNS]], check=nonempty),
+    Setting("sweeps", list(SWEEPS), "the sweeps (module docstring)", type=list[Literal[SWEEPS]], check=nonempty),
+    Setting("rules", list(RULES), "the gain rules when eps or A0 change", type=list[Literal[RULES]], check=nonempty),
+    Setting(
+        "loops",
+        list(LOOPS),
+        "observer accuracy (state feedback) and/or the sensorless scheme's tracking",
+        type=list[Literal[LOOPS]],
+        check=nonempty,
+    ),  # fmt: skip
+    Setting(
+        "sim_eps",
+        [1 / 100, 1 / 150, 1 / 300, 1 / 600, 1 / 1000, 1 / 1500],
+        "simulation column: eps [s]",
+        check=each(positive),
+    ),  # fmt: skip
+    Setting("exp_eps", [0.06, 0.04, 0.03, 0.02, 0.01, 0.005], "experiment column: eps [s]", check=each(positive)),
+    Setting(
+        "scheme_eps",
+        [0.02, 0.01, 0.005, 0.004, 0.002],
+        "the sensorless scheme, both columns: eps [s]",
+        check=each(positive),
+    ),  # fmt: skip
+    Setting("A0_factors", [0.5, 1.0, 2.0, 4.0], "sweep A0: multiples of the column's A0", check=each(positive)),
+    Setting("sim_dt", 1 / 30000, "RK4 step of the simulation column's observer runs [s]", check=positive),
+    Setting("exp_dt", 1e-4, "RK4 step of the experiment column's observer runs [s]", check=positive),
+    Setting("scheme_dt", 1e-4, "RK4 step of the sensorless scheme's runs [s]", check=positive),
+    Setting("t_final", 5.0, "simulated time, simulation column and the scheme [s]", check=positive),
+    Setting("exp_t_final", 7.0, "simulated time, experiment column's observer runs [s]", check=positive),
+    Setting(
+        "ss_window", 1.0, "length of each hold window: the end of each level after the first [s]", check=positive
+    ),  # fmt: skip
+    Setting("noise", 0.003, "half-width of the uniform current noise [A]", check=positive),
+    Setting("noise_period", 1e-4, "seconds each noise sample is held (the sensor's period)", check=positive),
+    Setting("seeds", [1, 2, 3], "the noise seeds", type=list[int], check=nonempty),
+    Setting("quiet", True, "also run every point noise-free"),
+    Setting("engine", "auto", "the simulation engine", type=ENGINE),
+    check=check_settings,
+)
+
+
+def key(column: str, loop: str) -> str:
+    """The setting holding the eps of ``column``'s ``loop``."""
+    return "scheme_eps" if loop == "scheme" else {"simulation": "sim_eps", "experiment": "exp_eps"}[column]
+
+
+def eps_list(s: dict, column: str, loop: str) -> list[float]:
+    """The swept eps of ``column``'s ``loop``, with the nominal one, longest first."""
+    nominal = base(column, loop).eps
+    values = list(s[key(column, loop)])
+    if not any(math.isclose(e, nominal, rel_tol=1e-9) for e in values):
+        values.append(nominal)
+    return sorted(values, reverse=True)
+
+
+def step(s: dict, column: str, loop: str) -> float:
+    """The integration step of ``column``'s ``loop``."""
+    return s["scheme_dt"] if loop == "scheme" else {"simulation": s["sim_dt"], "experiment": s["exp_dt"]}[column]
+
+
+def horizon(s: dict, column: str, loop: str) -> float:
+    """The simulated time of ``column``'s ``loop``."""
+    return s["exp_t_final"] if (column, loop) == ("experiment", "observer") else s["t_final"]
+
+
+def base(column: str, loop: str) -> ObserverTuning | SensorlessTuning:
+    """The nominal tuning of ``column``'s ``loop``."""
+    return SCHEME[column] if loop == "scheme" else OBSERVER[column]
+
+
+# -- the gain rules and one run ------------------------------------------------------------------
+def tuning_at(column: str, loop: str, eps: float, A0: float, rule: str) -> ObserverTuning | SensorlessTuning:
+    """The tuning at ``(eps, A0)`` under ``rule`` (module docstring).
+
+    Examples
+    --------
+    >>> t = tuning_at("simulation", "observer", 1 / 600, 2.0, "scaled")
+    >>> round(t.gamma * t.mean_S2 * t.eps, 6) == round(3890 * SIMULATION_TUNING.mean_S2 / 300, 6)
+    True
+    >>> round(tuning_at("simulation", "scheme", 0.005, 5.0, "scaled").rate)
+    200
+    """
+    T0 = base(column, loop)
+    changes: dict = {"eps": eps, "A0": A0}
+    if rule == "scaled" and loop == "observer":
+        changes["gamma"] = T0.gamma * (T0.eps / eps) * (T0.A0 / A0) ** 2
+    if rule == "scaled" and loop == "scheme":
+        changes["rate"] = T0.rate * T0.eps / eps
+    return T0.with_(**changes)
+
+
+def split_error(t: np.ndarray, e: np.ndarray, eps: float, mask: np.ndarray) -> dict[str, float]:
+    """``bias``, ``slow``, ``jitter``, ``total`` of the error ``e`` over ``mask`` (module docstring).
+
+    Examples
+    --------
+    >>> t = np.arange(0.0, 1.0, 1e-3)
+    >>> m = split_error(t, 0.5 + np.sin(2 * np.pi * 50 * t), 0.02, t >= 0.1)
+    >>> [round(m[k], 6) for k in ("bias", "slow", "jitter")]
+    [0.5, 0.5, 0.707107]
+    """
+    ea = moving_average(t, e, eps)
+    return {"bias": float(np.mean(ea[mask])), "slow": rms(ea, mask), "jitter": rms(e - ea, mask), "total": rms(e, mask)}
+
+
+def build(column: str, loop: str, tun, noise: float, noise_period: float, seed: int):
+    """The loop of one run: the observer watching state feedback, or the sensorless scheme."""
+    P = PARAMS[column]
+    kw = {"noise": noise, "noise_period": noise_period if noise else None, "seed": seed}
+    if loop == "scheme":
+        return sensorless_loop(params=P, tuning=tun, **kw)
+    x0 = (averaged_start_flux(P, tun), 0.0, 0.0)
+    if column == "experiment":
+        return experiment_loop(tuning=tun, x0=x0, **kw)
+    return paper_loop(tuning=tun, x0=x0, **kw)
+
+
+def run_point(
+    *, column: str, loop: str, eps: float, A0: float, rule: str, noise: float, noise_period: float, seed: int,
+    t_final: float, dt: float, windows: list, engine: str = "auto",
+) -> dict:  # fmt: skip
+    """One run's metrics (:data:`METRICS`, ``held``, ``stop_t``), as arrays: what a sweep worker returns."""
+    tun = tuning_at(column, loop, eps, A0, rule)
+    sim = build(column, loop, tun, noise, noise_period, seed)
+    warm_up(sim, engine)  # so that engine="auto" compiles, wherever the case runs
+    out = {k: math.nan for k in METRICS} | {"held": 1.0, "stop_t": math.nan}
+    try:
+        res = sim.run(t_final, dt, record=["q", "q_hat", "q_ref", "R_hat"], engine=engine)
+    except SimulationError as err:
+        return {k: np.asarray(v) for k, v in (out | {"held": 0.0, "stop_t": float(err.t)}).items()}
+    t, q = res.t, res["q"]
+    mask = window_mask(t, windows)
+    out.update(split_error(t, res["q_hat"] - q, eps, mask))
+    out["track"] = rms(q - res["q_ref"], mask)
+    out["ball_ripple"] = rms(q - moving_average(t, q, eps), mask)
+    out["R_err"] = float(res["R_hat"][-1]) - PARAMS[column].R
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+# -- cases -------------------------------------------------------------------------------------------
+def points(s: dict, column: str, loop: str) -> list[dict]:
+    """``{"sweep", "eps", "A0"}`` of every point of ``column``'s ``loop``."""
+    T0, out = base(column, loop), []
+    for sweep in s["sweeps"]:
+        if sweep == "A0":
+            out += [{"sweep": sweep, "eps": T0.eps, "A0": f * T0.A0} for f in sorted(s["A0_factors"])]
+        else:
+            for e in eps_list(s, column, loop):
+                out.append({"sweep": sweep, "eps": e, "A0": T0.A0 * (T0.eps / e if sweep == "power" else 1.0)})
+    return out
+
+
+def cases(s: dict) -> list[dict]:
+    """Every run's spec: column, loop, sweep, point, rule, noise and seed (``seed`` None: noise-free)."""
+    out = []
+    for column in s["columns"]:
+        for loop in s["loops"]:
+            for pt in points(s, column, loop):
+                for rule in s["rules"]:
+                    seeds = ([None] if s["quiet"] else []) + list(s["seeds"])
+                    out += [{"column": column, "loop": loop, "rule": rule, "seed": sd, **pt} for sd in seeds]
+    return out
+
+
+def to_case(s: dict, c: dict) -> Case:
+    """The :class:`studies.sweep.Case` of spec ``c`` (the sweep label is not part of its key)."""
+    column, loop = c["column"], c["loop"]
+    t_final = horizon(s, column, loop)
+    args = {
+        "column": column, "loop": loop, "eps": float(c["eps"]), "A0": float(c["A0"]), "rule": c["rule"],
+        "noise": 0.0 if c["seed"] is None else s["noise"], "noise_period": s["noise_period"],
+        "seed": 0 if c["seed"] is None else int(c["seed"]), "t_final": t_final, "dt": step(s, column, loop),
+        "windows": [list(w) for w in steady_windows(t_final, *REFERENCE, s["ss_window"])],
+    }  # fmt: skip
+    label = f"{column}/{loop} eps={c['eps']:.4g} A0={c['A0']:.3g} {c['rule']} seed={c['seed']}"
+    return Case({"study": "probing", "version": VERSION, **args}, run_point, {**args, "engine": s["engine"]}, label)
+
+
+# -- aggregation ----------------------------------------------------------------------------------
+def aggregate(s: dict, todo: list[dict], data: list[dict]) -> dict:
+    """``{(column, loop, sweep, rule): [row per point]}``: each row the point, noise-free values and
+    :func:`mean_ci` over the seeds (``held`` as an exact binomial interval)."""
+    groups: dict = {}
+    for c, d in zip(todo, data):
+        g = groups.setdefault((c["column"], c["loop"], c["sweep"], c["rule"]), {})
+        row = g.setdefault((c["eps"], c["A0"]), {"eps": c["eps"], "A0": c["A0"], "quiet": {}, "seeds": []})
+        values = {k: float(np.asarray(v)) for k, v in d.items()}
+        if c["seed"] is None:
+            row["quiet"] = values
+        else:
+            row["seeds"].append(values)
+    out = {}
+    for gk, rows in groups.items():
+        out[gk] = []
+        for row in rows.values():
+            seeds = row.pop("seeds")
+            held = [v for v in seeds if v["held"]]
+            row["noisy"] = {k: mean_ci([v[k] for v in held]) for k in METRICS}
+            row["held"] = held_interval(len(held), len(seeds)) if seeds else None
+            out[gk].append(row)
+    return out
+
+
+def trend(x: list[float], est: list[Estimate], more: str, less: str) -> str:
+    """How a metric moves as ``x`` grows: the steps whose intervals are disjoint, in words.
+
+    Examples
+    --------
+    >>> E = lambda v: Estimate(v, v - 0.1, v + 0.1, 0.95, 3)
+    >>> trend([1, 2, 3], [E(1.0), E(2.0), E(2.05)], "up", "down")
+    'up 1 -> 2 (x2), flat 2 -> 3'
+    """
+    parts = []
+    for j in range(1, len(x)):
+        a, b = est[j - 1], est[j]
+        if not (math.isfinite(a.value) and math.isfinite(b.value)):
+            parts.append(f"undefined {x[j - 1]:.4g} -> {x[j]:.4g}")
+        elif b.low > a.high:
+            parts.append(f"{more} {x[j - 1]:.4g} -> {x[j]:.4g} (x{b.value / a.value:.2g})")
+        elif b.high < a.low:
+            parts.append(f"{less} {x[j - 1]:.4g} -> {x[j]:.4g} (x{b.value / a.value:.2g})")
+        else:
+            parts.append(f"flat {x[j - 1]:.4g} -> {x[j]:.4g}")
+    return ", ".join(parts)
+
+
+def quiet_estimate(v: float) -> Estimate:
+    """A noise-free value as an :class:`Estimate` of zero width (deterministic)."""
+    return Estimate(v, v, v, 1.0, 1)
+
+
+def claim_verdict(rows: list[dict], noisy: bool) -> dict:
+    """Claim 5 on one eps sweep (rows longest eps first): from the lowest to the highest frequency, does
+    the slow error fall (more accurate) and the jitter rise (more jittery)? Intervals must be disjoint.
+
+    Examples
+    --------
+    >>> r = [{"eps": e, "quiet": {"slow": s, "jitter": j}} for e, s, j in ((0.1, 2.0, 1.0), (0.01, 1.0, 3.0))]
+    >>> claim_verdict(r, False)["verdict"]
+    'holds'
+    """
+    pick = (lambda r, k: r["noisy"][k]) if noisy else (lambda r, k: quiet_estimate(r["quiet"].get(k, math.nan)))
+    lo, hi = rows[0], rows[-1]
+    acc = pick(hi, "slow").high < pick(lo, "slow").low
+    jit = pick(hi, "jitter").low > pick(lo, "jitter").high
+    verdict = "holds" if acc and jit else "holds in part" if acc or jit else "does not hold"
+    return {
+        "verdict": verdict, "more_accurate": acc, "more_jittery": jit,
+        "f_low": 1 / lo["eps"], "f_high": 1 / hi["eps"],
+        "slow": [pick(lo, "slow").value, pick(hi, "slow").value],
+        "jitter": [pick(lo, "jitter").value, pick(hi, "jitter").value],
+    }  # fmt: skip
+
+
+def best(rows: list[dict], metric: str) -> dict | None:
+    """The point of least mean ``metric`` over the seeds among those where every seed held."""
+    ok = [
+        r for r in rows if r["held"] is not None and r["held"].value == 1.0 and math.isfinite(r["noisy"][metric].value)
+    ]
+    if not ok:
+        return None
+    r = min(ok, key=lambda r: r["noisy"][metric].value)
+    return {"eps": r["eps"], "f": 1 / r["eps"], "A0": r["A0"], metric: r["noisy"][metric].as_dict()}
+
+
+# -- the study -----------------------------------------------------------------------------------------
+def run(ctx: StudyContext) -> None:
+    """Cases through the sweep runner, then the verdicts, the best trade-offs, tables and figures."""
+    s = dict(ctx.settings)
+    todo = cases(s)
+    data = ctx.map([to_case(s, c) for c in todo])
+    groups = aggregate(s, todo, data)
+    verdicts = verdict_lines(s, groups)
+    bests = best_points(s, groups)
+    ctx.headline["verdicts"] = verdicts["data"]
+    ctx.headline["best"] = bests
+    ctx.headline["tables"] = {"/".join(k): [plain_row(r) for r in rows] for k, rows in groups.items()}
+    report(ctx, s, groups, verdicts["lines"], bests)
+    figures(ctx, s, groups)
+
+
+def plain_row(r: dict) -> dict:
+    """A row of :func:`aggregate` as plain data for summary.json."""
+    return {
+        "eps": r["eps"], "A0": r["A0"], "quiet": r["quiet"],
+        "noisy": {k: e.as_dict() for k, e in r["noisy"].items()},
+        "held": r["held"].as_dict() if r["held"] else None,
+    }  # fmt: skip
+
+
+def verdict_lines(s: dict, groups: dict) -> dict:
+    """Claim 5 per column, gain rule, eps sweep and noise, as sentences and as data."""
+    lines, out = [], {}
+    for (column, loop, sweep, rule), rows in groups.items():
+        if loop != "observer" or sweep == "A0" or len(rows) < 2:
+            continue
+        for noisy in ([False] if s["quiet"] else []) + ([True] if s["seeds"] else []):
+            v = claim_verdict(rows, noisy)
+            out[f"{column}/{sweep}/{rule}/{'noisy' if noisy else 'quiet'}"] = v
+            lines.append(
+                f"* {column}, {NAMES[sweep]}, {rule} gains, {'3 mA noise' if noisy else 'noise-free'}: claim 5 "
+                f"**{v['verdict']}** from {v['f_low']:.4g} to {v['f_high']:.4g} Hz: slow error "
+                f"{1e3 * v['slow'][0]:.3g} -> {1e3 * v['slow'][1]:.3g} mm "
+                f"({'more accurate' if v['more_accurate'] else 'not more accurate'}), jitter "
+                f"{1e3 * v['jitter'][0]:.3g} -> {1e3 * v['jitter'][1]:.3g} mm "
+                f"({'more jittery' if v['more_jittery'] else 'not more jittery'})."
+            )
+            if noisy and len(rows) > 2:
+                f = [1 / r["eps"] for r in rows]
+                for k in ("slow", "jitter"):
+                    steps = trend(f, [r["noisy"][k] for r in rows], "up", "down")
+                    lines.append(f"  * {k} error, 1/eps [Hz] in steps: {steps}")
+    return {"lines": lines, "data": out}
+
+
+def best_points(s: dict, groups: dict) -> dict:
+    """Per column: the observer point of least total error and the scheme point of least tracking RMS."""
+    out: dict = {}
+    for column in s["columns"]:
+        for loop, metric in (("observer", "total"), ("scheme", "track")):
+            cands = []
+            for (c, lp, sweep, rule), rows in groups.items():
+                if (c, lp) == (column, loop):
+                    b = best(rows, metric)
+                    if b:
+                        cands.append({**b, "sweep": sweep, "rule": rule})
+            if cands:
+                out[f"{column}/{loop}"] = min(cands, key=lambda b: b[metric]["value"])
+    return out
+
+
+def gain_of(column: str, loop: str, row: dict, rule: str) -> float:
+    """The demodulation gain of a row: ``gamma`` (observer) or the rate ``gamma <S^2>`` (scheme)."""
+    t = tuning_at(column, loop, row["eps"], row["A0"], rule)
+    return t.gamma if loop == "observer" else t.rate
+
+
+def table_rows(column: str, loop: str, rule: str, rows: list[dict]) -> list[dict]:
+    """A report table of one sweep: in mm, noise-free and noisy (mean [95 % interval] over the seeds)."""
+    mm = lambda e: f"{1e3 * e.value:.3g} [{1e3 * e.low:.3g}, {1e3 * e.high:.3g}]"  # noqa: E731
+    q = lambda r, k: f"{1e3 * r['quiet'][k]:.3g}" if r["quiet"] and math.isfinite(r["quiet"][k]) else "-"  # noqa: E731
+    out = []
+    for r in rows:
+        row = {"1/eps [Hz]": f"{1 / r['eps']:.4g}", "A0 [V]": f"{r['A0']:.3g}"}
+        row["gamma" if loop == "observer" else "rate [1/s]"] = f"{gain_of(column, loop, r, rule):.4g}"
+        if loop == "observer":
+            row |= {"bias, quiet [mm]": q(r, "bias"), "slow, quiet": q(r, "slow"), "jitter, quiet": q(r, "jitter")}
+            row |= {"bias, noisy": mm(r["noisy"]["bias"]), "slow, noisy": mm(r["noisy"]["slow"])}
+            row |= {"jitter, noisy": mm(r["noisy"]["jitter"]), "total, noisy": mm(r["noisy"]["total"])}
+        else:
+            held = f"{round(r['held'].value * r['held'].n)}/{r['held'].n}" if r["held"] else "-"
+            row |= {
+                "held (noisy)": held,
+                "tracking, quiet [mm]": q(r, "track"),
+                "tracking, noisy": mm(r["noisy"]["track"]),
+            }
+            row |= {"estimate slow, noisy": mm(r["noisy"]["slow"]), "estimate jitter, noisy": mm(r["noisy"]["jitter"])}
+            row |= {"ball ripple, quiet": q(r, "ball_ripple")}
+        out.append(row)
+    return out
+
+
+def report(ctx: StudyContext, s: dict, groups: dict, lines: list[str], bests: dict) -> None:
+    """``report.md``: the verdicts, the definitions, the best trade-offs, every sweep's table."""
+    ctx.write("## Claim 5\n\n" + "\n".join(lines))
+    best_lines = []
+    for k, b in bests.items():
+        metric = "total" if k.endswith("observer") else "track"
+        e = b[metric]
+        best_lines.append(
+            f"* {k}: 1/eps = {b['f']:.4g} Hz, A0 = {b['A0']:.3g} V ({NAMES[b['sweep']]}, {b['rule']} gains): "
+            f"{'total position-estimate error' if metric == 'total' else 'tracking RMS'} "
+            f"{1e3 * e['value']:.3g} mm [{1e3 * e['low']:.3g}, {1e3 * e['high']:.3g}]"
+        )
+    ctx.write("## Best trade-off (3 mA noise, every seed held)\n\n" + "\n".join(best_lines))
+    ctx.write(
+        "## Definitions and set-up\n\n"
+        "`e = q_hat - q`; `e_avg` its causal moving average over one probing period; over the hold windows "
+        f"(the last {s['ss_window']:g} s of each level after the first): bias = mean of `e_avg`, slow = RMS of "
+        "`e_avg`, jitter = RMS of `e - e_avg`, total = RMS of `e`. Fixed power: `A0 eps` constant (the current "
+        "ripple, the probing's ohmic power and the demodulated signal `eps S yv` are then the same at every eps; "
+        "docs/probing.md). Gains `fixed`: the column's; `scaled`: `gamma <S^2> eps` constant (the scheme: "
+        f"`rate eps` constant). Noise: uniform +-{1e3 * s['noise']:g} mA sampled every {s['noise_period']:g} s, "
+        f"seeds {s['seeds']}; intervals: 95 % Student t over the seeds (held counts: exact binomial). Claim 5 "
+        "compares the lowest and the highest frequency of each eps sweep; a change counts when the intervals "
+        "are disjoint (noise-free values are exact)."
+    )
+    for (column, loop, sweep, rule), rows in groups.items():
+        title = f"{column}, {'observer under state feedback' if loop == 'observer' else 'sensorless scheme'}"
+        ctx.write(f"## {title}: {NAMES[sweep]}, {rule} gains\n\n" + table(table_rows(column, loop, rule, rows)))
+
+
+def figures(ctx: StudyContext, s: dict, groups: dict) -> None:
+    """Per column: slow error and jitter against 1/eps (observer), the trade-off, the scheme's tracking."""
+    plt = matplotlib_pyplot()
+    for column in s["columns"]:
+        obs = {k: v for k, v in groups.items() if k[:2] == (column, "observer") and k[2] != "A0"}
+        if obs:
+            fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
+            for (_, _, sweep, rule), rows in obs.items():
+                f = [1 / r["eps"] for r in rows]
+                lab = f"{sweep}, {rule}"
+                for j, k in enumerate(("slow", "jitter")):
+                    ax[j].loglog(f, [1e3 * r["noisy"][k].value for r in rows], "o-", label=lab + ", noisy")
+                    if s["quiet"]:
+                        ax[j].loglog(f, [1e3 * r["quiet"].get(k, math.nan) for r in rows], "x--", label=lab + ", quiet")
+                ax[2].loglog([1e3 * r["noisy"]["slow"].value for r in rows],
+                             [1e3 * r["noisy"]["jitter"].value for r in rows], "o-", label=lab)  # fmt: skip
+            for a, (xl, yl) in zip(ax, [("1/eps [Hz]", "slow error [mm]"), ("1/eps [Hz]", "jitter [mm]"),
+                                        ("slow error [mm] (noisy)", "jitter [mm] (noisy)")]):  # fmt: skip
+                a.set_xlabel(xl), a.set_ylabel(yl), a.grid(True, which="both", alpha=0.3)
+            ax[0].legend(fontsize=7)
+            ctx.figure(fig, f"observer_{column}", f"{column}: position-estimate slow error and jitter against 1/eps")
+        sch = {k: v for k, v in groups.items() if k[:2] == (column, "scheme")}
+        if sch:
+            fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+            for (_, _, sweep, rule), rows in sch.items():
+                x = [r["A0"] for r in rows] if sweep == "A0" else [1 / r["eps"] for r in rows]
+                y = [1e3 * r["noisy"]["track"].value for r in rows]
+                ax[1 if sweep == "A0" else 0].loglog(x, y, "o-", label=f"{sweep}, {rule}")
+            for a, xl in zip(ax, ("1/eps [Hz]", "A0 [V]")):
+                a.set_xlabel(xl), a.set_ylabel("tracking RMS in the holds [mm] (noisy)"), a.grid(True, which="both")
+                a.legend(fontsize=7)
+            ctx.figure(fig, f"scheme_{column}", f"{column}: the sensorless scheme's tracking RMS")
