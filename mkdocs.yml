@@ -18,6 +18,7 @@ nav:
   - Compiled diagrams and the cache: compiler.md
   - The paper: paper.md
   - Baselines: baselines.md
+  - Replaying a recording: replay.md
   - The sensorless scheme: sensorless.md
   - API:
       - blocks: api/blocks.md

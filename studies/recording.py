@@ -133,7 +133,15 @@ def quantize(x: np.ndarray, full_scale: float, bits: int = BITS) -> np.ndarray:
     return codes * lsb
 
 
-def add_artefacts(truth: dict, seed: int = SEED, ticks: int = TICKS, drops: int = DROPS, noise: float = NOISE) -> dict:
+def add_artefacts(
+    truth: dict,
+    seed: int = SEED,
+    ticks: int = TICKS,
+    drops: int = DROPS,
+    noise: float = NOISE,
+    jitter: bool = True,
+    quantized: bool = True,
+) -> dict:
     """Sample ``truth`` (on the grid of :func:`simulate_truth`) as the rig's logger would.
 
     Parameters
@@ -148,6 +156,11 @@ def add_artefacts(truth: dict, seed: int = SEED, ticks: int = TICKS, drops: int 
         Samples dropped (distinct rows, at least 50 rows from either end).
     noise : float
         Half-width of the uniform current noise [A].
+    jitter : bool
+        Jitter the clock (False: every sample on its nominal time; the jitter is drawn anyway, so that
+        the other draws stay those of the default).
+    quantized : bool
+        Pass ``u`` and ``i`` through the ADCs.
 
     Returns
     -------
@@ -158,23 +171,25 @@ def add_artefacts(truth: dict, seed: int = SEED, ticks: int = TICKS, drops: int 
     rng = np.random.default_rng(seed)
     n_grid = truth["t"].size
     n = (n_grid - 1) // ticks  # nominal samples 0..n-1 (the last one's jitter stays on the grid)
-    jitter = np.clip(np.round(rng.normal(0.0, JITTER_TICKS, n)), -MAX_JITTER_TICKS, MAX_JITTER_TICKS).astype(int)
-    jitter[0] = max(jitter[0], 0)  # nothing is sampled before t = 0
+    ticks_off = np.clip(np.round(rng.normal(0.0, JITTER_TICKS, n)), -MAX_JITTER_TICKS, MAX_JITTER_TICKS).astype(int)
+    ticks_off[0] = max(ticks_off[0], 0)  # nothing is sampled before t = 0
+    if not jitter:
+        ticks_off[:] = 0
     dropped = np.sort(rng.choice(np.arange(50, n - 50), size=drops, replace=False))
     keep = np.setdiff1d(np.arange(n), dropped)
-    idx = ticks * keep + jitter[keep]
+    idx = ticks * keep + ticks_off[keep]
     i = truth["i"][idx] + rng.uniform(-noise, noise, idx.size)
     meta = {
         "what": "studies.recording: the paper's loop in state feedback, sampled with a rig's artefacts",
         "seed": int(seed),
         "nominal_period_s": float(truth["t"][ticks] - truth["t"][0]),
         "jitter_tick_s": float(truth["t"][1] - truth["t"][0]),
-        "jitter_ticks_std": JITTER_TICKS,
-        "jitter_ticks_max": MAX_JITTER_TICKS,
+        "jitter_ticks_std": JITTER_TICKS if jitter else 0.0,
+        "jitter_ticks_max": MAX_JITTER_TICKS if jitter else 0,
         "dropped_nominal_samples": [int(k) for k in dropped],
         "current_noise_A": noise,
-        "current_adc": {"bits": BITS, "range_A": I_RANGE},
-        "voltage_adc": {"bits": BITS, "range_V": U_RANGE},
+        "current_adc": {"bits": BITS, "range_A": I_RANGE} if quantized else None,
+        "voltage_adc": {"bits": BITS, "range_V": U_RANGE} if quantized else None,
         "plant": {
             "m": SIMULATION_PARAMS.m,
             "g": SIMULATION_PARAMS.g,
@@ -186,14 +201,14 @@ def add_artefacts(truth: dict, seed: int = SEED, ticks: int = TICKS, drops: int 
     }
     return {
         "t": np.asarray(truth["t"][idx], dtype=float),
-        "u": quantize(truth["u"][idx], U_RANGE),
-        "i": quantize(i, I_RANGE),
+        "u": quantize(truth["u"][idx], U_RANGE) if quantized else np.asarray(truth["u"][idx], dtype=float),
+        "i": quantize(i, I_RANGE) if quantized else i,
         "q": np.asarray(truth["q"][idx], dtype=float),
         "meta": json.dumps(meta, sort_keys=True),
     }
 
 
-def make_recording(seed: int = SEED, duration: float = DURATION) -> dict:
+def make_recording(seed: int = SEED, duration: float = DURATION, **artefacts) -> dict:
     """:func:`add_artefacts` of :func:`simulate_truth`: the shipped recording for the defaults.
 
     Parameters
@@ -202,13 +217,16 @@ def make_recording(seed: int = SEED, duration: float = DURATION) -> dict:
         The artefacts' seed.
     duration : float
         Simulated time [s].
+    **artefacts
+        ``drops``, ``noise``, ``jitter``, ``quantized`` of :func:`add_artefacts` (the ablations of
+        docs/replay.md).
 
     Returns
     -------
     dict
         The columns and ``meta``.
     """
-    return add_artefacts(simulate_truth(duration), seed)
+    return add_artefacts(simulate_truth(duration), seed, **artefacts)
 
 
 def write_npz(path: str | Path, arrays: dict) -> None:
@@ -277,7 +295,7 @@ def save_recording(path: str | Path, rec: dict) -> Path:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m studies.recording OUT [--seed N] [--duration S]``.
+    """``python -m studies.recording OUT [--seed N] [--duration S] [--noise A] [--drops N] [--no-jitter] [--no-adc]``.
 
     Parameters
     ----------
@@ -288,8 +306,20 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("out", help="the file written (.npz or .csv)")
     ap.add_argument("--seed", type=int, default=SEED)
     ap.add_argument("--duration", type=float, default=DURATION)
+    ap.add_argument("--noise", type=float, default=NOISE, help="half-width of the uniform current noise [A]")
+    ap.add_argument("--drops", type=int, default=DROPS, help="dropped samples")
+    ap.add_argument("--no-jitter", action="store_true", help="every sample on its nominal time")
+    ap.add_argument("--no-adc", action="store_true", help="u and i not quantized")
     args = ap.parse_args(argv)
-    path = save_recording(args.out, make_recording(args.seed, args.duration))
+    rec = make_recording(
+        args.seed,
+        args.duration,
+        drops=args.drops,
+        noise=args.noise,
+        jitter=not args.no_jitter,
+        quantized=not args.no_adc,
+    )
+    path = save_recording(args.out, rec)
     print(f"{path}: {path.stat().st_size} bytes")
 
 

@@ -802,10 +802,13 @@ def figures(ctx: StudyContext, s: dict, rec: Recording, data: dict) -> None:
 
     fig, axes = plt.subplots(2 if rec.q is not None else 1, 1, figsize=(7.5, 5.5), sharex=True, squeeze=False)
     ax = axes[0, 0]
-    if rec.q is not None:
-        ax.plot(rec.t, rec.q * 1e3, "k", lw=1.2, label="q (recorded)")
+    colors = {n: f"C{j}" for j, n in enumerate(OBSERVERS)}
+    # the noisy signal-injection estimates below, the Kalman filters and the truth on top
+    z = {n: (3 if n in KALMAN else 2) for n in OBSERVERS}
     for n, d in data.items():
-        ax.plot(rec.t, np.asarray(d["q"]) * 1e3, lw=0.7, label=LABELS[n])
+        ax.plot(rec.t, np.asarray(d["q"]) * 1e3, lw=0.6, color=colors[n], zorder=z[n], label=LABELS[n])
+    if rec.q is not None:
+        ax.plot(rec.t, rec.q * 1e3, "k--", lw=1.0, zorder=4, label="q (recorded)")
     ax.set_ylabel("position [mm]")
     ax.set_ylim(-1e3 * P.c, 1e3 * P.c)
     ax.legend(fontsize=7, ncol=3)
@@ -813,7 +816,7 @@ def figures(ctx: StudyContext, s: dict, rec: Recording, data: dict) -> None:
     if rec.q is not None:
         ax = axes[1, 0]
         for n, d in data.items():
-            ax.plot(rec.t, (np.asarray(d["q"]) - rec.q) * 1e3, lw=0.7, label=LABELS[n])
+            ax.plot(rec.t, (np.asarray(d["q"]) - rec.q) * 1e3, lw=0.6, color=colors[n], zorder=z[n])
         ax.axvline(s["rms_from"], color="k", ls=":", lw=0.8)
         ax.set_ylabel("q_hat - q [mm]")
         ax.set_ylim(-2.0, 2.0)
@@ -825,8 +828,8 @@ def figures(ctx: StudyContext, s: dict, rec: Recording, data: dict) -> None:
     )
 
     fig, ax = plt.subplots(figsize=(7.5, 3.0))
-    for n, d in data.items():
-        ax.plot(rec.t, np.asarray(d["R"]), lw=0.8, label=LABELS[n])
+    for j, (n, d) in enumerate(data.items()):
+        ax.plot(rec.t, np.asarray(d["R"]), lw=0.8, ls=("-", "--")[j % 2], label=LABELS[n])
     ax.axhline(P.R, color="k", ls=":", lw=0.8, label=f"R of the model, {P.R:g} Ohm")
     ax.set_ylabel("R_hat [Ohm]")
     ax.set_xlabel("t [s]")

@@ -159,3 +159,35 @@ def test_replay_study_on_the_shipped_recording(tmp_path):
     # the adaptive observer with the paper's noise white at 6 kHz: errors of the order of a mm, within the gap
     assert 1e-4 < h["errors"]["adaptive"]["rms"] < P.c
     assert h["estimates"]["ekf"]["R"] == pytest.approx(P.R, rel=0.05)
+
+
+@pytest.mark.slow
+def test_the_hold_shifts_the_position_estimate_as_its_first_harmonic_predicts():
+    """A clean recording (every step of a noise-free loop at dt = T) replayed held into the adaptive
+    observer: the hold delays the ripple by T/2 and scales it by sinc(T/eps), so the demodulated
+    virtual output is its in-phase part, ``yv cos(omega T / 2) sinc(T / eps)``: ``q_hat`` moves up by
+    ``(1 - cos sinc) |yv|`` = 8.2e-5 m against the observer run in the loop. Tolerance 15 %: the
+    ripple's own quadrature part (the loop's O(eps^2) response, docs/baselines.md), rotated by the same
+    phase, is not in that first-order prediction."""
+    from studies.baselines import replay_diagram
+    from studies.paper import averaged_start_flux
+    from systems.maglev.loops import paper_loop, pulse_reference
+    from systems.maglev.observer import AdaptiveObserver
+
+    ref = pulse_reference(low=0.0, high=-1e-3, period=4.0, delay=5.0)  # at rest
+    loop = paper_loop("state-feedback", reference=ref, x0=(averaged_start_flux(), 0.0, 0.0))
+    res = loop.run(0.6, T, engine="interpreted", record=["q", "u", "i", "obs.q_hat"])
+    d = replay_diagram(res.t, res["u"], res["i"], AdaptiveObserver(P, TU), hold=True)
+    out = simulate(d, 0.6, T, engine="interpreted", record=["est.q_hat"])
+    k = res.t >= 0.4
+    shift = np.mean(out["est.q_hat"][k] - res["obs.q_hat"][k])
+    yv = np.mean(res["q"][k]) - P.c
+    predicted = (1 - math.cos(math.pi * T / TU.eps) * np.sinc(T / TU.eps)) * abs(yv)
+    assert predicted == pytest.approx(8.18e-5, rel=1e-2)
+    assert shift == pytest.approx(predicted, rel=0.15)
+
+
+@pytest.mark.slow
+def test_the_generator_rewrites_the_shipped_recording_bitwise(tmp_path):
+    R.main([str(tmp_path / "rec.npz")])
+    assert (tmp_path / "rec.npz").read_bytes() == R.SHIPPED.read_bytes()
