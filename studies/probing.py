@@ -53,7 +53,7 @@ from .common import StudyContext, matplotlib_pyplot, table, warm_up
 from .kalman_loop import held_interval
 from .metrics import Estimate, mean_ci, moving_average, rms, steady_windows, window_mask
 from .paper import averaged_start_flux
-from .settings import ENGINE, Setting, SettingError, Settings, each, nonempty, positive, whole_steps
+from .settings import ENGINE, Setting, SettingError, Settings, each, non_negative, nonempty, positive, whole_steps
 from .sweep import Case
 
 #: Bump to invalidate the cached runs when what they compute changes.
@@ -127,6 +127,9 @@ SETTINGS = Settings(
         "ss_window", 1.0, "length of each hold window: the end of each level after the first [s]", check=positive
     ),  # fmt: skip
     Setting("noise", 0.003, "half-width of the uniform current noise [A]", check=positive),
+    Setting(
+        "low_noise", 3e-4, "the observer's eps sweeps also at this noise half-width [A] (0: not)", check=non_negative
+    ),  # fmt: skip
     Setting("noise_period", 1e-4, "seconds each noise sample is held (the sensor's period)", check=positive),
     Setting("seeds", [1, 2, 3], "the noise seeds", type=list[int], check=nonempty),
     Setting("quiet", True, "also run every point noise-free"),
@@ -246,15 +249,26 @@ def points(s: dict, column: str, loop: str) -> list[dict]:
     return out
 
 
+def levels(s: dict, loop: str, sweep: str) -> dict[str, float]:
+    """The noise levels of a sweep: ``quiet`` (if run), ``noisy`` and, for the observer's eps sweeps, ``low``."""
+    out = {"quiet": 0.0} if s["quiet"] else {}
+    out["noisy"] = s["noise"]
+    if s["low_noise"] > 0 and loop == "observer" and sweep != "A0":
+        out["low"] = s["low_noise"]
+    return out
+
+
 def cases(s: dict) -> list[dict]:
-    """Every run's spec: column, loop, sweep, point, rule, noise and seed (``seed`` None: noise-free)."""
+    """Every run's spec: column, loop, sweep, point, rule, noise level, noise and seed (noise-free: seed 0)."""
     out = []
     for column in s["columns"]:
         for loop in s["loops"]:
             for pt in points(s, column, loop):
                 for rule in s["rules"]:
-                    seeds = ([None] if s["quiet"] else []) + list(s["seeds"])
-                    out += [{"column": column, "loop": loop, "rule": rule, "seed": sd, **pt} for sd in seeds]
+                    for level, noise in levels(s, loop, pt["sweep"]).items():
+                        seeds = [0] if level == "quiet" else list(s["seeds"])
+                        base = {"column": column, "loop": loop, "rule": rule, "level": level, "noise": noise, **pt}
+                        out += [{**base, "seed": sd} for sd in seeds]
     return out
 
 
@@ -264,11 +278,10 @@ def to_case(s: dict, c: dict) -> Case:
     t_final = horizon(s, column, loop)
     args = {
         "column": column, "loop": loop, "eps": float(c["eps"]), "A0": float(c["A0"]), "rule": c["rule"],
-        "noise": 0.0 if c["seed"] is None else s["noise"], "noise_period": s["noise_period"],
-        "seed": 0 if c["seed"] is None else int(c["seed"]), "t_final": t_final, "dt": step(s, column, loop),
+        "noise": float(c["noise"]), "noise_period": s["noise_period"], "seed": int(c["seed"]), "t_final": t_final, "dt": step(s, column, loop),
         "windows": [list(w) for w in steady_windows(t_final, *REFERENCE, s["ss_window"])],
     }  # fmt: skip
-    label = f"{column}/{loop} eps={c['eps']:.4g} A0={c['A0']:.3g} {c['rule']} seed={c['seed']}"
+    label = f"{column}/{loop} eps={c['eps']:.4g} A0={c['A0']:.3g} {c['rule']} {c['level']} seed={c['seed']}"
     return Case({"study": "probing", "version": VERSION, **args}, run_point, {**args, "engine": s["engine"]}, label)
 
 
@@ -279,20 +292,21 @@ def aggregate(s: dict, todo: list[dict], data: list[dict]) -> dict:
     groups: dict = {}
     for c, d in zip(todo, data):
         g = groups.setdefault((c["column"], c["loop"], c["sweep"], c["rule"]), {})
-        row = g.setdefault((c["eps"], c["A0"]), {"eps": c["eps"], "A0": c["A0"], "quiet": {}, "seeds": []})
+        row = g.setdefault((c["eps"], c["A0"]), {"eps": c["eps"], "A0": c["A0"], "quiet": {}, "seeds": {}})
         values = {k: float(np.asarray(v)) for k, v in d.items()}
-        if c["seed"] is None:
+        if c["level"] == "quiet":
             row["quiet"] = values
         else:
-            row["seeds"].append(values)
+            row["seeds"].setdefault(c["level"], []).append(values)
     out = {}
     for gk, rows in groups.items():
         out[gk] = []
         for row in rows.values():
-            seeds = row.pop("seeds")
-            held = [v for v in seeds if v["held"]]
-            row["noisy"] = {k: mean_ci([v[k] for v in held]) for k in METRICS}
-            row["held"] = held_interval(len(held), len(seeds)) if seeds else None
+            for level, seeds in row.pop("seeds").items():
+                held = [v for v in seeds if v["held"]]
+                row[level] = {k: mean_ci([v[k] for v in held]) for k in METRICS}
+                row[f"held_{level}"] = held_interval(len(held), len(seeds))
+            row["held"] = row.get("held_noisy")
             out[gk].append(row)
     return out
 
@@ -325,38 +339,44 @@ def quiet_estimate(v: float) -> Estimate:
     return Estimate(v, v, v, 1.0, 1)
 
 
-def claim_verdict(rows: list[dict], noisy: bool) -> dict:
-    """Claim 5 on one eps sweep (rows longest eps first): from the lowest to the highest frequency, does
-    the slow error fall (more accurate) and the jitter rise (more jittery)? Intervals must be disjoint.
+def claim_verdict(rows: list[dict], level: str) -> dict:
+    """Claim 5 on one eps sweep (rows longest eps first) at noise ``level``: from the lowest to the highest
+    frequency, does the slow error fall (more accurate) and the jitter rise (more jittery)? A change counts
+    when the intervals are disjoint. ``both``: the steps between neighbouring frequencies where both hold.
 
     Examples
     --------
     >>> r = [{"eps": e, "quiet": {"slow": s, "jitter": j}} for e, s, j in ((0.1, 2.0, 1.0), (0.01, 1.0, 3.0))]
-    >>> claim_verdict(r, False)["verdict"]
-    'holds'
+    >>> v = claim_verdict(r, "quiet")
+    >>> v["verdict"], v["both"]
+    ('holds', [[10.0, 100.0]])
     """
-    pick = (lambda r, k: r["noisy"][k]) if noisy else (lambda r, k: quiet_estimate(r["quiet"].get(k, math.nan)))
+    if level == "quiet":
+        pick = lambda r, k: quiet_estimate(r["quiet"].get(k, math.nan))  # noqa: E731
+    else:
+        pick = lambda r, k: r[level][k]  # noqa: E731
+    better = lambda a, b: pick(b, "slow").high < pick(a, "slow").low  # noqa: E731
+    shakier = lambda a, b: pick(b, "jitter").low > pick(a, "jitter").high  # noqa: E731
     lo, hi = rows[0], rows[-1]
-    acc = pick(hi, "slow").high < pick(lo, "slow").low
-    jit = pick(hi, "jitter").low > pick(lo, "jitter").high
+    acc, jit = better(lo, hi), shakier(lo, hi)
+    both = [[1 / a["eps"], 1 / b["eps"]] for a, b in zip(rows, rows[1:]) if better(a, b) and shakier(a, b)]
     verdict = "holds" if acc and jit else "holds in part" if acc or jit else "does not hold"
     return {
-        "verdict": verdict, "more_accurate": acc, "more_jittery": jit,
+        "verdict": verdict, "more_accurate": acc, "more_jittery": jit, "both": both,
         "f_low": 1 / lo["eps"], "f_high": 1 / hi["eps"],
         "slow": [pick(lo, "slow").value, pick(hi, "slow").value],
         "jitter": [pick(lo, "jitter").value, pick(hi, "jitter").value],
     }  # fmt: skip
 
 
-def best(rows: list[dict], metric: str) -> dict | None:
-    """The point of least mean ``metric`` over the seeds among those where every seed held."""
-    ok = [
-        r for r in rows if r["held"] is not None and r["held"].value == 1.0 and math.isfinite(r["noisy"][metric].value)
-    ]
+def best(rows: list[dict], metric: str, level: str = "noisy") -> dict | None:
+    """The point of least mean ``metric`` at noise ``level`` among those where every seed held."""
+    held = lambda r: r.get(f"held_{level}") is not None and r[f"held_{level}"].value == 1.0  # noqa: E731
+    ok = [r for r in rows if held(r) and math.isfinite(r[level][metric].value)]
     if not ok:
         return None
-    r = min(ok, key=lambda r: r["noisy"][metric].value)
-    return {"eps": r["eps"], "f": 1 / r["eps"], "A0": r["A0"], metric: r["noisy"][metric].as_dict()}
+    r = min(ok, key=lambda r: r[level][metric].value)
+    return {"eps": r["eps"], "f": 1 / r["eps"], "A0": r["A0"], metric: r[level][metric].as_dict()}
 
 
 # -- the study -----------------------------------------------------------------------------------------
@@ -377,51 +397,58 @@ def run(ctx: StudyContext) -> None:
 
 def plain_row(r: dict) -> dict:
     """A row of :func:`aggregate` as plain data for summary.json."""
-    return {
-        "eps": r["eps"], "A0": r["A0"], "quiet": r["quiet"],
-        "noisy": {k: e.as_dict() for k, e in r["noisy"].items()},
-        "held": r["held"].as_dict() if r["held"] else None,
-    }  # fmt: skip
+    out = {"eps": r["eps"], "A0": r["A0"], "quiet": r["quiet"]}
+    for level in ("noisy", "low"):
+        if level in r:
+            out[level] = {k: e.as_dict() for k, e in r[level].items()}
+            out[f"held_{level}"] = r[f"held_{level}"].as_dict()
+    return out
+
+
+def level_name(s: dict, level: str) -> str:
+    """``noise-free``, or the noise level in mA."""
+    return "noise-free" if level == "quiet" else f"{1e3 * s['noise' if level == 'noisy' else 'low_noise']:g} mA noise"
 
 
 def verdict_lines(s: dict, groups: dict) -> dict:
-    """Claim 5 per column, gain rule, eps sweep and noise, as sentences and as data."""
+    """Claim 5 per column, gain rule, eps sweep and noise level, as sentences and as data."""
     lines, out = [], {}
     for (column, loop, sweep, rule), rows in groups.items():
         if loop != "observer" or sweep == "A0" or len(rows) < 2:
             continue
-        for noisy in ([False] if s["quiet"] else []) + ([True] if s["seeds"] else []):
-            v = claim_verdict(rows, noisy)
-            out[f"{column}/{sweep}/{rule}/{'noisy' if noisy else 'quiet'}"] = v
+        for level in [lv for lv in ("quiet", "noisy", "low") if lv in levels(s, loop, sweep)]:
+            v = claim_verdict(rows, level)
+            out[f"{column}/{sweep}/{rule}/{level}"] = v
+            both = ", ".join(f"{a:.4g} -> {b:.4g}" for a, b in v["both"]) or "none"
             lines.append(
-                f"* {column}, {NAMES[sweep]}, {rule} gains, {'3 mA noise' if noisy else 'noise-free'}: claim 5 "
-                f"**{v['verdict']}** from {v['f_low']:.4g} to {v['f_high']:.4g} Hz: slow error "
-                f"{1e3 * v['slow'][0]:.3g} -> {1e3 * v['slow'][1]:.3g} mm "
-                f"({'more accurate' if v['more_accurate'] else 'not more accurate'}), jitter "
-                f"{1e3 * v['jitter'][0]:.3g} -> {1e3 * v['jitter'][1]:.3g} mm "
-                f"({'more jittery' if v['more_jittery'] else 'not more jittery'})."
+                f"* {column}, {NAMES[sweep]}, {rule} gains, {level_name(s, level)}: **{v['verdict']}** from "
+                f"{v['f_low']:.4g} to {v['f_high']:.4g} Hz: slow error {1e3 * v['slow'][0]:.3g} -> "
+                f"{1e3 * v['slow'][1]:.3g} mm ({'more accurate' if v['more_accurate'] else 'not more accurate'}), "
+                f"jitter {1e3 * v['jitter'][0]:.3g} -> {1e3 * v['jitter'][1]:.3g} mm "
+                f"({'more jittery' if v['more_jittery'] else 'not more jittery'}); both between neighbours "
+                f"[Hz]: {both}."
             )
-            if noisy and len(rows) > 2:
+            if level != "quiet" and len(rows) > 2:
                 f = [1 / r["eps"] for r in rows]
                 for k in ("slow", "jitter"):
-                    steps = trend(f, [r["noisy"][k] for r in rows], "up", "down")
-                    lines.append(f"  * {k} error, 1/eps [Hz] in steps: {steps}")
+                    lines.append(f"  * {k}, step by step [Hz]: {trend(f, [r[level][k] for r in rows], 'up', 'down')}")
     return {"lines": lines, "data": out}
 
 
 def best_points(s: dict, groups: dict) -> dict:
-    """Per column: the observer point of least total error and the scheme point of least tracking RMS."""
+    """Per column and noise level: the observer point of least total error, the scheme's of least tracking RMS."""
     out: dict = {}
     for column in s["columns"]:
-        for loop, metric in (("observer", "total"), ("scheme", "track")):
+        for loop, metric, level in (("observer", "total", "noisy"), ("observer", "total", "low"),
+                                    ("scheme", "track", "noisy")):  # fmt: skip
             cands = []
             for (c, lp, sweep, rule), rows in groups.items():
-                if (c, lp) == (column, loop):
-                    b = best(rows, metric)
+                if (c, lp) == (column, loop) and level in levels(s, loop, sweep):
+                    b = best(rows, metric, level)
                     if b:
-                        cands.append({**b, "sweep": sweep, "rule": rule})
+                        cands.append({**b, "sweep": sweep, "rule": rule, "level": level})
             if cands:
-                out[f"{column}/{loop}"] = min(cands, key=lambda b: b[metric]["value"])
+                out[f"{column}/{loop}/{level}"] = min(cands, key=lambda b: b[metric]["value"])
     return out
 
 
@@ -443,6 +470,8 @@ def table_rows(column: str, loop: str, rule: str, rows: list[dict]) -> list[dict
             row |= {"bias, quiet [mm]": q(r, "bias"), "slow, quiet": q(r, "slow"), "jitter, quiet": q(r, "jitter")}
             row |= {"bias, noisy": mm(r["noisy"]["bias"]), "slow, noisy": mm(r["noisy"]["slow"])}
             row |= {"jitter, noisy": mm(r["noisy"]["jitter"]), "total, noisy": mm(r["noisy"]["total"])}
+            if "low" in r:
+                row |= {"slow, low noise": mm(r["low"]["slow"]), "jitter, low noise": mm(r["low"]["jitter"])}
         else:
             held = f"{round(r['held'].value * r['held'].n)}/{r['held'].n}" if r["held"] else "-"
             row |= {
@@ -461,14 +490,15 @@ def report(ctx: StudyContext, s: dict, groups: dict, lines: list[str], bests: di
     ctx.write("## Claim 5\n\n" + "\n".join(lines))
     best_lines = []
     for k, b in bests.items():
-        metric = "total" if k.endswith("observer") else "track"
+        metric = "track" if "/scheme/" in k else "total"
         e = b[metric]
         best_lines.append(
-            f"* {k}: 1/eps = {b['f']:.4g} Hz, A0 = {b['A0']:.3g} V ({NAMES[b['sweep']]}, {b['rule']} gains): "
+            f"* {k} ({level_name(s, b['level'])}): 1/eps = {b['f']:.4g} Hz, A0 = {b['A0']:.3g} V "
+            f"({NAMES[b['sweep']]}, {b['rule']} gains): "
             f"{'total position-estimate error' if metric == 'total' else 'tracking RMS'} "
             f"{1e3 * e['value']:.3g} mm [{1e3 * e['low']:.3g}, {1e3 * e['high']:.3g}]"
         )
-    ctx.write("## Best trade-off (3 mA noise, every seed held)\n\n" + "\n".join(best_lines))
+    ctx.write("## Best trade-off (least mean over the seeds, every seed held)\n\n" + "\n".join(best_lines))
     ctx.write(
         "## Definitions and set-up\n\n"
         "`e = q_hat - q`; `e_avg` its causal moving average over one probing period; over the hold windows "
@@ -487,25 +517,26 @@ def report(ctx: StudyContext, s: dict, groups: dict, lines: list[str], bests: di
 
 
 def figures(ctx: StudyContext, s: dict, groups: dict) -> None:
-    """Per column: slow error and jitter against 1/eps (observer), the trade-off, the scheme's tracking."""
+    """Per column: slow error and jitter against 1/eps at each noise level (observer), the scheme's tracking."""
     plt = matplotlib_pyplot()
     for column in s["columns"]:
         obs = {k: v for k, v in groups.items() if k[:2] == (column, "observer") and k[2] != "A0"}
+        lvls = [lv for lv in ("quiet", "noisy", "low") if any(lv in levels(s, "observer", k[2]) for k in obs)]
         if obs:
-            fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
+            fig, ax = plt.subplots(2, len(lvls), figsize=(5 * len(lvls), 7.5), squeeze=False)
             for (_, _, sweep, rule), rows in obs.items():
                 f = [1 / r["eps"] for r in rows]
-                lab = f"{sweep}, {rule}"
-                for j, k in enumerate(("slow", "jitter")):
-                    ax[j].loglog(f, [1e3 * r["noisy"][k].value for r in rows], "o-", label=lab + ", noisy")
-                    if s["quiet"]:
-                        ax[j].loglog(f, [1e3 * r["quiet"].get(k, math.nan) for r in rows], "x--", label=lab + ", quiet")
-                ax[2].loglog([1e3 * r["noisy"]["slow"].value for r in rows],
-                             [1e3 * r["noisy"]["jitter"].value for r in rows], "o-", label=lab)  # fmt: skip
-            for a, (xl, yl) in zip(ax, [("1/eps [Hz]", "slow error [mm]"), ("1/eps [Hz]", "jitter [mm]"),
-                                        ("slow error [mm] (noisy)", "jitter [mm] (noisy)")]):  # fmt: skip
-                a.set_xlabel(xl), a.set_ylabel(yl), a.grid(True, which="both", alpha=0.3)
-            ax[0].legend(fontsize=7)
+                for j, level in enumerate(lvls):
+                    for i, k in enumerate(("slow", "jitter")):
+                        y = [r["quiet"].get(k, math.nan) if level == "quiet" else r[level][k].value for r in rows]
+                        ax[i, j].loglog(f, 1e3 * np.asarray(y), "o-", label=f"{NAMES[sweep]}, {rule}")
+            for j, level in enumerate(lvls):
+                for i, k in enumerate(("slow error", "jitter")):
+                    ax[i, j].set_xlabel("1/eps [Hz]"), ax[i, j].set_ylabel(f"{k} [mm]")
+                    ax[i, j].set_title(f"{column}, {level_name(s, level)}", fontsize=9)
+                    ax[i, j].grid(True, which="both", alpha=0.3)
+            ax[0, 0].legend(fontsize=7)
+            fig.tight_layout()
             ctx.figure(fig, f"observer_{column}", f"{column}: position-estimate slow error and jitter against 1/eps")
         sch = {k: v for k, v in groups.items() if k[:2] == (column, "scheme")}
         if sch:
@@ -513,7 +544,7 @@ def figures(ctx: StudyContext, s: dict, groups: dict) -> None:
             for (_, _, sweep, rule), rows in sch.items():
                 x = [r["A0"] for r in rows] if sweep == "A0" else [1 / r["eps"] for r in rows]
                 y = [1e3 * r["noisy"]["track"].value for r in rows]
-                ax[1 if sweep == "A0" else 0].loglog(x, y, "o-", label=f"{sweep}, {rule}")
+                ax[1 if sweep == "A0" else 0].loglog(x, y, "o-", label=f"{NAMES[sweep]}, {rule}")
             for a, xl in zip(ax, ("1/eps [Hz]", "A0 [V]")):
                 a.set_xlabel(xl), a.set_ylabel("tracking RMS in the holds [mm] (noisy)"), a.grid(True, which="both")
                 a.legend(fontsize=7)

@@ -66,8 +66,8 @@ def test_fixed_power_keeps_the_current_ripple_amplitude():
 def test_cases_run_noise_free_and_per_seed():
     s = _settings(columns=["simulation"], loops=["observer"], sweeps=["A0"], rules=["fixed"], seeds=[1, 2])
     todo = cases(s)
-    assert len(todo) == 4 * 3  # four amplitudes, quiet + two seeds
-    assert {c["seed"] for c in todo} == {None, 1, 2}
+    assert len(todo) == 4 * 3  # four amplitudes, quiet + two seeds (no low-noise runs on the A0 sweep)
+    assert {(c["level"], c["seed"]) for c in todo} == {("quiet", 0), ("noisy", 1), ("noisy", 2)}
     assert sorted({c["A0"] for c in todo}) == [0.5, 1.0, 2.0, 4.0]
 
 
@@ -103,12 +103,12 @@ def test_claim_verdict_needs_disjoint_intervals():
     E = lambda v, w: Estimate(v, v - w, v + w, 0.95, 3)  # noqa: E731
     rows = [{"eps": 0.01, "noisy": {"slow": E(2.0, 0.1), "jitter": E(1.0, 0.1)}}]
     rows.append({"eps": 0.002, "noisy": {"slow": E(1.0, 0.1), "jitter": E(3.0, 0.1)}})
-    assert claim_verdict(rows, True)["verdict"] == "holds"
+    assert claim_verdict(rows, "noisy")["verdict"] == "holds"
     rows[1]["noisy"]["jitter"] = E(3.0, 2.5)  # overlaps
-    v = claim_verdict(rows, True)
+    v = claim_verdict(rows, "noisy")
     assert (v["verdict"], v["more_accurate"], v["more_jittery"]) == ("holds in part", True, False)
     rows[1]["noisy"]["slow"] = E(3.0, 0.1)
-    assert claim_verdict(rows, True)["verdict"] == "does not hold"
+    assert claim_verdict(rows, "noisy")["verdict"] == "does not hold"
 
 
 # -- a short run -------------------------------------------------------------------------------------
@@ -120,6 +120,7 @@ SHORT = {
     "sim_eps": [1 / 100, 1 / 500],
     "seeds": [1, 2],
     "t_final": 3.0,
+    "low_noise": 0.0,
 }
 
 
@@ -166,3 +167,10 @@ def test_noisy_error_follows_the_linear_noise_prediction(short):
     # so at the paper's gains the noise makes the higher frequency less accurate and more jittery
     v = h["verdicts"]["simulation/eps/fixed/noisy"]
     assert v["jitter"][1] > v["jitter"][0] and v["slow"][1] > v["slow"][0]
+
+
+def test_low_noise_runs_on_the_observer_eps_sweeps_only():
+    s = _settings(columns=["simulation"], rules=["fixed"], seeds=[1])
+    low = [c for c in cases(s) if c["level"] == "low"]
+    assert {(c["loop"], c["sweep"]) for c in low} == {("observer", "eps"), ("observer", "power")}
+    assert {c["noise"] for c in low} == {s["low_noise"]}
