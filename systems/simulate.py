@@ -28,11 +28,18 @@ from .schedule import Schedule
 
 ENGINES = ("auto", "compiled", "interpreted")
 
-#: ``engine="auto"`` compiles when the interpreted run is estimated to take
-#: longer than this many seconds, by the state of the compiled loop: in this
+#: The estimated seconds to get the compiled loop ready, by its state: in this
 #: process already, on disk (numba loads it in well under a second), or not
-#: at all (a cold compile takes seconds).
+#: at all (a cold compile takes seconds). ``engine="auto"`` compiles when the
+#: interpreted run is estimated to take longer than this plus the compiled run.
 AUTO_THRESHOLDS = {"hot": 0.05, "warm": 1.0, "cold": 10.0}
+#: Compiled cost of one leaf's share of a stage, in seconds (0.45-0.55 us per
+#: rk4 step on the paper's loop of 24 leaves: about 5 ns).
+COMPILED_CALL_COST = 5e-9
+#: Cost of one sample hit of a Python-only block in a compiled run beyond its
+#: kernels, in seconds (two returns from the loop and the repeated stage-0
+#: prefix; 7-12 us in the bench). Its kernels cost the same in both engines.
+PYTHON_HIT_COST = 15e-6
 #: Interpreted cost of one kernel call with its share of the step overhead, in
 #: seconds; the estimate is this times leaves times stages times steps
 #: (measured 2.5-3 us on the paper's loop with 24 and 61 leaves).
@@ -97,8 +104,9 @@ def simulate(
         value for every input, or one per input name.
     engine : {"auto", "compiled", "interpreted"}
         ``"compiled"`` runs one numba step loop (``systems.compiler``), with
-        the same results; ``"auto"`` does so when the run is long enough to
-        pay for compiling (``AUTO_THRESHOLDS``) and every block is compilable,
+        the same results; ``"auto"`` does so when the run is estimated to
+        take longer interpreted than compiled, the compile included
+        (``estimated_times``), and every block is compilable,
         and otherwise falls back to the interpreted engine, with an
         ``EngineFallbackWarning`` when it wanted to compile but could not.
 
@@ -136,7 +144,9 @@ def simulate(
         diagram = feed_inputs(diagram, inputs, t_final, dt, method, interpolate)
     plan, P, rec = set_up(diagram, t_final, dt, method, record, record_every, params)
     X0 = start_state(plan.sched, x0)
-    compiled = choose_engine(plan.sched, plan.n_steps * plan.method.stages, engine)
+    py = [n for n in compiler.python_only_blocks(plan.sched) if n in plan.period_steps]
+    hits = sum(plan.n_steps // plan.period_steps[name] + 1 for name in py)
+    compiled = choose_engine(plan.sched, plan.n_steps * plan.method.stages, engine, python_hits=hits)
     if compiled is not None:
         return compiled.run(plan, P, plan.n_steps, progress, rec, X0)
     return interpreted.run(plan, P, plan.n_steps, progress, rec, X0)
@@ -153,11 +163,45 @@ def check_engine(engine, valid: Sequence[str] = ENGINES) -> None:
         raise ValueError(f"unknown engine {engine!r}; valid engines: {', '.join(valid)}")
 
 
-def choose_engine(sched: Schedule, n_stage_evals: int, engine: str = "auto") -> CompiledDiagram | None:
+def estimated_times(sched: Schedule, n_stage_evals: int, state: str, python_hits: int = 0) -> tuple[float, float]:
+    """``(interpreted, compiled)``: the estimated seconds of a run with either engine, the compile included.
+
+    Parameters
+    ----------
+    sched : Schedule
+    n_stage_evals : int
+        Steps times stages (times runs for a batch): the work repeated per leaf.
+    state : {"hot", "warm", "cold", "python"}
+        ``compiler.status``: what getting the compiled loop ready costs
+        (``AUTO_THRESHOLDS``); ``"python"`` (it cannot be compiled), as
+        ``"warm"``: the run for which ``"auto"`` warns that it falls back.
+    python_hits : int
+        Sample hits of the Python-only blocks in the run, each a return from
+        the compiled loop (``PYTHON_HIT_COST``); their kernels cost the same in
+        both engines and are left out.
+
+    Examples
+    --------
+    >>> from blocks import Gain
+    >>> interpreted, compiled = estimated_times(Schedule.build(Gain(1.0)), 4000, "cold")
+    >>> round(interpreted, 6), round(compiled, 6)
+    (0.01, 10.00002)
+    """
+    leaf_evals = n_stage_evals * len(sched.leaves)
+    ready = AUTO_THRESHOLDS["warm" if state == "python" else state]
+    return leaf_evals * INTERPRETED_CALL_COST, ready + leaf_evals * COMPILED_CALL_COST + python_hits * PYTHON_HIT_COST
+
+
+def choose_engine(
+    sched: Schedule, n_stage_evals: int, engine: str = "auto", python_hits: int = 0
+) -> CompiledDiagram | None:
     """The compiled diagram to run ``sched`` with, or None for the interpreted engine.
 
     ``n_stage_evals`` is steps times stages (times runs for a batch), the
-    work the interpreted engine would repeat per leaf.
+    work the interpreted engine would repeat per leaf; ``python_hits`` the
+    sample hits of Python-only blocks in it. ``"auto"`` compiles when the
+    interpreted run is estimated to take longer than the compiled one, the
+    compile included (``estimated_times``).
 
     Examples
     --------
@@ -169,11 +213,9 @@ def choose_engine(sched: Schedule, n_stage_evals: int, engine: str = "auto") -> 
         return None
     if engine == "compiled":
         return compiler.compile_diagram(sched)
-    estimate = n_stage_evals * len(sched.leaves) * INTERPRETED_CALL_COST
     state = compiler.status(sched)
-    if state == "python" and estimate <= AUTO_THRESHOLDS["warm"]:
-        return None
-    if state != "python" and estimate <= AUTO_THRESHOLDS[state]:
+    interpreted, compiled = estimated_times(sched, n_stage_evals, state, python_hits)
+    if interpreted <= compiled:  # for "python": warn only when a warm loop would have paid
         return None
     try:
         return compiler.compile_diagram(sched, untrusted="memory")  # for "python", only to raise why it cannot
@@ -186,6 +228,7 @@ __all__ = [
     "simulate",
     "check_engine",
     "choose_engine",
+    "estimated_times",
     "feed_inputs",
     "n_steps_for",
     "DiagramError",

@@ -217,3 +217,23 @@ def test_the_ekf_loop_compiled_is_bitwise_interpreted(cache_dir):
     assert b.info["engine"] == "compiled"
     _equal(a, b)
     assert np.ptp(b["obs.kf.q_hat"]) > 0  # the filter moved
+
+
+def test_auto_weighs_the_compile_and_the_python_hits(monkeypatch):
+    from systems.schedule import Schedule
+
+    sched = Schedule.build(_diagram())
+    n = 1000 * 4  # 1000 rk4 steps
+    interp, comp = simulate_mod.estimated_times(sched, n, "cold", python_hits=200)
+    leaves = len(sched.leaves)
+    assert interp == pytest.approx(n * leaves * simulate_mod.INTERPRETED_CALL_COST, rel=1e-12)
+    expected = simulate_mod.AUTO_THRESHOLDS["cold"] + n * leaves * simulate_mod.COMPILED_CALL_COST
+    assert comp == pytest.approx(expected + 200 * simulate_mod.PYTHON_HIT_COST, rel=1e-12)
+    # a loaded loop: only the runs differ, and the hits tip a run whose Python blocks sample at every step
+    monkeypatch.setitem(simulate_mod.AUTO_THRESHOLDS, "hot", 0.0)
+    interp, comp = simulate_mod.estimated_times(sched, n, "hot", python_hits=0)
+    assert comp < interp
+    many = round(interp / simulate_mod.PYTHON_HIT_COST) + 1
+    interp, comp = simulate_mod.estimated_times(sched, n, "hot", python_hits=many)
+    assert comp > interp
+    assert simulate_mod.estimated_times(sched, n, "python")[1] >= simulate_mod.AUTO_THRESHOLDS["warm"]
