@@ -39,7 +39,7 @@ from .settings import ENGINE, Setting, SettingError, Settings, each, length, non
 from .sweep import Case
 
 #: Bump to invalidate the cached runs when what they compute changes.
-VERSION = 1
+VERSION = 2
 P = SIMULATION_PARAMS
 ESTIMATORS = ("adaptive", "sliding", "ekf", "ukf", "scheme")
 LABELS = {
@@ -217,8 +217,16 @@ def base_label(s: dict) -> str:
 
 
 # -- summaries ---------------------------------------------------------------------------------------
-def summarize(runs: list[dict], name: str) -> dict:
-    """Over the seeds of one point: the fraction that worked (held) with its exact interval, and the means."""
+def limits(name: str, s: dict) -> dict[str, tuple[float, str]]:
+    """The metrics that break ``name``: metric -> (threshold, what it is)."""
+    if name == "scheme":
+        return {"track": (s["break_track"], "tracking")}
+    return {"q": (s["break_q"], "q error"), "lam": (s["break_lam"], "flux error")}
+
+
+def summarize(runs: list[dict], name: str, s: dict) -> dict:
+    """Over the seeds of one point: the fraction that worked (held) with its exact interval, the means over
+    those, and ``over``: how many seeds failed or had a metric over its threshold (:func:`limits`)."""
     nan = Estimate(math.nan, math.nan, math.nan, LEVEL, 0)
     if name == "scheme":
         ok = [bool(r["scheme.held"]) for r in runs]
@@ -230,6 +238,11 @@ def summarize(runs: list[dict], name: str) -> dict:
     out = {"ok": held_interval(sum(ok), len(ok))}
     for m, key in metrics.items():
         out[m] = mean_ci([float(r[key]) for r in good]) if good else nan
+    over = [
+        not o or any(not float(r[metrics[m]]) <= limit for m, (limit, _) in limits(name, s).items())
+        for r, o in zip(runs, ok)
+    ]
+    out["over"] = sum(over)
     if name == "scheme":
         out["lost_at"] = [float(r["scheme.t_loss"]) for r, o in zip(runs, ok) if not o]
     return out
@@ -242,14 +255,16 @@ def why_broken(e: dict, name: str, s: dict) -> str:
         h = e["ok"]
         lost = "lost" if name == "scheme" else "failed"
         why.append(f"{round((1 - h.value) * h.n)}/{h.n} {lost}")
-    if name == "scheme":
-        limits = {"track": (s["break_track"], "tracking")}
-    else:
-        limits = {"q": (s["break_q"], "q error"), "lam": (s["break_lam"], "flux error")}
-    for metric, (limit, what) in limits.items():
+    spans = []
+    for metric, (limit, what) in limits(name, s).items():
         v = e[metric]
         if v.n and not v.value <= limit:
             why.append(f"{what} {_cell(v)}")
+            spans.append(v.low <= limit)
+    if why and e["over"] < e["ok"].n:
+        why.append(f"{e['over']}/{e['ok'].n} seeds over")
+    if spans and all(spans) and e["ok"].value == 1.0:
+        why.append("its interval spans the threshold")
     return "; ".join(why)
 
 
@@ -294,6 +309,86 @@ def breaking_points(s: dict, summary: dict) -> list[dict]:
     return rows
 
 
+# -- predictions -----------------------------------------------------------------------------------
+def _quad(*parts: float) -> float:
+    return math.sqrt(sum(x * x for x in parts))
+
+
+def predictions(s: dict, summary: dict) -> list[dict]:
+    """The breaks the models predict, beside the measured means (docs/robustness.md derives each line).
+
+    ``q_obs`` = -1 mm is where the observers' window holds the ball, ``q_kf`` = 0 the Kalman filters'
+    window; the reference levels of the sensorless loop's holds are -1 mm and 0. "(+) base": combined in
+    quadrature with the error the same estimator has at the base point (noise, lag floor).
+    """
+    lam, c, k = P.flux_eq, P.c, P.k
+    q_obs, q_kf = -1e-3, 0.0
+    T = SIMULATION_TUNING
+    rows = []
+
+    def add(axis, value, name, metric, predicted, formula):
+        e = summary.get((f"{axis}={value}", name))
+        if e is not None:
+            rows.append(
+                {"point": f"{axis}={value}", "estimator": LABELS[name], "metric": metric, "predicted": predicted,
+                 "measured": _cell(e[metric]), "from": formula}
+            )  # fmt: skip
+
+    def base(name, metric):
+        e = summary.get((base_label(s), name))
+        return e[metric].value if e is not None else math.nan
+
+    floor = summary.get(("noise=0.0", "adaptive"))
+    dt = T.eps / s["steps_per_period"]
+    for a in s["noise_grid"]:
+        if a > 0 and floor is not None:
+            noise = 1e3 * (k / T.eps) * math.sqrt(T.gamma * (a * a / 3) * dt / 2)
+            add(
+                "noise",
+                a,
+                "adaptive",
+                "q",
+                _quad(noise, floor["q"].value),
+                "(k/eps) sqrt(gamma sigma^2 dt / 2) (+) noise-free",
+            )
+    for f in s["k_grid"]:
+        if f != 1.0:
+            add(
+                "k",
+                f,
+                "adaptive",
+                "q",
+                _quad(1e3 * abs(f - 1) * (c - q_obs), base("adaptive", "q")),
+                "|k_M/k - 1| (c - q) (+) base",
+            )
+    for axis in ("k", "m"):
+        for f in s[f"{axis}_grid"]:
+            if f == 1.0:
+                continue
+            fk, fm = (f, 1.0) if axis == "k" else (1.0, f)
+            shrink = math.sqrt(fk / fm)  # c - q_M = sqrt(k_M m / (k m_M)) (c - q)
+            add(axis, f, "ekf", "q", 1e3 * abs(1 - shrink) * (c - q_kf), "|1 - sqrt(k_M m / (k m_M))| (c - q)")
+            add(axis, f, "ekf", "lam", 1e3 * abs(math.sqrt(fk * fm) - 1) * lam, "|sqrt(k_M m_M / (k m)) - 1| lam*")
+            if axis == "k":
+                offs = [(q_ref - c) * (1 / f - 1) for q_ref in (-1e-3, 0.0)]
+                add(
+                    axis,
+                    f,
+                    "scheme",
+                    "track",
+                    1e3 * _quad(*offs) / math.sqrt(2),
+                    "(q_ref - c)(k/k_M - 1), RMS over the holds",
+                )
+    from systems.maglev.sliding_window import SLIDING_WINDOW_TUNING
+
+    i_obs = lam * (c - q_obs) / k
+    for f in s["R0_grid"]:
+        if f != 1.0:
+            drift = 1e3 * abs(f - 1) * P.R * i_obs * SLIDING_WINDOW_TUNING.lag
+            add("R0", f, "sliding", "lam", _quad(drift, base("sliding", "lam")), "|R0 - R| i lag (+) base")
+    return rows
+
+
 # -- the study ---------------------------------------------------------------------------------------
 def run(ctx: StudyContext) -> None:
     """Run the study into ``ctx`` (see the module docstring)."""
@@ -305,7 +400,7 @@ def run(ctx: StudyContext) -> None:
         names = ("adaptive", "sliding") if group == "observers" else (group,)
         for name in names:
             by.setdefault((label, name), []).append(d)
-    summary = {key: summarize(runs, key[1]) for key, runs in by.items()}
+    summary = {key: summarize(runs, key[1], s) for key, runs in by.items()}
     rows = breaking_points(s, summary)
     report(ctx, s, summary, rows, len(todo))
     ctx.headline.update(
@@ -349,6 +444,11 @@ def report(ctx: StudyContext, s: dict, summary: dict, rows: list[dict], n_runs: 
         "Means over the seeds that worked, with Student-t 95 % intervals; worked/runs counts.\n"
     )
     ctx.write("## Breaking points\n\n" + table(rows))
+    ctx.write(
+        "## Predicted against measured\n\nThe models' predictions of the errors the breaks come from "
+        "(docs/robustness.md derives them), beside the measured means [95 % interval]; q and tracking in mm, "
+        "flux in mWb.\n\n" + table(predictions(s, summary), ".3g")
+    )
     for axis, pts in points(s).items():
         lines = []
         for _, label, _ in pts:
@@ -368,15 +468,18 @@ def report(ctx: StudyContext, s: dict, summary: dict, rows: list[dict], n_runs: 
         )
 
 
-def figures(ctx: StudyContext, s: dict, summary: dict, by: dict) -> None:
-    """The position error of each estimator and the loop's hold tracking along each axis, with intervals."""
+def error_figure(
+    ctx: StudyContext, s: dict, summary: dict, axes: list, which: str, limit: float, name_: str, what: str
+) -> None:
+    """One panel per axis: the mean of ``which`` (``"q"``: with the loop's tracking; ``"lam"``) with intervals."""
     plt = matplotlib_pyplot()
-    axes = list(points(s).items())
     fig, ax = plt.subplots(3, 3, figsize=(12, 10))
     for a, (axis, pts) in zip(ax.ravel(), axes):
         xs = list(range(len(pts)))
         for name in ESTIMATORS:
-            metric = "track" if name == "scheme" else "q"
+            metric = "track" if name == "scheme" and which == "q" else which
+            if name == "scheme" and which != "q":
+                continue
             vals = [summary.get((lab, name)) for _, lab, _ in pts]
             xv = [x for x, e in zip(xs, vals) if e is not None and not math.isnan(e[metric].value)]
             ev = [e[metric] for e in vals if e is not None and not math.isnan(e[metric].value)]
@@ -387,20 +490,29 @@ def figures(ctx: StudyContext, s: dict, summary: dict, by: dict) -> None:
             hi = np.array([e.high - e.value if not math.isnan(e.high) else 0.0 for e in ev])
             a.errorbar(xv, y, yerr=[np.maximum(lo, 0), np.maximum(hi, 0)], marker="o", ms=3, capsize=2, lw=0.8,
                        label=LABELS[name])  # fmt: skip
-        a.axhline(s["break_q"], color="k", ls=":", lw=0.8)
+        a.axhline(limit, color="k", ls=":", lw=0.8)
         a.set_yscale("log")
         a.set_xticks(xs)
         a.set_xticklabels([lab.split("=")[1] for _, lab, _ in pts], fontsize=7)
         a.set_title(AXES[axis][1], fontsize=8)
     ax.ravel()[-1].axis("off")
-    ax.ravel()[0].set_ylabel("RMS [mm]")
+    ax.ravel()[0].set_ylabel("RMS [mm]" if which == "q" else "RMS [mWb]")
     ax.ravel()[0].legend(fontsize=6)
     ctx.figure(
         fig,
-        "errors",
-        "Position-estimate RMS error of each estimator and hold tracking RMS of the sensorless loop [mm] along "
-        "each axis, mean over the seeds that worked with its 95 % interval; dotted: the breaking threshold.",
+        name_,
+        f"{what} along each axis, mean over the seeds that worked with its 95 % interval; dotted: the breaking "
+        "threshold.",
     )
+
+
+def figures(ctx: StudyContext, s: dict, summary: dict, by: dict) -> None:
+    """The position error of each estimator and the loop's hold tracking along each axis, with intervals."""
+    plt = matplotlib_pyplot()
+    axes = list(points(s).items())
+    error_figure(ctx, s, summary, axes, "q", s["break_q"], "errors", "Position-estimate RMS error of each "
+                 "estimator and hold tracking RMS of the sensorless loop [mm]")  # fmt: skip
+    error_figure(ctx, s, summary, axes, "lam", s["break_lam"], "flux", "Flux-estimate RMS error [mWb]")
     fig, ax = plt.subplots(3, 3, figsize=(12, 10))
     for a, (axis, pts) in zip(ax.ravel(), axes):
         xs = np.arange(len(pts))

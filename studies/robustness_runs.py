@@ -173,18 +173,16 @@ def kalman_run(spec: dict, kind: str, run: dict, filt: dict) -> dict:
         note = ""
     except SimulationError as err:
         out, note = err.result, str(err)
-    est = {}
-    for x in ("q", "lam", "R"):
-        v = np.full(t.size, np.nan)
-        got = np.asarray(out[f"est.{x}_hat"])[1:]  # posterior at t_j = output held from t_{j+1}
-        v[: got.size] = got
-        est[x] = v
-    eq, el = est["q"] - res["q"][::r], est["lam"] - res["lam"][::r]
-    data = _estimate_metrics(kind, t, eq, el, est["R"], res["R"][::r], run["kf_window"])
+    # the posterior at t_j is the output held from t_{j+1}: the last hit's posterior is never output
+    est = {x: np.asarray(out[f"est.{x}_hat"])[1:] for x in ("q", "lam", "R")}
+    n = est["q"].size
+    t, truth = t[:n], {x: res[x][::r][:n] for x in ("q", "lam", "R")}
+    eq, el = est["q"] - truth["q"], est["lam"] - truth["lam"]
+    data = _estimate_metrics(kind, t, eq, el, est["R"], truth["R"], run["kf_window"])
     if msg or note:
         data[f"{kind}.ok"] = np.asarray(False)
     data.update({"t": _trace(t, t), f"{kind}.q_err": _trace(t, eq), f"{kind}.R_hat": _trace(t, est["R"])})
-    data["R"] = _trace(t, res["R"][::r])
+    data["R"] = _trace(t, truth["R"])
     data["_stop_msg"] = np.asarray(msg or note)
     return data
 

@@ -9,7 +9,7 @@ import pytest
 
 from studies.metrics import LEVEL, Estimate
 from studies.registry import run_study
-from studies.robustness import SETTINGS, breaking_points, cases, points, why_broken
+from studies.robustness import SETTINGS, breaking_points, cases, points, summarize, why_broken
 from studies.settings import SettingError
 
 TINY = {
@@ -61,27 +61,42 @@ def test_a_kalman_period_off_the_step_grid_is_refused():
         SETTINGS.resolve({"ukf_points": ["nosie=0.01"]})
 
 
+def _runs(q: float, n_ok: int = 20, n: int = 20, spread: float = 0.0) -> list[dict]:
+    """Runs of the adaptive observer: ``q`` [mm] (``spread`` apart from seed to seed), ``n_ok`` of ``n`` worked."""
+    return [
+        {"adaptive.ok": j < n_ok, "adaptive.q_rms": q + spread * (j - n / 2), "adaptive.lam_rms": 1.0,
+         "adaptive.R_err": 0.0}
+        for j in range(n)
+    ]  # fmt: skip
+
+
 def test_breaking_point_is_the_first_broken_value_on_each_side():
     s = SETTINGS.resolve({"k_grid": [0.9, 0.95, 1.0, 1.05, 1.1]})
-    good = {"ok": _e(1.0), "q": _e(0.1), "lam": _e(1.0), "R_err": _e(0.0)}
     summary = {}
     for v in s["k_grid"]:
-        summary[(f"k={v}", "adaptive")] = dict(good, q=_e(0.1 + abs(v - 1.0) * 6))  # 0.4, 0.7 mm at |dk| = 0.05, 0.1
-    summary[("k=0.9", "adaptive")]["ok"] = _e(0.5)
+        summary[(f"k={v}", "adaptive")] = summarize(_runs(0.1 + abs(v - 1.0) * 6), "adaptive", s)  # 0.4, 0.7 mm
+    summary[("k=0.9", "adaptive")] = summarize(_runs(0.7, n_ok=10), "adaptive", s)
+    e = summary[("k=0.9", "adaptive")]
+    assert e["ok"].value == 0.5 and e["over"] == 20 and e["q"].n == 10
     rows = [r for r in breaking_points(s, summary) if r["axis"] == "k"]
     assert len(rows) == 1
     row = rows[0]
     assert row["broken at"] == "0.9, 1.1"  # 0.4 mm is below the 0.5 mm threshold
     assert row["first break below"].startswith("0.9: 10/20 failed; q error 0.7")
-    assert row["first break above"].startswith("1.1: q error 0.7")
-    lost = {"ok": _e(0.0), "track": Estimate(math.nan, math.nan, math.nan, LEVEL, 0)}
+    assert row["first break above"] == "1.1: q error 0.7 [0.7, 0.7]"
+    # one seed in twenty far off: the mean breaks, and the reason says it is one seed
+    runs = _runs(0.1)
+    runs[3]["adaptive.q_rms"] = 100.0
+    why = why_broken(summarize(runs, "adaptive", s), "adaptive", s)
+    assert why.endswith("1/20 seeds over; its interval spans the threshold")
+    lost = {"ok": _e(0.0), "over": 20, "track": Estimate(math.nan, math.nan, math.nan, LEVEL, 0)}
     assert why_broken(lost, "scheme", s) == "20/20 lost"
 
 
 @pytest.mark.slow
 def test_tiny_study_files_and_physics(tmp_path):
     out = run_study("robustness", tmp_path / "r", TINY, jobs=1, progress=False)
-    for name in ("summary.json", "report.md", "errors.png", "held.png"):
+    for name in ("summary.json", "report.md", "errors.png", "flux.png", "held.png"):
         assert (out / name).is_file(), name
     head = json.loads((out / "summary.json").read_text())["headline"]
     pts = head["points"]
