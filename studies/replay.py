@@ -14,7 +14,8 @@ How the samples reach the observers (``docs/replay.md``)
   ``n_j = round((t_j - t_0) / T)``; gaps in ``n`` are the dropped samples, and the clock's jitter is
   ``t_j - n_j T`` minus its mean.
 * Continuous observers (``adaptive``, ``sliding``, ``sliding_R0``): the recorded ``u``, ``i`` are held
-  (:class:`blocks.playback.Playback`, ``hold=True``) from their recorded times, on RK4 steps of
+  (:class:`blocks.playback.Playback`, ``hold=True``; ``between = "interpolate"``: interpolated linearly,
+  ``hold=False``) from their recorded times, on RK4 steps of
   ``dt = T / substeps``. A sample takes effect at the first step at or after its recorded time: late by
   less than ``dt`` (exactly on time where ``t_j`` is a step, as with a clean clock); the report gives
   the mean and largest lateness. Over a dropped sample the last one is held. Their estimates are read
@@ -391,6 +392,12 @@ SETTINGS = Settings(
         check=nonempty,
     ),
     Setting("substeps", 4, "RK4 steps per nominal sample period for the continuous observers", check=positive),
+    Setting(
+        "between",
+        "hold",
+        "the continuous observers' u, i between samples: held (zero-order hold) or interpolated linearly",
+        type=Literal["hold", "interpolate"],
+    ),
     Setting("t_max", -1.0, "replay only the samples with t <= t_max; negative: all [s]"),
     Setting("rms_from", 0.5, "the error statistics over t >= rms_from [s]", check=non_negative),
     Setting("blocks", 5, "the mean error's interval: Student-t over this many consecutive blocks", check=positive),
@@ -513,7 +520,7 @@ def replay_observer(s: dict, name: str) -> dict:
         steps, dt, engine = int(m[-1]) + 1, T, "interpreted"
     else:
         dt = T / s["substeps"]
-        d = replay_diagram(rec.t, rec.u, rec.i, _makers(s, T)[name](), hold=True)
+        d = replay_diagram(rec.t, rec.u, rec.i, _makers(s, T)[name](), hold=s["between"] == "hold")
         steps, engine = int(math.ceil(rec.t[-1] / dt - TOL)) + 1, s["engine"]
     try:
         out = simulate(d, steps * dt, dt, engine=engine, record=rec_names)
@@ -691,7 +698,7 @@ def report(ctx: StudyContext, s: dict, rec: Recording, data: dict, late: np.ndar
         Each sample's lateness on the continuous observers' steps [s].
     """
     h = ctx.headline
-    r, tmg = h["recording"], h["timing"]
+    r = h["recording"]
     T = r["period_s"]
     rows = [
         ("file", f"`{r['file']}`"),
@@ -714,10 +721,37 @@ def report(ctx: StudyContext, s: dict, rec: Recording, data: dict, late: np.ndar
         + "."
         + (f"\n\nFile's own description: `{rec.meta[:300]}`" if rec.meta else "")
     )
+    report_replay(ctx, s, T)
+    report_results(ctx, s, data)
+    figures(ctx, s, rec, data)
+
+
+def report_replay(ctx: StudyContext, s: dict, T: float) -> None:
+    """The report's section on how the samples reached the observers, and the errors that makes.
+
+    Parameters
+    ----------
+    ctx : StudyContext
+        Where it is written (its headline holds the timing).
+    s : dict
+        The settings.
+    T : float
+        The nominal sample period [s].
+    """
+    h = ctx.headline
+    r, tmg = h["recording"], h["timing"]
     w = 2 * math.pi / TU.eps
     ctx.write(
         "## How it was replayed\n\n"
-        f"- Continuous observers: `u`, `i` held from each recorded time, RK4 at dt = T / {s['substeps']} = "
+        + (
+            ""
+            if s["between"] == "hold"
+            else "- **Interpolated** (`between = interpolate`): the continuous observers see `u`, `i` interpolated "
+            "linearly between the recorded samples at every RK4 stage, so the lateness and the hold's delay below do "
+            "not apply; linear interpolation scales the probing ripple by about sinc^2(T / eps) = "
+            f"{np.sinc(T / TU.eps) ** 2:.4f} instead.\n"
+        )
+        + f"- Continuous observers{'' if s['between'] == 'hold' else ' (were they held)'}: `u`, `i` held from each recorded time, RK4 at dt = T / {s['substeps']} = "
         f"{tmg['continuous_dt_s'] * 1e6:.2f} us ({s['engine']} engine). Each sample takes effect at the first step at "
         f"or after its time: late by {tmg['continuous_lateness_mean_s'] * 1e6:.2f} us on average, "
         f"{tmg['continuous_lateness_max_s'] * 1e6:.2f} us at most. The hold itself delays the signals by T/2 = "
@@ -733,6 +767,22 @@ def report(ctx: StudyContext, s: dict, rec: Recording, data: dict, late: np.ndar
         f"- Initial estimates: lam0 = {s['lam0']:.5g} Wb, q0 = {s['q0']:g} m, p0 = {s['p0']:g} kg m/s, "
         f"R0 = {s['R0']:g} Ohm. Errors over t >= {s['rms_from']:g} s."
     )
+
+
+def report_results(ctx: StudyContext, s: dict, data: dict) -> None:
+    """The report's table of estimates and position errors, and any filter failure.
+
+    Parameters
+    ----------
+    ctx : StudyContext
+        Where it is written (its headline holds the numbers).
+    s : dict
+        The settings.
+    data : dict
+        Observer -> the arrays of :func:`replay_observer`.
+    """
+    h = ctx.headline
+    r = h["recording"]
     out = []
     for n in data:
         e = h["errors"].get(n)
@@ -764,7 +814,6 @@ def report(ctx: StudyContext, s: dict, rec: Recording, data: dict, late: np.ndar
     )
     if h["notes"]:
         ctx.write("## Failures\n\n" + "\n".join(f"- {n}: {v}" for n, v in h["notes"].items()))
-    figures(ctx, s, rec, data)
 
 
 def figures(ctx: StudyContext, s: dict, rec: Recording, data: dict) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -122,6 +123,8 @@ def test_bad_files_get_errors_naming_file_column_row(tmp_path, case):
 def test_settings_name_unknown_observers_and_bad_files(tmp_path):
     with pytest.raises(SettingError, match="did you mean 'ekf'"):
         SETTINGS.resolve({"observers": ["ekff"]}, study="replay")
+    with pytest.raises(SettingError, match=re.escape("'linear' is not 'hold' | 'interpolate'")):
+        SETTINGS.resolve({"between": "linear"}, study="replay")
     with pytest.raises(SettingError, match="no such file"):
         SETTINGS.resolve({"file": str(tmp_path / "none.npz")}, study="replay")
 
