@@ -50,6 +50,7 @@ from systems.maglev.sensorless import SENSORLESS_TUNING, SensorlessTuning
 from systems.maglev.sensorless_loop import sensorless_loop
 
 from .common import StudyContext, matplotlib_pyplot, table, warm_up
+from .eps_order import log_slope
 from .kalman_loop import held_interval
 from .metrics import Estimate, mean_ci, moving_average, rms, steady_windows, window_mask
 from .paper import averaged_start_flux
@@ -73,6 +74,8 @@ SCHEME = {
 METRICS = ("bias", "slow", "jitter", "total", "track", "ball_ripple", "R_err")
 NAMES = {"eps": "eps at fixed A0", "power": "eps at fixed power (A0 eps const)", "A0": "A0 at fixed eps"}
 STEPS_MIN = 20
+#: The noisy error's order is fitted over this many highest frequencies.
+TAIL = 4
 REFERENCE = (1.0, 4.0)  # the pulse reference's delay and period [s]
 
 
@@ -106,7 +109,7 @@ SETTINGS = Settings(
     ),  # fmt: skip
     Setting(
         "sim_eps",
-        [1 / 100, 1 / 150, 1 / 300, 1 / 600, 1 / 1000, 1 / 1500],
+        [1 / 50, 1 / 100, 1 / 150, 1 / 300, 1 / 600, 1 / 1000, 1 / 1500],
         "simulation column: eps [s]",
         check=each(positive),
     ),  # fmt: skip
@@ -405,6 +408,15 @@ def plain_row(r: dict) -> dict:
     return out
 
 
+def orders(rows: list[dict], level: str) -> dict:
+    """Log-log slopes in eps (:func:`studies.eps_order.log_slope`): noise-free, of ``|bias|`` over the whole sweep;
+    with noise, of ``total`` over the :data:`TAIL` highest frequencies (where the noise dominates)."""
+    eps = np.array([r["eps"] for r in rows])
+    if level == "quiet":
+        return {"|bias|": log_slope(eps, [abs(r["quiet"].get("bias", math.nan)) for r in rows]).as_dict()}
+    return {"total (tail)": log_slope(eps[-TAIL:], [r[level]["total"].value for r in rows][-TAIL:]).as_dict()}
+
+
 def level_name(s: dict, level: str) -> str:
     """``noise-free``, or the noise level in mA."""
     return "noise-free" if level == "quiet" else f"{1e3 * s['noise' if level == 'noisy' else 'low_noise']:g} mA noise"
@@ -418,6 +430,7 @@ def verdict_lines(s: dict, groups: dict) -> dict:
             continue
         for level in [lv for lv in ("quiet", "noisy", "low") if lv in levels(s, loop, sweep)]:
             v = claim_verdict(rows, level)
+            v["orders"] = orders(rows, level)
             out[f"{column}/{sweep}/{rule}/{level}"] = v
             both = ", ".join(f"{a:.4g} -> {b:.4g}" for a, b in v["both"]) or "none"
             lines.append(
@@ -426,7 +439,10 @@ def verdict_lines(s: dict, groups: dict) -> dict:
                 f"{1e3 * v['slow'][1]:.3g} mm ({'more accurate' if v['more_accurate'] else 'not more accurate'}), "
                 f"jitter {1e3 * v['jitter'][0]:.3g} -> {1e3 * v['jitter'][1]:.3g} mm "
                 f"({'more jittery' if v['more_jittery'] else 'not more jittery'}); both between neighbours "
-                f"[Hz]: {both}."
+                f"[Hz]: {both}. Orders in eps: "
+                + ", ".join(
+                    f"{k} {e['value']:.2f} [{e['low']:.2f}, {e['high']:.2f}]" for k, e in v["orders"].items()
+                )  # fmt: skip
             )
             if level != "quiet" and len(rows) > 2:
                 f = [1 / r["eps"] for r in rows]
