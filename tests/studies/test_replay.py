@@ -194,3 +194,42 @@ def test_the_hold_shifts_the_position_estimate_as_its_first_harmonic_predicts():
 def test_the_generator_rewrites_the_shipped_recording_bitwise(tmp_path):
     R.main([str(tmp_path / "rec.npz")])
     assert (tmp_path / "rec.npz").read_bytes() == R.SHIPPED.read_bytes()
+
+
+def test_csv_errors_name_the_line(tmp_path):
+    path = tmp_path / "bad.csv"
+    path.write_text("# a comment\nt,u,i\n0.0,0.1,0.08\n0.001,0.1,abc\n")
+    with pytest.raises(RecordingError, match=re.escape(f"{path}: column 'i', line 4: 'abc' is not a number")):
+        load_recording(path)
+
+
+class _Run:
+    """What ``studies.baselines.replay_kalman`` reads of a loop's result: ``t`` and the measured signals."""
+
+    def __init__(self, t, u, i):
+        self.t, self._d = t, {"u": u, "i_meas": i}
+
+    def __getitem__(self, name):
+        return self._d[name]
+
+
+def test_the_kalman_replay_is_the_baselines_replay_on_a_clean_clock(tmp_path):
+    """The first 525 samples of the shipped recording (before its first gap), put on the nominal clock:
+    the study's EKF estimate at each sample equals, bitwise, the posterior of the baselines study's own
+    replay of the same samples (another path: its own indexing of hits and posteriors)."""
+    from studies.baselines import replay_kalman
+    from studies.replay import replay_observer
+
+    rec = load_recording(R.SHIPPED)
+    n = 525
+    t = np.arange(n) * T
+    path = tmp_path / "clean.npz"
+    R.write_npz(path, {"t": t, "u": rec.u[:n], "i": rec.i[:n], "q": rec.q[:n]})
+    s = SETTINGS.resolve({"file": str(path)}, study="replay")
+    mine = replay_observer(s, "ekf")
+    b = {**s, "kf_period": T, "kf_ratio": 1, "horizon": (n - 1) * T}
+    theirs, _, note = replay_kalman(b, "ekf", _Run(t, rec.u[:n], rec.i[:n]))
+    assert note == ""
+    # theirs[k] is the block's output at hit k, the posterior of hit k - 1 (the last posterior is never output)
+    for x in ("q", "lam", "p", "R"):
+        assert np.array_equal(mine[x][:-1], theirs[x][1:]), x
