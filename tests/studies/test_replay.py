@@ -233,3 +233,18 @@ def test_the_kalman_replay_is_the_baselines_replay_on_a_clean_clock(tmp_path):
     # theirs[k] is the block's output at hit k, the posterior of hit k - 1 (the last posterior is never output)
     for x in ("q", "lam", "p", "R"):
         assert np.array_equal(mine[x][:-1], theirs[x][1:]), x
+
+
+def test_a_csv_without_q_gives_estimates_only(tmp_path):
+    rec = load_recording(R.SHIPPED)
+    k = rec.t <= 0.1
+    path = tmp_path / "rig.csv"
+    R.write_csv(path, {"t": rec.t[k], "u": rec.u[k], "i": rec.i[k]})
+    s = {"file": str(path), "observers": ["ekf"], "rms_from": 0.05}
+    out = run_study("replay", tmp_path / "out", s, jobs=0, progress=False)
+    h = json.loads((out / "summary.json").read_text())["headline"]
+    assert h["recording"]["has_q"] is False and h["errors"] == {}
+    assert h["recording"]["dropped_samples"] == 1
+    # the EKF started at q0 = 0 with the ball at rest at q = 0: its estimate stays within 0.2 mm
+    assert abs(h["estimates"]["ekf"]["q"]) < 2e-4
+    assert "no: estimates only" in (out / "report.md").read_text() and (out / "position.png").exists()
