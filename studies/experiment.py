@@ -34,7 +34,7 @@ from systems.maglev.observer import EXPERIMENT_TUNING
 from systems.maglev.rig import RIG_SENSORS, rig_loop
 
 from .common import StudyContext, loop_case, matplotlib_pyplot, run_loops, table
-from .metrics import defined_mean_ci, interval_cells, loss, moving_average, rms
+from .metrics import defined_mean_ci, interval_cells, loss, moving_average, ratio_ci, ratio_text, rms
 from .settings import ENGINE, Setting, SettingError, Settings, each, nonempty, positive, whole_steps
 from .sweep import Builder
 
@@ -91,6 +91,11 @@ SETTINGS = Settings(
     Setting("sl_t_final", 12.0, "simulated time of the sensorless runs [s]", check=positive),
     Setting("sl_seeds", 5, "noise seeds of each sensorless case", check=positive),
     Setting("floquet", True, "section 3: the Floquet multipliers of the sensorless orbits"),
+    Setting(
+        "averaged",
+        False,
+        "section 3: the averaged models (python-control bridge) of the scheme at 1.5 V (adds 3-5 min)",
+    ),
     Setting("lost_below", -P.c, "a ball below this position is lost [m]"),
     check=check_settings,
 )
@@ -101,11 +106,15 @@ def reference(s: dict):
     return pulse_reference(period=s["ref_period"], delay=s["ref_delay"])
 
 
-def build_rig(eps: float, seed: int, ref_period: float, ref_delay: float, sliding_window: bool = True):
-    """The rig loop at probing period ``eps`` (the rig's other gains), seed ``seed`` (a worker's builder)."""
+def build_rig(
+    eps: float, seed: int, ref_period: float, ref_delay: float, sliding_window: bool = True, ideal: bool = False
+):
+    """The rig loop at probing period ``eps`` (the rig's other gains), seed ``seed`` (a worker's builder);
+    ``ideal``: sensors without noise or quantization."""
     tuning = T.with_(eps=eps)
     ref = pulse_reference(period=ref_period, delay=ref_delay)
-    return rig_loop(seed=seed, tuning=tuning, reference=ref, sliding_window=sliding_window)
+    sensors = S.quiet() if ideal else S
+    return rig_loop(sensors=sensors, seed=seed, tuning=tuning, reference=ref, sliding_window=sliding_window)
 
 
 def rig_cases(s: dict) -> tuple[list[dict], list]:
@@ -114,13 +123,13 @@ def rig_cases(s: dict) -> tuple[list[dict], list]:
     for eps in dict.fromkeys([T.eps, *s["eps_list"]]):
         main = eps == T.eps
         rec = RECORD if main else RECORD_FREQ
-        for seed in range(s["seeds"]):
+        for seed, ideal in [(0, True)] + [(j, False) for j in range(s["seeds"])]:
             spec = {"eps": eps, "seed": seed, "ref_period": s["ref_period"], "ref_delay": s["ref_delay"]}
-            spec["sliding_window"] = main
+            spec["sliding_window"], spec["ideal"] = main, ideal
             key = {"study": "experiment", "rig": 1, **spec}
             dt = eps / s["steps_per_period"]
             todo.append(spec)
-            label = f"rig, eps = {eps:g}, seed {seed}"
+            label = f"rig, eps = {eps:g}, " + ("ideal sensors" if ideal else f"seed {seed}")
             cases.append(
                 loop_case(
                     key, Builder.of(build_rig, **spec), s["t_final"], dt, rec, s["record_every"], s["engine"], label
@@ -211,14 +220,16 @@ def run(ctx: StudyContext) -> None:
     s = dict(ctx.settings)
     todo, cases = rig_cases(s)
     runs = run_loops(ctx, cases)
-    main = [d for spec, d in zip(todo, runs) if spec["eps"] == T.eps]
+    main = [d for spec, d in zip(todo, runs) if spec["eps"] == T.eps and not spec["ideal"]]
+    ideal = {spec["eps"]: d for spec, d in zip(todo, runs) if spec["ideal"]}
     by_eps: dict[float, list[dict]] = {}
     for spec, d in zip(todo, runs):
-        by_eps.setdefault(spec["eps"], []).append(d)
+        if not spec["ideal"]:
+            by_eps.setdefault(spec["eps"], []).append(d)
     report_setup(ctx, s)
-    report_rig(ctx, s, main)
+    report_rig(ctx, s, main, ideal[T.eps])
     figures_rig(ctx, s, main[0])
-    report_frequency(ctx, s, by_eps)
+    report_frequency(ctx, s, by_eps, ideal)
     if s["sensorless"]:
         from .experiment_sensorless import sensorless_section
 
@@ -242,16 +253,56 @@ def report_setup(ctx: StudyContext, s: dict) -> None:
     )
 
 
-def report_rig(ctx: StudyContext, s: dict, main: list[dict]) -> None:
+def report_rig(ctx: StudyContext, s: dict, main: list[dict], ideal: dict) -> None:
     rows = [rig_metrics(d, s) for d in main]
     row = ci_row(f"rig loop, eps = {T.eps:g} s", rows, RIG_COLUMNS)
-    ctx.headline["rig"] = row
+    quiet = rig_metrics(ideal, s)
+    ctx.headline["rig"], ctx.headline["rig_ideal"] = row, quiet
     cells = interval_cells([row])[0]
-    lines = [{"quantity": k, "value": v} for k, v in cells.items() if k != "case"]
+    lines = [
+        {"quantity": k, "rig's sensors": v, "ideal sensors": quiet.get(RIG_COLUMNS.get(k, ""), "-")}
+        for k, v in cells.items()
+        if k != "case"
+    ]
+    lines[0]["ideal sensors"] = "1/1" if quiet["held"] else "0/1"
+    ok = [r for r in rows if r["held"]]
+    ratio = ratio_ci([r["q_err_rms"] for r in ok], [r["sw_err_rms"] for r in ok])
+    ctx.headline["new_over_sliding_window"] = ratio.as_dict()
     ctx.write(
         "## 1. The rig's loop with the observers alongside (Figs. 6-7)\n\n"
-        f"Over {len(rows)} seeds, {INTERVALS}\n\n" + table(lines)
+        f"Over {len(rows)} seeds with the rig's sensors, {INTERVALS} The ideal-sensor run (one: it is "
+        "deterministic) separates what the noise does from what the observer does.\n\n"
+        + table(lines)
+        + "\nThe new observer's `q_hat - q` RMS over the sliding window's (`q_hat^*`), paired by seed (seeded "
+        f"bootstrap, 95 %): {ratio_text(ratio)}.\n\n" + statements(row, quiet, ratio, s["t_final"])
     )
+
+
+def statements(row: dict, quiet: dict, ratio, t_final: float) -> str:
+    """The paper's statements about the experiment (Section VI-C), each with its verdict and numbers."""
+    q_rms, q_bias, q0 = row["q_hat - q RMS [mm]"], row["q_hat - q mean [mm]"], quiet.get("q_err_rms", math.nan)
+    lam = row["mean lam_hat / lam*"]
+    p_ratio = row["p_hat - p RMS [kg m/s]"] / row["p RMS [kg m/s]"]
+    R_end = row["R_hat, last 1 s [Ohm]"]
+    noise_part = 1.0 - (q0 / q_rms) ** 2 if q_rms > 0 else math.nan
+    lines = [
+        "**The paper's statements about the experiment, in simulation:**\n",
+        f"- *The position estimate follows the measured position* (Fig. 6): partly. `q_hat - q` RMS "
+        f"{q_rms:.3g} mm (bias {q_bias:.3g} mm) against a -1 mm step, the position sensor's own error "
+        f"{row['q_meas - q RMS [mm] (sensor)']:.2g} mm; with ideal sensors {q0:.3g} mm, so the current noise "
+        f"makes {100 * noise_part:.0f} % of the mean square.",
+        f"- *The flux estimate sits at its desired equilibrium* `sqrt(2kmg)`: the mean of `lam_hat / lam*` is "
+        f"{lam:.4g} (the true flux {row['mean lam / lam*']:.4g}), but its RMS error is "
+        f"{row['lam_hat - lam RMS [% lam*]']:.3g} % of lam* (ideal sensors "
+        f"{quiet.get('lam_err_rms', math.nan):.3g} %): right on average, not instant by instant.",
+        f"- *Accuracy and robustness under measurement noise, against the 2018 design*: the new observer's "
+        f"position error is {ratio.value:.3g} times the sliding window's ({ratio.low:.3g} to {ratio.high:.3g}); "
+        + ("better, as the paper says, by a small margin." if ratio.high < 1.0 else "not distinguishable."),
+        f"- *Momentum and resistance* (Fig. 6 shows them; the rig could not measure them): `p_hat - p` RMS is "
+        f"{p_ratio:.3g} times the RMS momentum itself, so `p_hat` carries no usable information here; `R_hat` "
+        f"reaches {R_end:.4g} Ohm of {P.R:g} by {t_final:g} s from {T.R0:g} Ohm (gamma_R phiR^2 ~ 0.1 1/s).",
+    ]
+    return "\n".join(lines) + "\n"
 
 
 def figures_rig(ctx: StudyContext, s: dict, d: dict) -> None:
@@ -298,26 +349,41 @@ def figures_rig(ctx: StudyContext, s: dict, d: dict) -> None:
     ctx.figure(fig, "input_output", "Fig. 7 in simulation: input voltage and coil current, seed 0.")
 
 
-def report_frequency(ctx: StudyContext, s: dict, by_eps: dict) -> None:
+def report_frequency(ctx: StudyContext, s: dict, by_eps: dict, ideal: dict) -> None:
     rows = []
+    cols = {"accuracy: slow error RMS [mm]": "acc", "jitter: fast part RMS [mm]": "jit"}
     for eps in s["eps_list"]:
         ms = [freq_metrics(d, s) for d in by_eps[eps]]
-        cols = {"accuracy: slow error RMS [mm]": "acc", "jitter: fast part RMS [mm]": "jit"}
-        rows.append(ci_row(f"{1 / eps:.4g} Hz", ms, cols, {"eps [s]": eps, "d [s]": 10 * eps}))
+        q = freq_metrics(ideal[eps], s)
+        extra = {"eps [s]": eps, "d [s]": 10 * eps}
+        r = ci_row(f"{1 / eps:.4g} Hz", ms, cols, extra)
+        r["ideal sensors: accuracy [mm]"], r["ideal sensors: jitter [mm]"] = q["acc"], q["jit"]
+        rows.append(r)
     ctx.headline["frequency"] = rows
-    acc = [r["accuracy: slow error RMS [mm]"] for r in rows]
-    jit = [r["jitter: fast part RMS [mm]"] for r in rows]
-    order = np.argsort([-r["eps [s]"] for r in rows])  # rising frequency
-    more_acc = all(acc[order[j + 1]] < acc[order[j]] for j in range(len(order) - 1))
-    more_jit = all(jit[order[j + 1]] > jit[order[j]] for j in range(len(order) - 1))
-    ctx.headline["claim5"] = {"accuracy_rises": bool(more_acc), "jitter_rises": bool(more_jit)}
+    order = sorted(range(len(rows)), key=lambda j: -rows[j]["eps [s]"])  # rising frequency
+
+    def rises(col: str, sign: float) -> bool:
+        v = [rows[j][col] for j in order]
+        return all(sign * (b - a) > 0 for a, b in zip(v, v[1:]))
+
+    verdict = {
+        "accuracy_improves": rises("accuracy: slow error RMS [mm]", -1.0),
+        "jitter_grows": rises("jitter: fast part RMS [mm]", 1.0),
+        "ideal_accuracy_improves": rises("ideal sensors: accuracy [mm]", -1.0),
+        "ideal_jitter_grows": rises("ideal sensors: jitter [mm]", 1.0),
+    }
+    ctx.headline["claim5"] = verdict
+    yes = {True: "yes", False: "no"}
     ctx.write(
         "## 2. Probing frequency (Fig. 8, claim 5)\n\n"
         f"The rig loop at each eps, d = 10 eps, the other gains the rig's. Accuracy: the RMS of the {SPLIT_WINDOW:g} s "
         "moving average of `q_hat - q`; jitter: the RMS of `q_hat` less its own moving average (whole probing "
-        f"periods in the window). {INTERVALS}\n\n" + table(interval_cells(rows)) + "\n"
-        f"As the frequency rises the accuracy {'improves' if more_acc else 'does not improve'} at every step and "
-        f"the jitter {'grows' if more_jit else 'does not grow'} at every step.\n"
+        f"periods in the window). Means over {s['seeds']} seeds with the rig's sensors, {INTERVALS} The ideal "
+        "columns: one noise-free run.\n\n" + table(interval_cells(rows)) + "\n"
+        "*A higher probing frequency gives a more accurate but more jittery position estimate* (claim 5), as the "
+        "frequency rises at the rig's gains: with the rig's sensors, more accurate at every step: "
+        f"{yes[verdict['accuracy_improves']]}, more jittery: {yes[verdict['jitter_grows']]}; with ideal sensors, "
+        f"more accurate: {yes[verdict['ideal_accuracy_improves']]}, more jittery: {yes[verdict['ideal_jitter_grows']]}.\n"
     )
     plt = matplotlib_pyplot()
     fig, ax = plt.subplots(figsize=(10, 4))

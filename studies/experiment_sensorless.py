@@ -18,11 +18,12 @@ the gains the loop starts with.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
 from blocks import Constant
-from blocks.maglev import EXPERIMENT_PARAMS
+from blocks.maglev import EXPERIMENT_PARAMS, SIMULATION_PARAMS
 from systems import SimulationError
 from systems.floquet import floquet
 from systems.maglev.loops import pulse_reference
@@ -43,6 +44,13 @@ FLOQUET_SETTLE = 6.0
 #: of 50 min at eps = 0.03 s, below what the central differences resolve here.
 NEUTRAL_HERE = 1e-5
 A0_RIPPLE = ripple_amplitude(P, EPS)
+#: The current noise of the simulation column in proportion to its equilibrium current (3 mA of 80 mA),
+#: against the rig's 3 mA of 45 mA: the factor on the rig's noise.
+NOISE_RATIO = P.current_eq(0.0) / SIMULATION_PARAMS.current_eq(0.0)
+#: The Floquet grid of the time-scaled design: amplitudes [V], and the flux gain frozen at these
+#: fractions of L0 (None: the schedule's end, L1).
+FLOQUET_A0 = (1.5, 2.5, 3.5, round(A0_RIPPLE, 3))
+FLOQUET_GAINS = (None, 0.25, 0.5, 1.0)
 #: Section 3's designs: label -> (rig_sensorless_tuning's A0 and scaled, the loop's mode and warm-up).
 VARIANTS = {
     "transplanted, A0 = 1.5 V": {"A0": 1.5, "scaled": False},
@@ -50,6 +58,14 @@ VARIANTS = {
     "time-scaled, A0 = 1.5 V, 3 s warm-up": {"A0": 1.5, "scaled": True, "warmup": 3.0},
     f"time-scaled, A0 = {A0_RIPPLE:.3g} V (ripple rule)": {"A0": A0_RIPPLE, "scaled": True},
     f"time-scaled, A0 = {A0_RIPPLE:.3g} V, 3 s warm-up": {"A0": A0_RIPPLE, "scaled": True, "warmup": 3.0},
+    f"time-scaled, A0 = 1.5 V, 3 s warm-up, current noise x {NOISE_RATIO:.3g}": {
+        "A0": 1.5,
+        "scaled": True,
+        "warmup": 3.0,
+        "noise_factor": NOISE_RATIO,
+    },
+    "time-scaled, A0 = 1.5 V, L0 halved": {"A0": 1.5, "scaled": True, "L0_factor": 0.5},
+    f"time-scaled, A0 = {A0_RIPPLE:.3g} V, L0 halved": {"A0": A0_RIPPLE, "scaled": True, "L0_factor": 0.5},
     "state feedback, time-scaled gains, A0 = 1.5 V": {"A0": 1.5, "scaled": True, "mode": "state-feedback"},
 }
 #: The variants whose orbits the Floquet multipliers check.
@@ -68,16 +84,21 @@ def build(
     mode: str = "sensorless",
     warmup: float | None = None,
     constant_ref: bool = False,
-    frozen: bool = False,
+    frozen: float | None = None,
+    noise_factor: float = 1.0,
+    L0_factor: float = 1.0,
 ):
     """The flux-scheme loop of a variant on the rig's plant (a worker's builder).
 
-    ``frozen``: the gains held at their ``t = 0`` values (``L0``, ``rho0``) throughout.
+    ``frozen``: the flux gain held at ``frozen L0`` throughout (``rho = L^2 / (4 i*^2)`` with it);
+    ``noise_factor`` scales the rig's current noise; ``L0_factor`` the schedule's initial flux gain.
     """
     tuning = rig_sensorless_tuning(P, A0=A0, eps=EPS, scaled=scaled)
-    if frozen:
-        tuning = tuning.with_(schedule=False, L1=tuning.L0)
+    tuning = tuning.with_(L0=tuning.L0 * L0_factor)
+    if frozen is not None:
+        tuning = tuning.with_(schedule=False, L1=frozen * tuning.L0)
     sensor = S if noisy else S.quiet()
+    sensor = replace(sensor, i_noise=sensor.i_noise * noise_factor)
     return sensorless_loop(
         mode,
         params=P,
@@ -92,7 +113,7 @@ def build(
     )
 
 
-def floquet_run(A0: float, scaled: bool, frozen: bool, dt: float) -> dict:
+def floquet_run(A0: float, scaled: bool, frozen: float | None, dt: float) -> dict:
     """Floquet multipliers of a variant's noise-free orbit after the state-feedback warm-up, or where it diverged."""
     loop = build(A0, scaled, noisy=False, warmup=FLOQUET_SETTLE, constant_ref=True, frozen=frozen)
     try:
@@ -105,6 +126,74 @@ def floquet_run(A0: float, scaled: bool, frozen: bool, dt: float) -> dict:
         "dominant": np.array(f.dominant),
         "closure": np.array(f.closure),
     }
+
+
+def averaged_run(A0: float, frozen: float | None, t_lin: float = 20.0, pade: int = 5, harmonics: int = 2) -> dict:
+    """The time-scaled design's averaged model about its orbit (``systems.bridge``, two harmonics): the slowest
+    poles of the band below half the probing frequency, the states that share the rightmost one most, and
+    the margins of the loop cut at the controller's output (:func:`studies.linear.cut_margins`)."""
+    import warnings
+
+    from systems.bridge import linearize, operating_point
+
+    from .linear import cut_margins
+
+    def loop(mode: str, cut: bool = False):
+        T1 = rig_sensorless_tuning(P, A0=A0, eps=EPS, scaled=True)
+        if frozen is not None:
+            T1 = T1.with_(schedule=False, L1=frozen * T1.L0)
+        return sensorless_loop(mode, params=P, tuning=T1, poles=rig_poles(EPS), reference=Constant(0.0), cut=cut)
+
+    kw = {"t": t_lin, "averaged": True, "pade_order": pade, "harmonics": harmonics}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the time-periodic and Pade notices, stated in the report
+        guess = operating_point(loop("state-feedback"), **kw)
+        op = operating_point(loop("sensorless"), guess=guess, **kw)
+        lin = linearize(loop("sensorless"), x=op.x, **kw)
+        band = math.pi / EPS
+        lam, V = np.linalg.eig(lin.A)
+        keep = (np.abs(lam.imag) < band) & (np.abs(lam) > 1e-6) & (lam.imag >= 0)
+        idx = np.nonzero(keep)[0][np.argsort(-lam.real[keep])][:3]
+        share = np.abs(V[:, idx[0]] * np.linalg.inv(V)[idx[0], :])
+        share = share / share.sum()
+        top = np.argsort(-share)[:4]
+        margins = cut_margins(loop("sensorless", cut=True), op, t_lin, pade, band, harmonics)
+    return {
+        "poles": lam[idx],
+        "who": np.array([f"{lin.state_labels[k]} ({100 * share[k]:.0f} %)" for k in top]),
+        **{k: np.array(v) for k, v in margins.items()},
+    }
+
+
+def averaged_cases() -> tuple[list[dict], list[Case]]:
+    """The averaged model of the time-scaled design at 1.5 V with the final and with the start gains."""
+    todo = [{"A0": 1.5, "frozen": None}, {"A0": 1.5, "frozen": 1.0}]
+    out = [
+        Case({"study": "experiment", "averaged": 1, **a}, averaged_run, a, label=f"averaged, L {a['frozen']}")
+        for a in todo
+    ]
+    return todo, out
+
+
+def averaged_rows(todo: list[dict], runs: list[dict]) -> list[dict]:
+    rows = []
+    for a, r in zip(todo, runs):
+        poles = np.asarray(r["poles"])
+        rows.append(
+            {
+                "A0 [V]": a["A0"],
+                "flux gain": "L1, final" if a["frozen"] is None else f"{a['frozen']:g} L0",
+                "slowest poles [1/s]": ", ".join(
+                    f"{z.real:.4g}" + (f" +- {z.imag:.4g}j" if z.imag > 1e-9 else "") for z in poles
+                ),
+                "rightmost shared by": ", ".join(str(w) for w in np.asarray(r["who"])),
+                "gain margin down": float(r["gain margin down"]),
+                "gain margin up": float(r["gain margin up"]),
+                "phase margin [deg]": float(r["phase margin [deg]"]),
+                "delay margin [ms]": float(r["delay margin [ms]"]),
+            }
+        )
+    return rows
 
 
 def cases(s: dict) -> tuple[list[dict], list]:
@@ -122,17 +211,16 @@ def cases(s: dict) -> tuple[list[dict], list]:
     return todo, out
 
 
-def floquet_cases(s: dict) -> tuple[list[tuple[str, bool]], list[Case]]:
+def floquet_cases(s: dict) -> tuple[list[dict], list[Case]]:
+    """The transplanted design at 1.5 V and the time-scaled one on the grid FLOQUET_A0 x FLOQUET_GAINS."""
     dt = EPS / s["steps_per_period"]
+    grid = [(1.5, False, g) for g in (None, 1.0)] + [(a, True, g) for a in FLOQUET_A0 for g in FLOQUET_GAINS]
     todo, out = [], []
-    for label in FLOQUET_VARIANTS:
-        v = VARIANTS[label]
-        for frozen in (False, True):
-            args = {"A0": v["A0"], "scaled": v["scaled"], "frozen": frozen, "dt": dt}
-            todo.append((label, frozen))
-            out.append(
-                Case({"study": "experiment", "floquet": 1, **args}, floquet_run, args, label=f"Floquet, {label}")
-            )
+    for A0, scaled, frozen in grid:
+        args = {"A0": A0, "scaled": scaled, "frozen": frozen, "dt": dt}
+        todo.append(args)
+        name = f"Floquet, {'time-scaled' if scaled else 'transplanted'}, A0 = {A0:g} V, L {frozen}"
+        out.append(Case({"study": "experiment", "floquet": 2, **args}, floquet_run, args, label=name))
     return todo, out
 
 
@@ -153,6 +241,7 @@ def row(label: str, runs: list[dict], noisy: bool) -> dict:
     when = ", ".join(f"{r['t_loss']:.3g}" for r in lost[:4]) + (" ..." if len(lost) > 4 else "")
     out = {"design": label, "current sensor": "rig's" if noisy else "ideal"}
     out["held"] = f"{len(runs) - len(lost)}/{len(runs)}" + (f" (lost at {when} s)" if lost else "")
+    out["first loss: how"] = lost[0]["how"].split(" of block")[0].split(";")[0][:60] if lost else "-"
     cols = {
         "q - q_ref RMS, 2nd half [mm]": "track",
         "q_hat - q RMS [mm]": "q_err",
@@ -167,24 +256,34 @@ def row(label: str, runs: list[dict], noisy: bool) -> dict:
     return out
 
 
-def floquet_row(label: str, frozen: bool, r: dict) -> dict:
-    gains = "t = 0 gains (L0, rho0) frozen" if frozen else "final gains (L1, rho1)"
+def floquet_row(args: dict, r: dict) -> dict:
+    """A table row of a Floquet case: the largest multiplier but the conserved ones, or where the settle diverged."""
+    T1 = rig_sensorless_tuning(P, A0=args["A0"], eps=EPS, scaled=args["scaled"])
+    frozen = args["frozen"]
+    L = T1.L1 if frozen is None else frozen * T1.L0
+    out = {
+        "design": "time-scaled" if args["scaled"] else "transplanted",
+        "A0 [V]": args["A0"],
+        "flux gain L [1/s]": f"{L:.3g} (" + ("L1, final" if frozen is None else f"{frozen:g} L0") + ")",
+        "largest |mu|": math.nan,
+        "its exponent [1/s]": "-",
+        "dominant coordinate": "-",
+        "orbit closure": math.nan,
+        "verdict": "",
+    }
     if "failed" in r:
-        return {"design": label, "gains": gains, "largest |mu|": math.nan, "verdict": f"diverged: {r['failed']}"}
+        out["verdict"] = f"diverged in the state-feedback settle at {float(r['t_fail']):.3g} s ({r['failed']})"
+        return out
     mu = np.asarray(r["multipliers"])
     moving = np.abs(np.abs(mu) - 1.0) >= NEUTRAL_HERE
     j = int(np.argmax(np.where(moving, np.abs(mu), -1.0)))
-    ex = np.asarray(r["exponents"])[j]
-    return {
-        "design": label,
-        "gains": gains,
-        "largest |mu|": float(np.abs(mu[j])),
-        "its exponent [1/s]": f"{ex.real:.4g} {'+-' if abs(ex.imag) > 1e-9 else ''}"
-        + (f"{abs(ex.imag):.4g}j" if abs(ex.imag) > 1e-9 else ""),
-        "dominant coordinate": str(np.asarray(r["dominant"])[j]),
-        "orbit closure": float(r["closure"]),
-        "verdict": "stable" if abs(mu[j]) < 1.0 else "unstable",
-    }
+    ex = complex(np.asarray(r["exponents"])[j])
+    out["largest |mu|"] = float(np.abs(mu[j]))
+    out["its exponent [1/s]"] = f"{ex.real:.4g}" + (f" +- {abs(ex.imag):.4g}j" if abs(ex.imag) > 1e-9 else "")
+    out["dominant coordinate"] = str(np.asarray(r["dominant"])[j])
+    out["orbit closure"] = float(r["closure"])
+    out["verdict"] = "stable" if abs(mu[j]) < 1.0 else "**unstable**"
+    return out
 
 
 def sensorless_section(ctx: StudyContext, s: dict) -> None:
@@ -214,13 +313,24 @@ def sensorless_section(ctx: StudyContext, s: dict) -> None:
     )
     if s["floquet"]:
         ftodo, fc = floquet_cases(s)
-        frows = [floquet_row(label, frozen, r) for (label, frozen), r in zip(ftodo, ctx.map(fc))]
+        frows = [floquet_row(args, r) for args, r in zip(ftodo, ctx.map(fc))]
         ctx.headline["floquet"] = frows
         ctx.write(
             "**Floquet multipliers of the orbits** (noise-free, reference 0; the monodromy of the discretized "
             f"loop over one period after {FLOQUET_SETTLE:g} s of state feedback, the controller on the estimates "
             f"from then on; multipliers within {NEUTRAL_HERE:g} of the unit circle are conserved combinations and "
             "left out; the largest of the rest):\n\n" + table(frows)
+        )
+    if s["averaged"]:
+        atodo, ac = averaged_cases()
+        arows = averaged_rows(atodo, ctx.map(ac))
+        ctx.headline["averaged"] = arows
+        ctx.write(
+            "**The averaged model** (the bridge, two harmonics, Pade order 5, about the orbit at t = 20 s, "
+            "reference 0) of the time-scaled design at 1.5 V: its slowest poles below half the probing "
+            "frequency, the states with the largest participation in the rightmost (shares of its participation "
+            "factors), and the margins with the loop cut at the controller's output (meaningful only where the "
+            "closed loop is stable):\n\n" + table(arows)
         )
     figure(ctx, groups)
 

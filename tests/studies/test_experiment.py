@@ -142,3 +142,34 @@ def test_short_study_writes_its_files_and_sane_numbers(short_study):
     assert 1e-4 < rig["q_meas - q RMS [mm] (sensor)"] < 1e-2
     assert abs(rig["mean lam / lam*"] - 1.0) < 0.05  # the true flux holds the ball
     assert "## 2. Probing frequency" in (out / "report.md").read_text()
+
+
+def test_floquet_row_leaves_out_the_conserved_multipliers():
+    from studies.experiment_sensorless import NEUTRAL_HERE, floquet_row
+
+    mu = np.array([1.0 + 0.5 * NEUTRAL_HERE, 0.99, 0.5 + 0.5j, 0.5 - 0.5j])
+    r = {
+        "multipliers": mu,
+        "exponents": np.log(mu.astype(complex)) / 0.03,
+        "dominant": np.array(["obs.x_wzoh", "flux", "ball.p", "ball.p"]),
+        "closure": np.array(0.0),
+    }
+    row = floquet_row({"A0": 1.5, "scaled": True, "frozen": None}, r)
+    assert row["largest |mu|"] == pytest.approx(0.99)  # 1 + 5e-6 is a conserved combination, not a mode
+    assert row["verdict"] == "stable" and row["dominant coordinate"] == "flux"
+    assert row["its exponent [1/s]"] == f"{math.log(0.99) / 0.03:.4g}"
+    r["multipliers"] = np.array([1.2, 0.99])
+    r["exponents"], r["dominant"] = np.log(r["multipliers"]) / 0.03, np.array(["ball.p", "flux"])
+    assert floquet_row({"A0": 1.5, "scaled": True, "frozen": 1.0}, r)["verdict"] == "**unstable**"
+    failed = floquet_row({"A0": 1.5, "scaled": False, "frozen": None}, {"failed": np.array("x"), "t_fail": 0.2})
+    assert failed["verdict"].startswith("diverged") and math.isnan(failed["largest |mu|"])
+
+
+def test_sensorless_row_counts_losses_and_says_how():
+    from studies.experiment_sensorless import row
+
+    held = {"held": True, "t_loss": None, "how": "kept", "track": 0.3, "q_err": 0.4, "R_end": 10.6, "uC": 0.6}
+    lost = {"held": False, "t_loss": 0.2, "how": "reached the magnet"}
+    r = row("x", [held, dict(held, track=0.5), lost], noisy=True)
+    assert r["held"] == "2/3 (lost at 0.2 s)" and r["first loss: how"] == "reached the magnet"
+    assert r["q - q_ref RMS, 2nd half [mm]"] == pytest.approx(0.4)  # over the runs that held
