@@ -199,19 +199,19 @@ def load_recording(path: str | Path, params=P, tuning=TU) -> Recording:
         if bad.size:
             j = int(bad[0])
             raise RecordingError(
-                f"{_where(path, name, j, t if name != 't' else None)}: {v[j]!r} ({bad.size} non-finite value(s)); "
+                f"{_where(path, name, j, t if name != 't' else None)}: {float(v[j]):.10g} ({bad.size} non-finite value(s)); "
                 "every value must be finite"
             )
     d = np.diff(t)
     if np.any(d <= 0):
         j = int(np.flatnonzero(d <= 0)[0])
         raise RecordingError(
-            f"{_where(path, 't', j + 1, None)}: t = {t[j + 1]!r} s after t = {t[j]!r} s at row {j}; "
+            f"{_where(path, 't', j + 1, None)}: t = {float(t[j + 1]):.10g} s after t = {float(t[j]):.10g} s at row {j}; "
             "t must be strictly increasing (seconds)"
         )
     if not 0.0 <= t[0] <= T0_MAX:
         raise RecordingError(
-            f"{_where(path, 't', 0, None)}: t[0] = {t[0]!r} s; it must be in [0, {T0_MAX:g}] s: the observers "
+            f"{_where(path, 't', 0, None)}: t[0] = {float(t[0]):.10g} s; it must be in [0, {T0_MAX:g}] s: the observers "
             "generate their probing reference S(t) from t = 0, so t must be the time of the recording's probing "
             "s(t) = A0 sin(2 pi t / eps)"
         )
@@ -237,7 +237,7 @@ def check_bounds(path, c: dict, params=P) -> None:
     if big.size:
         j = int(big[0])
         raise RecordingError(
-            f"{_where(path, 'i', j, t)}: i = {c['i'][j]!r}; the current must be in A with |i| < {I_MAX:g} A "
+            f"{_where(path, 'i', j, t)}: i = {float(c['i'][j]):.10g}; the current must be in A with |i| < {I_MAX:g} A "
             f"(this coil carries about {params.current_eq(0.0):.3g} A at rest): a column in mA? divide it by 1000"
         )
     if np.median(c["i"]) <= 0:
@@ -249,7 +249,7 @@ def check_bounds(path, c: dict, params=P) -> None:
     if big.size:
         j = int(big[0])
         raise RecordingError(
-            f"{_where(path, 'u', j, t)}: u = {c['u'][j]!r}; the voltage must be in V with |u| < {U_MAX:g} V: "
+            f"{_where(path, 'u', j, t)}: u = {float(c['u'][j]):.10g}; the voltage must be in V with |u| < {U_MAX:g} V: "
             "a column in mV? divide it by 1000"
         )
     if "q" in c:
@@ -259,7 +259,7 @@ def check_bounds(path, c: dict, params=P) -> None:
             mm = float(np.max(np.abs(c["q"])))
             hint = " (the values look like millimetres: divide by 1000)" if params.c <= mm < 1000 * params.c else ""
             raise RecordingError(
-                f"{_where(path, 'q', j, t)}: q = {c['q'][j]!r}; the position must be in m with |q| < c = "
+                f"{_where(path, 'q', j, t)}: q = {float(c['q'][j]):.10g}; the position must be in m with |q| < c = "
                 f"{params.c:g} m, the air gap{hint}"
             )
 
@@ -309,7 +309,7 @@ def sample_timing(t: np.ndarray, eps: float = TU.eps, path="recording") -> dict:
         bad = np.flatnonzero(np.abs(jit) >= 0.5 * T)
         j = int(bad[0]) if bad.size else int(np.flatnonzero(step < 1)[0]) + 1
         raise RecordingError(
-            f"{path}: column 't', row {j}: t = {t[j]!r} s is {jit[j]:.3g} s off the nominal clock of period "
+            f"{path}: column 't', row {j}: t = {float(t[j]):.10g} s is {jit[j]:.3g} s off the nominal clock of period "
             f"{T:.6g} s; the jitter must stay under half a period ({T / 2:.4g} s)"
         )
     long = np.flatnonzero(step * T > eps * (1 + 1e-9))
