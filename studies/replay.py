@@ -864,16 +864,21 @@ def figures(ctx: StudyContext, s: dict, rec: Recording, data: dict) -> None:
     ax.grid(alpha=0.3)
     if rec.q is not None:
         ax = axes[1, 0]
+        win = max(1, round(0.05 / T))  # a 50 ms moving RMS, over samples (the clock is nominal to 20 %)
         for n, d in data.items():
-            ax.plot(rec.t, (np.asarray(d["q"]) - rec.q) * 1e3, lw=0.6, color=colors[n], zorder=z[n])
+            e2 = (np.asarray(d["q"]) - rec.q) ** 2
+            mrms = np.sqrt(np.convolve(e2, np.ones(win) / win, mode="same"))
+            ax.plot(rec.t, mrms * 1e3, lw=0.9, color=colors[n], zorder=z[n])
         ax.axvline(s["rms_from"], color="k", ls=":", lw=0.8)
-        ax.set_ylabel("q_hat - q [mm]")
-        ax.set_ylim(-2.0, 2.0)
-        ax.grid(alpha=0.3)
+        ax.set_ylabel("|q_hat - q|, 50 ms RMS [mm]")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
     axes[-1, 0].set_xlabel("t [s]")
     fig.tight_layout()
     ctx.figure(
-        fig, "position", "Position estimates on the recording and their errors (dotted: start of the statistics)"
+        fig,
+        "position",
+        "Position estimates on the recording and the moving RMS of their errors (dotted: start of the statistics)",
     )
 
     fig, ax = plt.subplots(figsize=(7.5, 3.0))
