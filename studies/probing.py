@@ -42,7 +42,7 @@ from typing import Literal
 
 import numpy as np
 
-from blocks.maglev import EXPERIMENT_PARAMS, SIMULATION_PARAMS
+from blocks.maglev import EXPERIMENT_PARAMS, SIMULATION_PARAMS, ripple_correction
 from systems import SimulationError
 from systems.maglev.loops import experiment_loop, paper_loop
 from systems.maglev.observer import EXPERIMENT_TUNING, SIMULATION_TUNING, ObserverTuning
@@ -484,6 +484,8 @@ def table_rows(column: str, loop: str, rule: str, rows: list[dict]) -> list[dict
         row["gamma" if loop == "observer" else "rate [1/s]"] = f"{gain_of(column, loop, r, rule):.4g}"
         if loop == "observer":
             row |= {"bias, quiet [mm]": q(r, "bias"), "slow, quiet": q(r, "slow"), "jitter, quiet": q(r, "jitter")}
+            db = ripple_correction(PARAMS[column].g, r["eps"])  # the ball's own ripple, read as yv - db
+            row["bias / -db"] = f"{r['quiet']['bias'] / -db:.3g}" if r["quiet"] else "-"
             row |= {"bias, noisy": mm(r["noisy"]["bias"]), "slow, noisy": mm(r["noisy"]["slow"])}
             row |= {"jitter, noisy": mm(r["noisy"]["jitter"]), "total, noisy": mm(r["noisy"]["total"])}
             if "low" in r:
@@ -501,9 +503,39 @@ def table_rows(column: str, loop: str, rule: str, rows: list[dict]) -> list[dict
     return out
 
 
+def summary_lines(s: dict, verdicts: dict, bests: dict) -> list[str]:
+    """Per column: how many sweeps (x rule x noise level) the claim holds on, the noise-free bias order, the optimum."""
+    out = []
+    for column in s["columns"]:
+        mine = {k: v for k, v in verdicts.items() if k.startswith(column + "/")}
+        if not mine:
+            continue
+        counts = {w: sum(v["verdict"] == w for v in mine.values()) for w in ("holds", "holds in part", "does not hold")}
+        quiet = [v for k, v in mine.items() if k.endswith("/quiet")]
+        noisy = [v for k, v in mine.items() if not k.endswith("/quiet")]
+        line = (
+            f"* **{column}**: claim 5 holds over the whole sweep in {counts['holds']} of {len(mine)} cases (sweep x "
+            f"gain rule x noise level), in part in {counts['holds in part']}, not in {counts['does not hold']}. "
+            f"Noise-free the estimate is more accurate at higher frequency in {sum(v['more_accurate'] for v in quiet)} "
+            f"of {len(quiet)} (bias order in eps "
+            + ", ".join(f"{v['orders']['|bias|']['value']:.2f}" for v in quiet)
+            + f"); with noise it is more jittery in {sum(v['more_jittery'] for v in noisy)} of {len(noisy)} and more "
+            f"accurate in {sum(v['more_accurate'] for v in noisy)} of {len(noisy)}."
+        )
+        b = bests.get(f"{column}/observer/noisy")
+        if b:
+            line += (
+                f" Least total error with {level_name(s, 'noisy')}: {1e3 * b['total']['value']:.3g} mm at "
+                f"{b['f']:.4g} Hz, A0 = {b['A0']:.3g} V."
+            )
+        out.append(line)
+    return out
+
+
 def report(ctx: StudyContext, s: dict, groups: dict, lines: list[str], bests: dict) -> None:
     """``report.md``: the verdicts, the definitions, the best trade-offs, every sweep's table."""
-    ctx.write("## Claim 5\n\n" + "\n".join(lines))
+    ctx.write("## Verdict on claim 5\n\n" + "\n".join(summary_lines(s, ctx.headline["verdicts"], bests)))
+    ctx.write("## Claim 5, sweep by sweep\n\n" + "\n".join(lines))
     best_lines = []
     for k, b in bests.items():
         metric = "track" if "/scheme/" in k else "total"
