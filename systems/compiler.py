@@ -1109,7 +1109,9 @@ class CompiledDiagram:
         Call it once the arrays hold the run's start (``pyout`` then takes the
         held outputs from ``sig``).
         """
-        step, key = self.step, self.key
+        # the compiled function of the one signature, called without the dispatcher's type
+        # resolution of the two tuples (0.6 against 3-11 us a call: a Python-only block costs two a hit)
+        step, key = self.step.overloads[self.step.signatures[0]].entry_point, self.key
 
         def compiled(k0: int, k1: int, n_rec: int) -> tuple:
             out = step(k0, k1, n_rec, data, arrays)
