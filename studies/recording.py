@@ -153,7 +153,8 @@ def add_artefacts(
     ticks : int
         Grid steps per nominal sample period.
     drops : int
-        Samples dropped (distinct rows, at least 50 rows from either end).
+        Samples dropped (distinct rows, at least 50 rows from either end; fewer than :data:`DROPS`: the
+        first ones of the default's draw).
     noise : float
         Half-width of the uniform current noise [A].
     jitter : bool
@@ -175,7 +176,8 @@ def add_artefacts(
     ticks_off[0] = max(ticks_off[0], 0)  # nothing is sampled before t = 0
     if not jitter:
         ticks_off[:] = 0
-    dropped = np.sort(rng.choice(np.arange(50, n - 50), size=drops, replace=False))
+    # as many rows drawn as the default drops, whatever ``drops``: the noise draws follow the same state
+    dropped = np.sort(rng.choice(np.arange(50, n - 50), size=max(drops, DROPS), replace=False)[:drops])
     keep = np.setdiff1d(np.arange(n), dropped)
     idx = ticks * keep + ticks_off[keep]
     i = truth["i"][idx] + rng.uniform(-noise, noise, idx.size)

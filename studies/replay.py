@@ -46,7 +46,7 @@ from systems.maglev.observer import SIMULATION_TUNING
 from .baselines import estimator_makers, replay_diagram
 from .common import StudyContext, matplotlib_pyplot, table
 from .metrics import mean_ci, with_interval
-from .recording import SHIPPED
+from .recording import SEED, SHIPPED, add_artefacts, simulate_truth
 from .settings import ENGINE, Setting, SettingError, Settings, each, length, non_negative, nonempty, positive
 from .sweep import Case
 
@@ -180,6 +180,30 @@ def load_recording(path: str | Path, params=P, tuning=TU) -> Recording:
         cols, meta, _ = _read_csv(path)
     else:
         raise RecordingError(f"{path}: the recording must be a .csv or .npz file, got {path.suffix!r}")
+    return check_columns(path, cols, meta, params, tuning)
+
+
+def check_columns(path, cols: dict, meta: str = "", params=P, tuning=TU) -> Recording:
+    """The checks of :data:`CHECKS` on columns already read: the :class:`Recording` of :func:`load_recording`.
+
+    Parameters
+    ----------
+    path : str or Path
+        What the errors name (the file, or a label).
+    cols : dict
+        Column name -> 1-D array (other names are ignored).
+    meta : str
+        The recording's own description.
+    params : BallParams
+        The plant (its air gap ``c`` bounds ``q``).
+    tuning : ObserverTuning
+        The probing (``eps`` bounds the sample period).
+
+    Returns
+    -------
+    Recording
+        The columns as float64 and the clock's :func:`sample_timing`.
+    """
     missing = [c for c in REQUIRED if c not in cols]
     if missing:
         raise RecordingError(
@@ -419,6 +443,18 @@ SETTINGS = Settings(
         check=(length(4), each(positive)),
     ),
     Setting("engine", "compiled", "the continuous observers' engine (Kalman filters: interpreted)", type=ENGINE),
+    Setting(
+        "ablation",
+        True,
+        "with the shipped recording: also replay it regenerated with each artefact alone, none, all but the noise",
+    ),
+    Setting(
+        "ablation_observers",
+        ["adaptive", "sliding", "ekf"],
+        "the observers of the ablation",
+        type=list[Literal[OBSERVERS]],
+        check=nonempty,
+    ),
     check=_check,
 )
 
@@ -508,7 +544,26 @@ def replay_observer(s: dict, name: str) -> dict:
         ``t`` (the recorded times), ``q``, ``lam``, ``p``, ``R``: the estimates at them; ``seconds``,
         ``engine``, ``note`` (a filter failure: NaN after it).
     """
-    rec = truncated(load_recording(resolve_file(s["file"])), s["t_max"])
+    return replay_recording(s, truncated(load_recording(resolve_file(s["file"])), s["t_max"]), name)
+
+
+def replay_recording(s: dict, rec: Recording, name: str) -> dict:
+    """One observer replayed on the checked recording ``rec`` (module docstring: how the samples reach it).
+
+    Parameters
+    ----------
+    s : dict
+        The study's settings.
+    rec : Recording
+        The recording.
+    name : str
+        One of :data:`OBSERVERS`.
+
+    Returns
+    -------
+    dict
+        As :func:`replay_observer`.
+    """
     tm = rec.timing
     T = tm["period"]
     rec_names = [f"est.{x}_hat" for x in QUANTITIES]
@@ -560,6 +615,107 @@ def replay_case(s: dict, name: str) -> Case:
     key.update(observer=name, file_sha256=file_digest(resolve_file(s["file"])), version=VERSION)
     args = {"s": {**s, "file": str(resolve_file(s["file"]))}, "name": name}
     return Case(key, replay_observer, args, label=f"replay {name}")
+
+
+# -- the ablation: which artefact costs what ---------------------------------------
+#: The shipped recording's generator (:func:`studies.recording.add_artefacts`, seed :data:`SEED`) with
+#: artefacts switched off.
+VARIANTS = {
+    "clean": {"noise": 0.0, "drops": 0, "jitter": False, "quantized": False},
+    "ADCs only": {"noise": 0.0, "drops": 0, "jitter": False},
+    "jitter only": {"noise": 0.0, "drops": 0, "quantized": False},
+    "dropped samples only": {"noise": 0.0, "jitter": False, "quantized": False},
+    "all but the noise": {"noise": 0.0},
+    "noise only": {"drops": 0, "jitter": False, "quantized": False},
+}
+#: The shipped recording's noise-free run, once per process (:func:`shipped_truth`).
+_TRUTH: dict = {}
+
+
+def shipped_truth() -> dict:
+    """:func:`studies.recording.simulate_truth` with the shipped recording's defaults, run once per process.
+
+    Returns
+    -------
+    dict
+        The loop's signals at every step.
+    """
+    if not _TRUTH:
+        _TRUTH.update(simulate_truth())
+    return _TRUTH
+
+
+def ablation_observer(s: dict, variant: str, name: str) -> dict:
+    """One observer on the shipped recording regenerated as :data:`VARIANTS` ``[variant]`` says.
+
+    Parameters
+    ----------
+    s : dict
+        The study's settings.
+    variant : str
+        A key of :data:`VARIANTS`.
+    name : str
+        The observer.
+
+    Returns
+    -------
+    dict
+        As :func:`replay_observer`.
+    """
+    cols = add_artefacts(shipped_truth(), SEED, **VARIANTS[variant])
+    rec = truncated(check_columns(f"ablation {variant!r}", cols, cols["meta"]), s["t_max"])
+    return {**replay_recording(s, rec, name), "q_true": rec.q}
+
+
+def ablation_case(s: dict, variant: str, name: str) -> Case:
+    """The :class:`studies.sweep.Case` of one observer on one variant (one group: a worker simulates the truth once).
+
+    Parameters
+    ----------
+    s : dict
+        The study's settings.
+    variant : str
+        A key of :data:`VARIANTS`.
+    name : str
+        The observer.
+
+    Returns
+    -------
+    Case
+        Its compute is :func:`ablation_observer`.
+    """
+    skip = ("observers", "rms_from", "blocks", "file", "ablation", "ablation_observers")
+    key = {k: v for k, v in s.items() if k not in skip}
+    key.update(observer=name, variant=variant, artefacts=VARIANTS[variant], seed=SEED, version=VERSION)
+    args = {"s": s, "variant": variant, "name": name}
+    return Case(key, ablation_observer, args, label=f"ablation {variant}, {name}", group="ablation")
+
+
+def run_ablation(ctx: StudyContext, s: dict) -> dict:
+    """The position-error statistics of each ablation observer on each variant (``{}`` unless it applies).
+
+    Parameters
+    ----------
+    ctx : StudyContext
+        Its runner computes the cases.
+    s : dict
+        The settings.
+
+    Returns
+    -------
+    dict
+        variant -> observer -> :func:`error_stats`.
+    """
+    if not (s["ablation"] and s["file"] == "shipped"):
+        return {}
+    names = list(dict.fromkeys(s["ablation_observers"]))
+    todo = [(v, n) for v in VARIANTS for n in names]
+    got = ctx.map([ablation_case(s, v, n) for v, n in todo])
+    out: dict = {}
+    for (v, n), d in zip(todo, got):
+        e = np.asarray(d["q"], dtype=float) - np.asarray(d["q_true"], dtype=float)
+        out.setdefault(v, {})[n] = error_stats(np.asarray(d["t"], dtype=float), e, s["rms_from"], s["blocks"])
+    return out
 
 
 # -- metrics -------------------------------------------------------------------
@@ -654,7 +810,9 @@ def run(ctx: StudyContext) -> None:
             h["notes"][n] = str(d["note"])
         if rec.q is not None:
             h["errors"][n] = error_stats(rec.t, np.asarray(d["q"], dtype=float) - rec.q, s["rms_from"], s["blocks"])
+    h["ablation"] = run_ablation(ctx, s)
     report(ctx, s, rec, data, late)
+    report_ablation(ctx, s)
     ctx.write(f"Study wall time: {time.perf_counter() - t_wall:.0f} s.")
 
 
@@ -814,6 +972,42 @@ def report_results(ctx: StudyContext, s: dict, data: dict) -> None:
     )
     if h["notes"]:
         ctx.write("## Failures\n\n" + "\n".join(f"- {n}: {v}" for n, v in h["notes"].items()))
+
+
+def report_ablation(ctx: StudyContext, s: dict) -> None:
+    """The report's table of each artefact's share: the position-error RMS and mean per variant and observer.
+
+    Parameters
+    ----------
+    ctx : StudyContext
+        Where it is written (its headline holds the numbers).
+    s : dict
+        The settings.
+    """
+    abl = ctx.headline["ablation"]
+    if not abl:
+        if s["ablation"]:
+            ctx.write("## Ablation\n\nNot run: it regenerates the shipped recording, and this is another file.")
+        return
+    full = ctx.headline["errors"]
+    names = list(next(iter(abl.values())))
+    rows = []
+    for v, per in [*abl.items(), ("everything (the recording above)", {n: full[n] for n in names if n in full})]:
+        row = {
+            "recording": v,
+            "generator's arguments": ", ".join(f"{k}={x}" for k, x in VARIANTS.get(v, {}).items()) or "-",
+        }
+        for n in names:
+            e = per.get(n)
+            row[f"{n} RMS [mm]"] = f"{e['rms'] * 1e3:.3g}" if e else "-"
+            row[f"{n} mean [mm]"] = f"{e['mean']['value'] * 1e3:.3g}" if e else "-"
+        rows.append(row)
+    ctx.write(
+        "## Ablation: which artefact costs what\n\n"
+        f"The shipped recording regenerated (`studies.recording.add_artefacts`, seed {SEED}, the same noise-free "
+        "run) with artefacts switched off, each replayed as above; position error over "
+        f"t >= {s['rms_from']:g} s. The last row is the recording replayed above.\n\n" + table(rows)
+    )
 
 
 def figures(ctx: StudyContext, s: dict, rec: Recording, data: dict) -> None:

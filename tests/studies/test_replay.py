@@ -148,7 +148,13 @@ def test_a_held_replay_shows_each_sample_from_the_first_step_at_or_after_its_tim
 
 @pytest.mark.slow
 def test_replay_study_on_the_shipped_recording(tmp_path):
-    s = {"t_max": 0.25, "rms_from": 0.1, "engine": "interpreted", "observers": ["adaptive", "ekf"]}
+    s = {
+        "t_max": 0.25,
+        "rms_from": 0.1,
+        "engine": "interpreted",
+        "observers": ["adaptive", "ekf"],
+        "ablation_observers": ["ekf"],
+    }
     out = run_study("replay", tmp_path / "replay", s, jobs=0, progress=False)
     summary = json.loads((out / "summary.json").read_text())
     h = summary["headline"]
@@ -162,6 +168,11 @@ def test_replay_study_on_the_shipped_recording(tmp_path):
     # the adaptive observer with the paper's noise white at 6 kHz: errors of the order of a mm, within the gap
     assert 1e-4 < h["errors"]["adaptive"]["rms"] < P.c
     assert h["estimates"]["ekf"]["R"] == pytest.approx(P.R, rel=0.05)
+    # the ablation: a fixed-period filter misplaces the jittered samples of the 1 V probing voltage by 14 us RMS,
+    # 26 mV of voltage error, against 0.56 mV RMS of the voltage ADC's quantization: the jitter costs it more
+    abl = {v: e["ekf"]["rms"] for v, e in h["ablation"].items()}
+    assert abl["jitter only"] > 3 * abl["ADCs only"] and abl["jitter only"] > 3 * abl["clean"]
+    assert abl["clean"] < 1e-5 < abl["noise only"]  # noise-free and on time: well under the noise's tens of um
 
 
 @pytest.mark.slow
@@ -247,4 +258,6 @@ def test_a_csv_without_q_gives_estimates_only(tmp_path):
     assert h["recording"]["dropped_samples"] == 1
     # the EKF started at q0 = 0 with the ball at rest at q = 0: its estimate stays within 0.2 mm
     assert abs(h["estimates"]["ekf"]["q"]) < 2e-4
-    assert "no: estimates only" in (out / "report.md").read_text() and (out / "position.png").exists()
+    report = (out / "report.md").read_text()
+    assert "no: estimates only" in report and (out / "position.png").exists()
+    assert h["ablation"] == {} and "Not run: it regenerates the shipped recording" in report
