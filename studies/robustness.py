@@ -49,6 +49,8 @@ LABELS = {
     "ukf": "UKF",
     "scheme": "sensorless loop (flux scheme)",
 }
+#: One colour per estimator in every figure.
+COLORS = {"adaptive": "C0", "sliding": "C1", "ekf": "C2", "ukf": "C3", "scheme": "C4"}
 #: Axis -> (the setting of its grid, what its values are, the spec key it sets).
 AXES = {
     "noise": ("noise_grid", "current noise half-width [mA], drawn every step", "noise"),
@@ -359,7 +361,7 @@ def predictions(s: dict, summary: dict) -> list[dict]:
                 "adaptive",
                 "q",
                 _quad(1e3 * abs(f - 1) * (c - q_obs), base("adaptive", "q")),
-                "|k_M/k - 1| (c - q) (+) base",
+                "abs(k_M/k - 1) (c - q) (+) base",
             )
     for axis in ("k", "m"):
         for f in s[f"{axis}_grid"]:
@@ -367,8 +369,8 @@ def predictions(s: dict, summary: dict) -> list[dict]:
                 continue
             fk, fm = (f, 1.0) if axis == "k" else (1.0, f)
             shrink = math.sqrt(fk / fm)  # c - q_M = sqrt(k_M m / (k m_M)) (c - q)
-            add(axis, f, "ekf", "q", 1e3 * abs(1 - shrink) * (c - q_kf), "|1 - sqrt(k_M m / (k m_M))| (c - q)")
-            add(axis, f, "ekf", "lam", 1e3 * abs(math.sqrt(fk * fm) - 1) * lam, "|sqrt(k_M m_M / (k m)) - 1| lam*")
+            add(axis, f, "ekf", "q", 1e3 * abs(1 - shrink) * (c - q_kf), "abs(1 - sqrt(k_M m / (k m_M))) (c - q)")
+            add(axis, f, "ekf", "lam", 1e3 * abs(math.sqrt(fk * fm) - 1) * lam, "abs(sqrt(k_M m_M / (k m)) - 1) lam*")
             if axis == "k":
                 offs = [(q_ref - c) * (1 / f - 1) for q_ref in (-1e-3, 0.0)]
                 add(
@@ -379,13 +381,20 @@ def predictions(s: dict, summary: dict) -> list[dict]:
                     1e3 * _quad(*offs) / math.sqrt(2),
                     "(q_ref - c)(k/k_M - 1), RMS over the holds",
                 )
+    from systems.maglev.sensorless import SENSORLESS_TUNING as ST
     from systems.maglev.sliding_window import SLIDING_WINDOW_TUNING
+
+    for f in s["eps_grid"]:  # the ball's own probing ripple, x2~ = -lam eps^3 S / (4 pi^2 k m), as tracking
+        if f != 1.0:
+            amp = lam * (ST.eps * f) ** 3 * ST.A0 / (8 * math.pi**3 * k * P.m)
+            add("eps", f, "scheme", "track", _quad(1e3 * amp / math.sqrt(2), base("scheme", "track")),
+                "lam* eps^3 A0 / (8 pi^3 k m) / sqrt(2) (+) base")  # fmt: skip
 
     i_obs = lam * (c - q_obs) / k
     for f in s["R0_grid"]:
         if f != 1.0:
             drift = 1e3 * abs(f - 1) * P.R * i_obs * SLIDING_WINDOW_TUNING.lag
-            add("R0", f, "sliding", "lam", _quad(drift, base("sliding", "lam")), "|R0 - R| i lag (+) base")
+            add("R0", f, "sliding", "lam", _quad(drift, base("sliding", "lam")), "abs(R0 - R) i lag (+) base")
     return rows
 
 
@@ -489,7 +498,7 @@ def error_figure(
             lo = np.array([e.value - e.low if not math.isnan(e.low) else 0.0 for e in ev])
             hi = np.array([e.high - e.value if not math.isnan(e.high) else 0.0 for e in ev])
             a.errorbar(xv, y, yerr=[np.maximum(lo, 0), np.maximum(hi, 0)], marker="o", ms=3, capsize=2, lw=0.8,
-                       label=LABELS[name])  # fmt: skip
+                       label=LABELS[name], color=COLORS[name])  # fmt: skip
         a.axhline(limit, color="k", ls=":", lw=0.8)
         a.set_yscale("log")
         a.set_xticks(xs)
@@ -523,7 +532,7 @@ def figures(ctx: StudyContext, s: dict, summary: dict, by: dict) -> None:
             if ev:
                 y = np.array([e.value for e in ev])
                 a.errorbar(xv, y, yerr=[y - [e.low for e in ev], [e.high for e in ev] - y], marker="o", ms=3,
-                           capsize=2, lw=0.8, label=LABELS[name])  # fmt: skip
+                           capsize=2, lw=0.8, label=LABELS[name], color=COLORS[name])  # fmt: skip
         a.set_ylim(-0.05, 1.05)
         a.set_xticks(xs)
         a.set_xticklabels([lab.split("=")[1] for _, lab, _ in pts], fontsize=7)
@@ -541,7 +550,7 @@ def figures(ctx: StudyContext, s: dict, summary: dict, by: dict) -> None:
             runs = by.get((heat[-1], name))
             if runs:
                 d = runs[0]
-                a.plot(d["t"], d[f"{name}.R_hat"], lw=0.8, label=LABELS[name])
+                a.plot(d["t"], d[f"{name}.R_hat"], lw=0.8, label=LABELS[name], color=COLORS[name])
         d = by[(heat[-1], "adaptive")][0]
         a.plot(d["t"], d["R"], "k:", lw=1.0, label="true R(t)")
         a.set_xlabel("t [s]")
