@@ -35,7 +35,18 @@ from .kalman_loop import held_interval
 from .metrics import LEVEL, Estimate, mean_ci, steady_windows
 from .paper import NOISE_PERIOD, noise_period
 from .robustness_runs import NOMINAL, kalman_run, observers_run, sensorless_run
-from .settings import ENGINE, Setting, SettingError, Settings, each, length, nonempty, positive, whole_steps
+from .settings import (
+    ENGINE,
+    Setting,
+    SettingError,
+    Settings,
+    each,
+    length,
+    non_negative,
+    nonempty,
+    positive,
+    whole_steps,
+)
 from .sweep import Case
 
 #: Bump to invalidate the cached runs when what they compute changes.
@@ -53,7 +64,7 @@ LABELS = {
 COLORS = {"adaptive": "C0", "sliding": "C1", "ekf": "C2", "ukf": "C3", "scheme": "C4"}
 #: Axis -> (the setting of its grid, what its values are, the spec key it sets).
 AXES = {
-    "noise": ("noise_grid", "current noise half-width [mA], drawn every step", "noise"),
+    "noise": ("noise_grid", "current noise half-width [A], drawn every step", "noise"),
     "hold": ("hold_grid", "noise hold period [s] (hold_noise)", "noise_period"),
     "R0": ("R0_grid", "R0 / R", "R0"),
     "heating": ("heating_grid", "coil heating: R rise (tau = heating_tau)", "heating"),
@@ -73,8 +84,9 @@ def check_settings(s: dict) -> None:
         raise SettingError(f"setting 'steps_per_period' = {s['steps_per_period']}: {err}") from None
     whole_steps(s["kf_period"] * SIMULATION_TUNING.eps, dt, "setting 'kf_period' (probing periods)")
     for what in ("horizon", "kf_horizon"):
-        if not s[f"{what.replace('horizon', 'window')}"][1] <= s[what]:
-            raise SettingError(f"setting '{what}' = {s[what]!r}: shorter than its window's end")
+        window = s[what.replace("horizon", "window")]
+        if not 0.0 <= window[0] < window[1] <= s[what]:
+            raise SettingError(f"setting '{what}' = {s[what]!r}: its window {window} must lie inside it, start < end")
     for label in s["ukf_points"]:
         if label != "base" and label.split("=")[0] not in AXES:
             raise SettingError(f"setting 'ukf_points': {label!r} is not 'base' nor 'AXIS=VALUE' of {list(AXES)}")
@@ -85,7 +97,12 @@ def check_settings(s: dict) -> None:
 SETTINGS = Settings(
     Setting("seeds", 20, "noise seeds per point (0 .. seeds - 1)", check=positive),
     Setting("base_noise", 0.0002, "the base point's current noise, drawn every step [A]", check=positive),
-    Setting("noise_grid", [0.0, 0.0002, 0.001, 0.003, 0.01], "axis noise: half-widths [A]", check=nonempty),
+    Setting(
+        "noise_grid",
+        [0.0, 0.0002, 0.001, 0.003, 0.01],
+        "axis noise: half-widths [A]",
+        check=(nonempty, each(non_negative)),
+    ),
     Setting("hold_noise", 0.003, "axis hold: the noise's half-width [A]", check=positive),
     Setting(
         "hold_grid",
@@ -95,7 +112,7 @@ SETTINGS = Settings(
         check=(nonempty, each(noise_period)),
     ),
     Setting("R0_grid", [0.5, 0.75, 1.0, 1.5, 2.0], "axis R0: R0 / R", check=(nonempty, each(positive))),
-    Setting("heating_grid", [0.0, 0.3], "axis heating: the relative rise of R", check=nonempty),
+    Setting("heating_grid", [0.0, 0.3], "axis heating: the relative rise of R", check=(nonempty, each(non_negative))),
     Setting("heating_tau", 2.0, "axis heating: the thermal time constant [s]", check=positive),
     Setting("k_grid", [0.9, 0.95, 1.0, 1.05, 1.1], "axis k: the model's k / k", check=(nonempty, each(positive))),
     Setting("m_grid", [0.9, 0.95, 1.0, 1.05, 1.1], "axis m: the model's m / m", check=(nonempty, each(positive))),

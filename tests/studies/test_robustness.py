@@ -59,6 +59,10 @@ def test_a_kalman_period_off_the_step_grid_is_refused():
         SETTINGS.resolve({"kf_period": 0.25})
     with pytest.raises(SettingError, match="ukf_points"):
         SETTINGS.resolve({"ukf_points": ["nosie=0.01"]})
+    with pytest.raises(SettingError, match="kf_horizon"):
+        SETTINGS.resolve({"kf_window": [0.25, 0.6]})
+    with pytest.raises(SettingError, match="noise_grid"):
+        SETTINGS.resolve({"noise_grid": [-0.001]})
 
 
 def _runs(q: float, n_ok: int = 20, n: int = 20, spread: float = 0.0) -> list[dict]:
