@@ -89,7 +89,7 @@ SETTINGS = Settings(
     Setting("eps_list", [0.03, 0.02, 0.01], "probing periods of Fig. 8 [s]", check=(nonempty, each(positive))),
     Setting("sensorless", True, "section 3: the flux scheme on the rig's column"),
     Setting("sl_t_final", 12.0, "simulated time of the sensorless runs [s]", check=positive),
-    Setting("sl_seeds", 5, "noise seeds of each sensorless case", check=positive),
+    Setting("sl_seeds", 8, "noise seeds of each sensorless case", check=positive),
     Setting("floquet", True, "section 3: the Floquet multipliers of the sensorless orbits"),
     Setting(
         "averaged",
@@ -315,6 +315,8 @@ def figures_rig(ctx: StudyContext, s: dict, d: dict) -> None:
     a.plot(t, 1e3 * d["q_hat"], "C0", lw=0.7, label="q_hat")
     a.plot(t, 1e3 * d["sw.q_hat"], "C3", lw=0.5, alpha=0.7, label="q_hat* (sliding window)")
     a.plot(t, 1e3 * d["q"], "k", lw=0.8, label="q (true)")
+    a.plot(t, 1e3 * d["q_ref"], "k:", lw=0.8, label="q_ref")
+    a.set_ylim(-8.0, 6.0)
     a.set_ylabel("q [mm]")
     a.legend(fontsize=7)
     a = ax[0, 1]

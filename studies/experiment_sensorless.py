@@ -31,6 +31,7 @@ from systems.maglev.rig import RIG_SENSORS, rig_poles, rig_sensorless_tuning, ri
 from systems.maglev.sensorless_loop import integral_gains, sensorless_loop
 
 from .common import StudyContext, loop_case, matplotlib_pyplot, run_loops, table
+from .kalman_loop import held_interval
 from .metrics import defined_mean_ci, interval_cells, loss, rms
 from .sweep import Builder, Case
 
@@ -51,17 +52,25 @@ NOISE_RATIO = P.current_eq(0.0) / SIMULATION_PARAMS.current_eq(0.0)
 #: fractions of L0 (None: the schedule's end, L1).
 FLOQUET_A0 = (1.5, 2.5, 3.5, round(A0_RIPPLE, 3))
 FLOQUET_GAINS = (None, 0.25, 0.5, 1.0)
+#: The state-feedback warm-ups [s]: the switch to the estimates at 2 s (midway between the reference's
+#: steps at 1 and 3 s; the schedule is then at L = 2.0, below 0.5 L0, the largest start gain of the
+#: Floquet grid whose orbit is stable at 1.5 V), with a step at 3 s (L = 1.19) and midway again at
+#: 4 s (L = 0.77): how late the switch must come.
+WARMUPS = (2.0, 3.0, 4.0)
 #: Section 3's designs: label -> (rig_sensorless_tuning's A0 and scaled, the loop's mode and warm-up).
 VARIANTS = {
     "transplanted, A0 = 1.5 V": {"A0": 1.5, "scaled": False},
     "time-scaled, A0 = 1.5 V": {"A0": 1.5, "scaled": True},
-    "time-scaled, A0 = 1.5 V, 3 s warm-up": {"A0": 1.5, "scaled": True, "warmup": 3.0},
     f"time-scaled, A0 = {A0_RIPPLE:.3g} V (ripple rule)": {"A0": A0_RIPPLE, "scaled": True},
-    f"time-scaled, A0 = {A0_RIPPLE:.3g} V, 3 s warm-up": {"A0": A0_RIPPLE, "scaled": True, "warmup": 3.0},
-    f"time-scaled, A0 = 1.5 V, 3 s warm-up, current noise x {NOISE_RATIO:.3g}": {
+    **{
+        f"time-scaled, A0 = {A0:.3g} V, {w:g} s warm-up": {"A0": A0, "scaled": True, "warmup": w}
+        for A0 in (1.5, A0_RIPPLE)
+        for w in WARMUPS
+    },
+    f"time-scaled, A0 = 1.5 V, {WARMUPS[-1]:g} s warm-up, current noise x {NOISE_RATIO:.3g}": {
         "A0": 1.5,
         "scaled": True,
-        "warmup": 3.0,
+        "warmup": WARMUPS[-1],
         "noise_factor": NOISE_RATIO,
     },
     "time-scaled, A0 = 1.5 V, L0 halved": {"A0": 1.5, "scaled": True, "L0_factor": 0.5},
@@ -238,9 +247,12 @@ def metrics(d: dict, lost_below: float) -> dict:
 
 def row(label: str, runs: list[dict], noisy: bool) -> dict:
     lost = [r for r in runs if not r["held"]]
-    when = ", ".join(f"{r['t_loss']:.3g}" for r in lost[:4]) + (" ..." if len(lost) > 4 else "")
+    times = sorted(r["t_loss"] for r in lost)
+    when = f"{times[0]:.3g}" + (f"-{times[-1]:.3g}" if len(times) > 1 else "") if lost else ""
     out = {"design": label, "current sensor": "rig's" if noisy else "ideal"}
     out["held"] = f"{len(runs) - len(lost)}/{len(runs)}" + (f" (lost at {when} s)" if lost else "")
+    rate = held_interval(len(runs) - len(lost), len(runs))
+    out["held rate, 95 % (exact)"] = f"{rate.low:.2f}-{rate.high:.2f}"
     out["first loss: how"] = lost[0]["how"].split(" of block")[0].split(";")[0][:60] if lost else "-"
     cols = {
         "q - q_ref RMS, 2nd half [mm]": "track",
@@ -308,7 +320,7 @@ def sensorless_section(ctx: StudyContext, s: dict) -> None:
         + "); transplanted: the eps = 0.01 rates (100, 30, 1000, poles -60, -60, -60, -40). The ripple rule's "
         f"A0 = {A0_RIPPLE:.3g} V. Reference 0 / -1 mm, period 4 s from 1 s, {s['sl_t_final']:g} s runs; the rig's "
         f"current sensor over seeds 0 .. {s['sl_seeds'] - 1}, and once ideal. Means over the runs that held; "
-        + "intervals 95 % Student-t.\n\n"
+        + "intervals 95 % Student-t; the held rate's exact (Clopper-Pearson) interval.\n\n"
         + table(interval_cells(rows))
     )
     if s["floquet"]:

@@ -172,4 +172,5 @@ def test_sensorless_row_counts_losses_and_says_how():
     lost = {"held": False, "t_loss": 0.2, "how": "reached the magnet"}
     r = row("x", [held, dict(held, track=0.5), lost], noisy=True)
     assert r["held"] == "2/3 (lost at 0.2 s)" and r["first loss: how"] == "reached the magnet"
+    assert row("x", [lost, dict(lost, t_loss=0.05)], noisy=True)["held"] == "0/2 (lost at 0.05-0.2 s)"
     assert r["q - q_ref RMS, 2nd half [mm]"] == pytest.approx(0.4)  # over the runs that held
