@@ -42,9 +42,9 @@ from typing import Literal
 
 import numpy as np
 
-from blocks.maglev import EXPERIMENT_PARAMS, SIMULATION_PARAMS, ripple_correction
+from blocks.maglev import BACKSTEPPING_GAINS, EXPERIMENT_PARAMS, IDA_PBC_GAINS, SIMULATION_PARAMS, ripple_correction
 from systems import SimulationError
-from systems.maglev.loops import experiment_loop, paper_loop
+from systems.maglev.loops import REFERENCE_HIGH, REFERENCE_LOW, experiment_loop, paper_loop
 from systems.maglev.observer import EXPERIMENT_TUNING, SIMULATION_TUNING, ObserverTuning
 from systems.maglev.sensorless import SENSORLESS_TUNING, SensorlessTuning
 from systems.maglev.sensorless_loop import sensorless_loop
@@ -71,6 +71,12 @@ SCHEME = {
     "simulation": SENSORLESS_TUNING,
     "experiment": SENSORLESS_TUNING.with_(A0=10.0, i_star=_RIG.flux_eq * _RIG.c / _RIG.k, R0=8.0),
 }
+#: (column, loop) -> the settings of its eps, its step and its simulated time.
+SETUP = {
+    ("simulation", "observer"): ("sim_eps", "sim_dt", "t_final"),
+    ("experiment", "observer"): ("exp_eps", "exp_dt", "exp_t_final"),
+    **{(c, "scheme"): ("scheme_eps", "scheme_dt", "t_final") for c in COLUMNS},
+}
 METRICS = ("bias", "slow", "jitter", "total", "track", "ball_ripple", "R_err")
 NAMES = {"eps": "eps at fixed A0", "power": "eps at fixed power (A0 eps const)", "A0": "A0 at fixed eps"}
 STEPS_MIN = 20
@@ -88,7 +94,7 @@ def check_settings(s: dict) -> None:
             whole_steps(t_final, dt, f"setting for {column}/{loop}: t_final")
             whole_steps(s["noise_period"], dt, f"setting 'noise_period' ({column}/{loop})")
             for eps in eps_list(s, column, loop):
-                n = whole_steps(eps, dt, f"setting '{key(column, loop)}' ({column}/{loop})")
+                n = whole_steps(eps, dt, f"setting '{SETUP[column, loop][0]}' ({column}/{loop})")
                 if n < STEPS_MIN:
                     raise SettingError(f"eps = {eps:g} s has {n} steps of {dt:g} s: at least {STEPS_MIN} needed")
                 whole_steps(tun.n * eps, dt, f"the delay d = n eps ({column}/{loop}, eps = {eps:g})")
@@ -141,15 +147,10 @@ SETTINGS = Settings(
 )
 
 
-def key(column: str, loop: str) -> str:
-    """The setting holding the eps of ``column``'s ``loop``."""
-    return "scheme_eps" if loop == "scheme" else {"simulation": "sim_eps", "experiment": "exp_eps"}[column]
-
-
 def eps_list(s: dict, column: str, loop: str) -> list[float]:
     """The swept eps of ``column``'s ``loop``, with the nominal one, longest first."""
     nominal = base(column, loop).eps
-    values = list(s[key(column, loop)])
+    values = list(s[SETUP[column, loop][0]])
     if not any(math.isclose(e, nominal, rel_tol=1e-9) for e in values):
         values.append(nominal)
     return sorted(values, reverse=True)
@@ -157,12 +158,12 @@ def eps_list(s: dict, column: str, loop: str) -> list[float]:
 
 def step(s: dict, column: str, loop: str) -> float:
     """The integration step of ``column``'s ``loop``."""
-    return s["scheme_dt"] if loop == "scheme" else {"simulation": s["sim_dt"], "experiment": s["exp_dt"]}[column]
+    return s[SETUP[column, loop][1]]
 
 
 def horizon(s: dict, column: str, loop: str) -> float:
     """The simulated time of ``column``'s ``loop``."""
-    return s["exp_t_final"] if (column, loop) == ("experiment", "observer") else s["t_final"]
+    return s[SETUP[column, loop][2]]
 
 
 def base(column: str, loop: str) -> ObserverTuning | SensorlessTuning:
@@ -189,6 +190,30 @@ def tuning_at(column: str, loop: str, eps: float, A0: float, rule: str) -> Obser
     if rule == "scaled" and loop == "scheme":
         changes["rate"] = T0.rate * T0.eps / eps
     return T0.with_(**changes)
+
+
+def ripple_bias(column: str, eps: float, windows: list) -> float:
+    """The noise-free bias at rest [m]: the ball's probing ripple read as ``yv - db (1 + K |x2| / lambda_a)``.
+
+    ``db = g eps^2 / (2 pi^2)`` (docs/sensorless.md, section 1). The controller turns the ripple's momentum
+    ``p~ = m x2~'`` into a flux ripple ``-K x2~`` in phase with ``S``: ``K = alpha + Kp m`` for the IDA-PBC,
+    ``R |x2| gamma1 m / (k sqrt(2 m g / k))`` for the backstepping law; averaged over the hold ``windows``.
+
+    Examples
+    --------
+    >>> round(ripple_bias("simulation", 0.01, [(2.0, 3.0)]) / -ripple_correction(9.81, 0.01), 2)
+    3.93
+    """
+    P, delay, period = PARAMS[column], *REFERENCE
+    out = []
+    for _, b in windows:  # the level held at the window's end: -1 mm, then 0, ...
+        x2 = P.c - (REFERENCE_HIGH if (b - 1e-9 - delay) % period < period / 2 else REFERENCE_LOW)
+        if column == "simulation":
+            K = IDA_PBC_GAINS["alpha"] + IDA_PBC_GAINS["Kp"] * P.m
+        else:
+            K = P.R * x2 * BACKSTEPPING_GAINS["gamma1"] * P.m / (P.k * math.sqrt(2 * P.m * P.g / P.k))
+        out.append(1.0 + K * x2 / P.flux_eq)
+    return -ripple_correction(P.g, eps) * float(np.mean(out))
 
 
 def split_error(t: np.ndarray, e: np.ndarray, eps: float, mask: np.ndarray) -> dict[str, float]:
@@ -337,11 +362,6 @@ def trend(x: list[float], est: list[Estimate], more: str, less: str) -> str:
     return ", ".join(parts)
 
 
-def quiet_estimate(v: float) -> Estimate:
-    """A noise-free value as an :class:`Estimate` of zero width (deterministic)."""
-    return Estimate(v, v, v, 1.0, 1)
-
-
 def claim_verdict(rows: list[dict], level: str) -> dict:
     """Claim 5 on one eps sweep (rows longest eps first) at noise ``level``: from the lowest to the highest
     frequency, does the slow error fall (more accurate) and the jitter rise (more jittery)? A change counts
@@ -355,7 +375,7 @@ def claim_verdict(rows: list[dict], level: str) -> dict:
     ('holds', [[10.0, 100.0]])
     """
     if level == "quiet":
-        pick = lambda r, k: quiet_estimate(r["quiet"].get(k, math.nan))  # noqa: E731
+        pick = lambda r, k: Estimate(*[r["quiet"].get(k, math.nan)] * 3, 1.0, 1)  # noqa: E731 (exact)
     else:
         pick = lambda r, k: r[level][k]  # noqa: E731
     better = lambda a, b: pick(b, "slow").high < pick(a, "slow").low  # noqa: E731
@@ -474,8 +494,9 @@ def gain_of(column: str, loop: str, row: dict, rule: str) -> float:
     return t.gamma if loop == "observer" else t.rate
 
 
-def table_rows(column: str, loop: str, rule: str, rows: list[dict]) -> list[dict]:
-    """A report table of one sweep: in mm, noise-free and noisy (mean [95 % interval] over the seeds)."""
+def table_rows(column: str, loop: str, rule: str, rows: list[dict], windows: list) -> list[dict]:
+    """A report table of one sweep: in mm, noise-free and noisy (mean [95 % interval] over the seeds); the
+    noise-free bias against :func:`ripple_bias` over the hold ``windows``."""
     mm = lambda e: f"{1e3 * e.value:.3g} [{1e3 * e.low:.3g}, {1e3 * e.high:.3g}]"  # noqa: E731
     q = lambda r, k: f"{1e3 * r['quiet'][k]:.3g}" if r["quiet"] and math.isfinite(r["quiet"][k]) else "-"  # noqa: E731
     out = []
@@ -484,8 +505,8 @@ def table_rows(column: str, loop: str, rule: str, rows: list[dict]) -> list[dict
         row["gamma" if loop == "observer" else "rate [1/s]"] = f"{gain_of(column, loop, r, rule):.4g}"
         if loop == "observer":
             row |= {"bias, quiet [mm]": q(r, "bias"), "slow, quiet": q(r, "slow"), "jitter, quiet": q(r, "jitter")}
-            db = ripple_correction(PARAMS[column].g, r["eps"])  # the ball's own ripple, read as yv - db
-            row["bias / -db"] = f"{r['quiet']['bias'] / -db:.3g}" if r["quiet"] else "-"
+            pred = ripple_bias(column, r["eps"], windows)
+            row["bias / predicted"] = f"{r['quiet']['bias'] / pred:.3g}" if r["quiet"] else "-"
             row |= {"bias, noisy": mm(r["noisy"]["bias"]), "slow, noisy": mm(r["noisy"]["slow"])}
             row |= {"jitter, noisy": mm(r["noisy"]["jitter"]), "total, noisy": mm(r["noisy"]["total"])}
             if "low" in r:
@@ -561,7 +582,10 @@ def report(ctx: StudyContext, s: dict, groups: dict, lines: list[str], bests: di
     )
     for (column, loop, sweep, rule), rows in groups.items():
         title = f"{column}, {'observer under state feedback' if loop == 'observer' else 'sensorless scheme'}"
-        ctx.write(f"## {title}: {NAMES[sweep]}, {rule} gains\n\n" + table(table_rows(column, loop, rule, rows)))
+        windows = steady_windows(horizon(s, column, loop), *REFERENCE, s["ss_window"])
+        ctx.write(
+            f"## {title}: {NAMES[sweep]}, {rule} gains\n\n" + table(table_rows(column, loop, rule, rows, windows))
+        )
 
 
 def figures(ctx: StudyContext, s: dict, groups: dict) -> None:

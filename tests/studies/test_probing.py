@@ -174,3 +174,20 @@ def test_low_noise_runs_on_the_observer_eps_sweeps_only():
     low = [c for c in cases(s) if c["level"] == "low"]
     assert {(c["loop"], c["sweep"]) for c in low} == {("observer", "eps"), ("observer", "power")}
     assert {c["noise"] for c in low} == {s["low_noise"]}
+
+
+@pytest.mark.slow
+def test_noise_free_bias_is_the_ball_ripple_read_through_the_controller(short):
+    _, h = short
+    P = SIMULATION_PARAMS
+    lam = math.sqrt(2 * P.k * P.m * P.g)
+    # the window [2, 3) s holds q* = -1 mm: |x2| = 6 mm. The IDA-PBC feeds the ripple's momentum back,
+    # u~ = -(alpha/m + Kp) p~, so the flux gains -(alpha + Kp m) x2~ in phase with S: y's S-coefficient
+    # is x2 - db (1 + (alpha + Kp m) |x2| / lambda*) = x2 - 3.93 db, db = g eps^2 / (2 pi^2)
+    factor = 1 + (33.4 + 200.7 * P.m) * 6e-3 / lam
+    for r in h["tables"]["simulation/observer/eps/fixed"]:
+        predicted = -factor * P.g * r["eps"] ** 2 / (2 * math.pi**2)
+        # plus the gradient's lag behind the ball still settling from the step at 1 s: the slowest pole
+        # -4 1/s leaves 1 mm e^-4 = 18 um moving at 73 um/s at 2 s, a lag 73 um/s / (gamma <S^2>) = 1.5 um
+        # at every eps. Measured -0.1953, -0.0202, -0.00669 mm against -0.1955, -0.0217, -0.00782 mm
+        assert r["quiet"]["bias"] == pytest.approx(predicted, rel=0.05, abs=2e-6)
