@@ -13,6 +13,7 @@ counts the open-loop unstable poles that the Nyquist criterion needs.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 
@@ -143,6 +144,27 @@ def _grid(L, band: float | None) -> np.ndarray:
     return np.logspace(math.log10(lo), math.log10(hi), 4000)
 
 
+def _end_crossings(L) -> list[float]:
+    """Gain margins at the ends of the frequency axis, which no grid reaches a sign change at.
+
+    Where ``L`` is real and negative at ``w = 0`` (``s = 0``, ``z = 1``: an open-loop unstable plant
+    under proportional control), at ``w = inf`` (``D``) or at the Nyquist frequency (``z = -1``), the
+    phase sits at -180 deg there, and ``1 / |L|`` is a factor at which the closed loop loses stability.
+    """
+    if L.ninputs != 1 or L.noutputs != 1:
+        return []
+    discrete = L.isdtime(strict=True)
+    ends = []
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a pole at an end (an integrator) is not a crossing there
+        if discrete:
+            ends += [complex(np.squeeze(L(1.0))), complex(np.squeeze(L(-1.0)))]
+        else:
+            ends.append(complex(np.squeeze(L(0.0))) if not np.any(np.isclose(np.linalg.eigvals(L.A), 0.0)) else np.nan)
+            ends.append(complex(np.squeeze(L.D)))
+    return [1.0 / abs(v) for v in ends if np.isfinite(v) and v.real < 0.0 and abs(v.imag) <= 1e-9 * abs(v)]
+
+
 def margins(diagram: Diagram | Block, at: str, *, band: float | None = None, **kwargs) -> Margins:
     """The :class:`Margins` of ``diagram``'s loop opened at ``at``, in one line.
 
@@ -150,7 +172,9 @@ def margins(diagram: Diagram | Block, at: str, *, band: float | None = None, **k
     frequency response (a transfer polynomial of tens of states is numerically
     meaningless) on a grid around the loop's poles, below ``band`` [rad/s]
     (an averaged model holds below half the probing frequency: pass it) and
-    below the Nyquist frequency of a sampled model.
+    below the Nyquist frequency of a sampled model; where ``L`` is real and
+    negative at ``w = 0``, at ``w = inf`` or at the Nyquist frequency, the
+    gain margin there is counted too.
 
     Examples
     --------
@@ -169,7 +193,7 @@ def margins(diagram: Diagram | Block, at: str, *, band: float | None = None, **k
     L = loop_transfer(diagram, at, **kwargs)
     resp = control.frd(L, _grid(L, band))
     gms, pms, _, _, wgcs, _ = control.stability_margins(resp, returnall=True)
-    gms, pms, wgcs = np.atleast_1d(gms), np.atleast_1d(pms), np.atleast_1d(wgcs)
+    gms, pms, wgcs = np.concatenate([np.atleast_1d(gms), _end_crossings(L)]), np.atleast_1d(pms), np.atleast_1d(wgcs)
     down, up = [g for g in gms if g < 1.0], [g for g in gms if g > 1.0]
     j = int(np.argmin(np.abs(pms))) if pms.size else None
     pm, wgc = (float(pms[j]), float(wgcs[j])) if j is not None else (math.nan, math.nan)

@@ -245,14 +245,6 @@ def _edge_case(case: str):
     return _loop(DiscreteLTI(C, TS), UNSTABLE), C * P, (1 / (kp - ki * TS), (1 + a) / ((a - 1) * (kp - ki * TS / 2)))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="margins misses phase crossovers at the ends of its frequency grid: at w = 0 (L(0) = -3 for "
-    "3 / (s - 1): gain_down = 1/3) and at the Nyquist frequency of a sampled loop (L(z = -1) real negative: "
-    "gain_up 66.7 and 66.9). loops.py::_grid spans 1e-3 of the slowest pole to pi / T (1 - 1e-9) and "
-    "control.stability_margins of the frd sees no sign change of the phase inside it, so margins reports "
-    "gain_down nan and gain_up inf where the hand (Jury) bounds, confirmed by the closed-loop poles, are finite",
-)
 @pytest.mark.parametrize("case", ["P, continuous", "P, sampled", "PI, sampled"])
 def test_gain_margins_at_zero_and_nyquist_frequency(case):
     d, L, (down, up) = _edge_case(case)
