@@ -24,6 +24,11 @@ How the samples reach the observers (``docs/replay.md``)
   hit ``n_j`` (period ``T``): the filter's timing error is the clock's jitter, and at the hit of a
   dropped sample the held previous sample is used again (updated with twice). Its estimate at sample
   ``j`` is its posterior after hit ``n_j``.
+
+The ablation (setting ``ablation``, the shipped recording only): the recording regenerated from the
+same noise-free run with each artefact alone, with none and with all but the noise
+(:data:`VARIANTS`), each replayed into the ``ablation_observers`` the same way: which artefact costs
+what.
 """
 
 from __future__ import annotations

@@ -169,7 +169,7 @@ def test_replay_study_on_the_shipped_recording(tmp_path):
     assert 1e-4 < h["errors"]["adaptive"]["rms"] < P.c
     assert h["estimates"]["ekf"]["R"] == pytest.approx(P.R, rel=0.05)
     # the ablation: a fixed-period filter misplaces the jittered samples of the 1 V probing voltage by 14 us RMS,
-    # 26 mV of voltage error, against 0.56 mV RMS of the voltage ADC's quantization: the jitter costs it more
+    # 19 mV RMS of voltage error, against 0.56 mV RMS of the voltage ADC's quantization: the jitter costs it more
     abl = {v: e["ekf"]["rms"] for v, e in h["ablation"].items()}
     assert abl["jitter only"] > 3 * abl["ADCs only"] and abl["jitter only"] > 3 * abl["clean"]
     assert abl["clean"] < 1e-5 < abl["noise only"]  # noise-free and on time: well under the noise's tens of um
