@@ -106,19 +106,22 @@ class FlatModel:
             H[rows, c] = 1.0
         return in_names, H
 
-    def cut(self, leaf_port: str, label: str) -> FlatModel:
+    def cut(self, leaf_port: str, label: str, harmonics: bool = True) -> FlatModel:
         """A copy with the loop opened at signal ``"leaf.port"``: its consumers fed by a new exposed input ``label``.
 
-        Every coordinate of the signal stops feeding (its harmonics too, in an
-        averaged model); the new input drives the consumers' mean coordinate,
-        and the copy outputs the signal itself (its mean), so the transfer from
-        the one to the other is the loop's.
+        The signal's mean coordinate stops feeding, and with ``harmonics`` (an
+        averaged model) its harmonics too, as when the wire is broken; without,
+        they stay connected, so that closing the cut again gives the averaged
+        closed loop. The new input drives the consumers' mean coordinate, and
+        the copy outputs the signal itself (its mean), so the transfer from the
+        one to the other is the loop's.
         """
         names, rows = self.signal_rows(leaf_port, label)
         leaf, _, port = leaf_port.rpartition(".")
         i = self.index[leaf]
         coord = self.models[i].out_coord
-        own = [self.y_off[i] + coord[(port, s, k)] for s in range(len(names)) for k in range(self.harmonics)]
+        kept = range(self.harmonics) if harmonics else range(1)
+        own = [self.y_off[i] + coord[(port, s, k)] for s in range(len(names)) for k in kept]
         new = copy.copy(self)
         new.src = self.src.copy()
         cols = np.zeros((self.n_u, len(names)))

@@ -43,6 +43,7 @@ def loop_transfer(
     params: Mapping | None = None,
     guess=None,
     sampled: bool | None = None,
+    cut_harmonics: bool = False,
 ):
     """The loop transfer ``L = -G`` of ``diagram`` opened at signal ``at``, as a named ``control.StateSpace``.
 
@@ -52,6 +53,14 @@ def loop_transfer(
     (``sampled``), averaged if asked. Its input is ``"<at>_in"`` (the
     consumers' side of the cut) and its output ``at`` (the producer's side,
     dots as underscores).
+
+    In an averaged model the cut opens the signal's mean (its slow part);
+    its harmonics stay connected, so that ``1 / (1 + L)`` is the averaged
+    closed loop and the margins are those of a gain or delay on the slow part
+    of the signal. ``cut_harmonics=True`` opens them too, as breaking the wire
+    does (the rig's measurement of the loop, or a diagram built open): ``L`` is
+    then the mean-to-mean path without the harmonic feedback through the cut,
+    and ``1 / (1 + L)`` is not the closed loop.
 
     Examples
     --------
@@ -77,7 +86,7 @@ def loop_transfer(
         m = build_models(d, pade_order, averaged, params, harmonics)
         X, w = operating_state(m, float(t), x, u, guess)
         _, U, _ = m.flat.evaluate(float(t), X, w)
-        cut = m.flat.cut(canon, f"{label}_in")
+        cut = m.flat.cut(canon, f"{label}_in", harmonics=cut_harmonics)
         A, B, C, D = cut.assemble(m.flat.leaf_jacobians(float(t), X, U), out_rows=cut.out_rows)
         ins, outs, dt, states = cut.in_names, cut.out_names, 0, list(m.flat.state_names)
     n = len(outs)
@@ -168,7 +177,8 @@ def _end_crossings(L) -> list[float]:
 def margins(diagram: Diagram | Block, at: str, *, band: float | None = None, **kwargs) -> Margins:
     """The :class:`Margins` of ``diagram``'s loop opened at ``at``, in one line.
 
-    ``kwargs`` as in :func:`loop_transfer`. The margins are read from the
+    ``kwargs`` as in :func:`loop_transfer`; ``closed_loop_stable`` is the
+    stability of the closed loop itself whatever the cut. The margins are read from the
     frequency response (a transfer polynomial of tens of states is numerically
     meaningless) on a grid around the loop's poles, below ``band`` [rad/s]
     (an averaged model holds below half the probing frequency: pass it) and
@@ -199,7 +209,8 @@ def margins(diagram: Diagram | Block, at: str, *, band: float | None = None, **k
     pm, wgc = (float(pms[j]), float(wgcs[j])) if j is not None else (math.nan, math.nan)
     discrete = L.isdtime(strict=True)
     ol = np.linalg.eigvals(L.A) if L.nstates else np.zeros(0)
-    cl = np.linalg.eigvals(control.feedback(L, 1).A) if L.nstates else np.zeros(0)
+    closed = loop_transfer(diagram, at, **{**kwargs, "cut_harmonics": False}) if kwargs.get("cut_harmonics") else L
+    cl = np.linalg.eigvals(control.feedback(closed, 1).A) if closed.nstates else np.zeros(0)
     outside = (lambda p: np.abs(p) > 1 + 1e-9) if discrete else (lambda p: p.real > 1e-9)
     return Margins(
         gain_down=float(max(down)) if down else math.nan,

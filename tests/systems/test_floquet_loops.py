@@ -17,7 +17,6 @@ import warnings
 
 import control
 import numpy as np
-import pytest
 
 from blocks import LTI, Constant, Gain, LowPass, ProbingSignal, Product, Sum
 from systems import Diagram
@@ -87,18 +86,13 @@ def test_averaged_loop_transfer_is_the_mean_path_built_by_hand():
     s = 1j * np.array([0.0, 0.1, 1.0, 3.0, 10.0, 30.0])
     hand = K * A0**2 / 2 * A / ((s + A) * (s + 1))
     for h in (1, 2):
-        L = loop_transfer(probed_loop(), at="k.y", x="equilibrium", u=[0.0], averaged=True, harmonics=h)
+        L = loop_transfer(
+            probed_loop(), at="k.y", x="equilibrium", u=[0.0], averaged=True, harmonics=h, cut_harmonics=True
+        )
         assert L.dt == 0 and L.input_labels == ["k_y_in"] and L.output_labels == ["k_y"]
         np.testing.assert_allclose(L(s, squeeze=True), hand, rtol=1e-9)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="loop_transfer(averaged=True) cuts only the mean of the signal: the cut signal's harmonics "
-    "(k_y_re1, k_y_im1, ...) are zeroed, neither returned as channels nor kept closed, so 1 / (1 + L) drops "
-    "the loop's harmonic feedback path and is not the averaged closed loop its docs promise: here "
-    "-3 +- 1j against the averaged model's -3 +- 1.0556j (Floquet: -3 +- 1.0556j)",
-)
 def test_closing_the_averaged_loop_transfer_gives_the_averaged_closed_loop():
     L = loop_transfer(probed_loop(), at="k.y", x="equilibrium", u=[0.0], averaged=True, harmonics=3)
     with warnings.catch_warnings():
