@@ -616,7 +616,7 @@ def replay_case(s: dict, name: str) -> Case:
     Case
         Its compute is :func:`replay_observer`.
     """
-    key = {k: v for k, v in s.items() if k not in ("observers", "rms_from", "blocks", "file")}
+    key = {k: v for k, v in s.items() if k not in ("observers", "rms_from", "blocks", "file", *_ABLATION_ONLY)}
     key.update(observer=name, file_sha256=file_digest(resolve_file(s["file"])), version=VERSION)
     args = {"s": {**s, "file": str(resolve_file(s["file"]))}, "name": name}
     return Case(key, replay_observer, args, label=f"replay {name}")
@@ -633,6 +633,8 @@ VARIANTS = {
     "all but the noise": {"noise": 0.0},
     "noise only": {"drops": 0, "jitter": False, "quantized": False},
 }
+#: The settings only the ablation reads (not in the main replays' keys).
+_ABLATION_ONLY = ("ablation", "ablation_observers")
 #: The shipped recording's noise-free run, once per process (:func:`shipped_truth`).
 _TRUTH: dict = {}
 
@@ -673,7 +675,8 @@ def ablation_observer(s: dict, variant: str, name: str) -> dict:
 
 
 def ablation_case(s: dict, variant: str, name: str) -> Case:
-    """The :class:`studies.sweep.Case` of one observer on one variant (one group: a worker simulates the truth once).
+    """The :class:`studies.sweep.Case` of one observer on one variant (a group per variant; a worker simulates the
+    truth once, :func:`shipped_truth`).
 
     Parameters
     ----------
@@ -689,11 +692,11 @@ def ablation_case(s: dict, variant: str, name: str) -> Case:
     Case
         Its compute is :func:`ablation_observer`.
     """
-    skip = ("observers", "rms_from", "blocks", "file", "ablation", "ablation_observers")
+    skip = ("observers", "rms_from", "blocks", "file", *_ABLATION_ONLY)
     key = {k: v for k, v in s.items() if k not in skip}
     key.update(observer=name, variant=variant, artefacts=VARIANTS[variant], seed=SEED, version=VERSION)
     args = {"s": s, "variant": variant, "name": name}
-    return Case(key, ablation_observer, args, label=f"ablation {variant}, {name}", group="ablation")
+    return Case(key, ablation_observer, args, label=f"ablation {variant}, {name}", group=f"ablation {variant}")
 
 
 def run_ablation(ctx: StudyContext, s: dict) -> dict:
