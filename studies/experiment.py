@@ -388,12 +388,17 @@ def report_frequency(ctx: StudyContext, s: dict, by_eps: dict, ideal: dict) -> N
         f"more accurate: {yes[verdict['ideal_accuracy_improves']]}, more jittery: {yes[verdict['ideal_jitter_grows']]}.\n"
     )
     plt = matplotlib_pyplot()
-    fig, ax = plt.subplots(figsize=(10, 4))
-    for eps in s["eps_list"]:
-        d = by_eps[eps][0]
-        ax.plot(d["t"], 1e3 * d["q_hat"], lw=0.5, label=f"q_hat, {1 / eps:.3g} Hz")
-    ax.plot(d["t"], 1e3 * d["q"], "k", lw=0.8, label="q")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("q [mm]")
-    ax.legend(fontsize=7)
-    ctx.figure(fig, "frequency", "Fig. 8 in simulation: position estimates at each probing frequency, seed 0.")
+    fig, ax = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+    for a, runs, what in (
+        (ax[0], {e: by_eps[e][0] for e in s["eps_list"]}, "rig's sensors, seed 0"),
+        (ax[1], ideal, "ideal sensors"),
+    ):
+        for eps in s["eps_list"]:
+            d = runs[eps]
+            a.plot(d["t"], 1e3 * d["q_hat"], lw=0.5, label=f"q_hat, {1 / eps:.3g} Hz")
+            a.plot(d["t"], 1e3 * d["q"], "k", lw=0.6)
+        a.set_ylabel("q [mm]")
+        a.set_title(f"{what} (black: q of each run)", fontsize=9)
+        a.legend(fontsize=7)
+    ax[1].set_xlabel("t [s]")
+    ctx.figure(fig, "frequency", "Fig. 8 in simulation: position estimates at each probing frequency.")
