@@ -32,7 +32,10 @@ from the averaged start. The tracking error in the sensorless loop that holds th
 loses the ball), swept the same way. Its rule ``fixed`` keeps the flux-error rate ``gamma <S^2>``
 (100 1/s), ``scaled`` keeps ``rate eps``. Each point runs noise-free and with the paper's 3 mA uniform
 current noise sampled every ``noise_period`` (a 10 kHz sensor: the noise's density does not change with
-eps) for each seed; intervals are :func:`studies.metrics.mean_ci` over the seeds.
+eps) for each seed, the observer's eps sweeps also at ``low_noise``; intervals are
+:func:`studies.metrics.mean_ci` over the seeds. The noise-free bias is set against :func:`ripple_bias`
+(the ball's own probing ripple read as a virtual-output offset), the noisy error against the
+demodulated-noise prediction ``(k / eps) sqrt(gamma sigma^2 T / 2)`` (docs/probing.md).
 """
 
 from __future__ import annotations
