@@ -17,6 +17,7 @@ import warnings
 
 import control
 import numpy as np
+import pytest
 
 from blocks import LTI, Constant, Gain, LowPass, ProbingSignal, Product, Sum
 from systems import Diagram
@@ -100,3 +101,42 @@ def test_closing_the_averaged_loop_transfer_gives_the_averaged_closed_loop():
         closed = control.feedback(L, 1).poles()
     slow = closed[np.abs(closed.imag) < OMEGA / 2]
     np.testing.assert_allclose(slow.imag.max(), _slow_averaged_pole(3).imag, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_paper_state_feedback_loop_slow_averaged_poles_against_its_floquet_exponents():
+    # the paper's state-feedback loop at rest (study `linear`, item 2): its slow averaged poles (the plant's
+    # -3.99 and -1.009 +- 97.89j, the estimators' -3.23, -40.15 and -49.27) at 1, 2 and 3 harmonics against
+    # the Floquet exponents of the discretized loop (4e3 states, ARPACK) at eps / 40
+    from studies.linear import T as TUNING
+    from studies.linear import reference_loop
+    from systems.bridge import operating_point
+
+    sf = reference_loop("state-feedback")
+    omega = 2 * math.pi / TUNING.eps
+    slow = {}
+    for h in (1, 2, 3):
+        op = operating_point(sf, t=1.0, averaged=True, pade_order=5, u=[0.0], harmonics=h)
+        avg = linearize(sf, t=1.0, x=op.x, u=[0.0], averaged=True, pade_order=5, harmonics=h)
+        p = np.linalg.eigvals(avg.A)
+        # the upper half of the slow band, without the WZOH's conserved mode at 0 and the Pade lines' poles
+        # (-69.7 +- 107j and faster)
+        slow[h] = np.sort_complex(p[(np.abs(p.imag) < omega / 2) & (p.imag >= 0) & (p.real < -1e-6) & (p.real > -60)])
+        assert slow[h].size == 5
+    top = Diagram()
+    top.add("ref", Constant(0.0))
+    top.add("loop", reference_loop("state-feedback"))
+    top.connect("ref.y", "loop.q_ref")
+    f = floquet(top, TUNING.eps, TUNING.eps / 40, settle=10.0, n=10)
+    diff = {h: np.array([np.abs(f.exponents - p).min() for p in slow[h]]) for h in (1, 2, 3)}
+    # Floquet's own error: the flux observer's exponent moves by 7e-4 from eps / 20 to eps / 40 and then
+    # within 7e-5 (eps / 80, eps / 160: -40.15120, -40.15116, -40.15109); the other modes move by < 1e-4
+    # measured at eps / 40: every pole but the flux observer's within 2e-5 at every h; the flux observer's
+    # -40.15198 off by 7.9e-4 with one harmonic, -40.15115 off by 5e-5 with two and three (within Floquet's
+    # error). The study's "within 7e-5" at eps / 20 is Floquet's step error offsetting the first harmonic's.
+    flux = int(np.argmin(np.abs(slow[1] - (-40.15))))
+    assert np.delete(diff[1], flux).max() < 1e-4
+    assert 3e-4 < diff[1][flux] < 2e-3
+    for h in (2, 3):
+        assert diff[h].max() < 2e-4
+    np.testing.assert_allclose(slow[3], slow[2], atol=1e-5)  # the third harmonic changes nothing the second set
