@@ -623,4 +623,5 @@ def figures(ctx: StudyContext, s: dict, groups: dict) -> None:
             for a, xl in zip(ax, ("1/eps [Hz]", "A0 [V]")):
                 a.set_xlabel(xl), a.set_ylabel("tracking RMS in the holds [mm] (noisy)"), a.grid(True, which="both")
                 a.legend(fontsize=7)
+            fig.tight_layout()
             ctx.figure(fig, f"scheme_{column}", f"{column}: the sensorless scheme's tracking RMS")
