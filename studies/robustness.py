@@ -32,7 +32,7 @@ from systems.maglev.observer import SIMULATION_TUNING
 
 from .common import StudyContext, matplotlib_pyplot, table
 from .kalman_loop import held_interval
-from .metrics import LEVEL, Estimate, mean_ci, steady_windows
+from .metrics import LEVEL, Estimate, mean_ci, ratio_ci, steady_windows
 from .paper import NOISE_PERIOD, noise_period
 from .robustness_runs import NOMINAL, kalman_run, observers_run, sensorless_run
 from .settings import (
@@ -415,6 +415,24 @@ def predictions(s: dict, summary: dict) -> list[dict]:
     return rows
 
 
+def claim2(s: dict, by: dict) -> list[dict]:
+    """Claim 2 on the noise axes: the sliding window's errors over the adaptive observer's, paired by seed
+    (:func:`studies.metrics.ratio_ci`), position and flux, at every point where both worked in every seed."""
+    rows = []
+    for axis in ("noise", "hold"):
+        for _, label, _ in points(s)[axis]:
+            a, b = by.get((label, "sliding")), by.get((label, "adaptive"))
+            if not a or not b or not all(bool(r["sliding.ok"]) and bool(r["adaptive.ok"]) for r in a):
+                continue
+            row = {"point": label}
+            for metric, key in (("q", "q_rms"), ("flux", "lam_rms")):
+                row[f"sliding / adaptive, {metric}"] = ratio_ci(
+                    [float(r[f"sliding.{key}"]) for r in a], [float(r[f"adaptive.{key}"]) for r in b]
+                )
+            rows.append(row)
+    return rows
+
+
 # -- the study ---------------------------------------------------------------------------------------
 def run(ctx: StudyContext) -> None:
     """Run the study into ``ctx`` (see the module docstring)."""
@@ -429,8 +447,16 @@ def run(ctx: StudyContext) -> None:
     summary = {key: summarize(runs, key[1], s) for key, runs in by.items()}
     rows = breaking_points(s, summary)
     report(ctx, s, summary, rows, len(todo))
+    c2 = claim2(s, by)
+    ctx.write(
+        "## Claim 2: the sliding window's errors over the adaptive observer's\n\nPaired by seed, with 95 % "
+        "bootstrap intervals (`ratio_ci`; the noise-free point's seeds are one run: a zero-width interval). Above 1: the "
+        "adaptive observer is less sensitive.\n\n"
+        + table([{k: (_cell(v) if isinstance(v, Estimate) else v) for k, v in r.items()} for r in c2])
+    )
     ctx.headline.update(
         breaking_points=rows,
+        claim2=[{k: (v.as_dict() if isinstance(v, Estimate) else v) for k, v in r.items()} for r in c2],
         base={
             name: _jsonable(summary[(base_label(s), name)]) for name in ESTIMATORS if (base_label(s), name) in summary
         },

@@ -116,6 +116,9 @@ def test_tiny_study_files_and_physics(tmp_path):
     # a 10 % error in k scales y = -k i in the observer's model, hence its virtual output: a bias of about
     # 10 % of |q - c| (here 5 to 6 mm): 0.3 to 0.8 mm
     assert 0.3 < pts["k=1.1 | adaptive"]["q"]["value"] < 0.9
+    # claim 2: with the paper's noise drawn every step the sliding window's position error is the larger
+    c2 = {r["point"]: r for r in head["claim2"]}
+    assert c2["noise=0.003"]["sliding / adaptive, q"]["value"] > 1.1
     # the scheme holds every seed at the paper's noise
     assert pts["noise=0.003 | scheme"]["ok"]["value"] == 1.0
     assert "## Breaking points" in (out / "report.md").read_text()
