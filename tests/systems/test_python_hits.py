@@ -237,3 +237,16 @@ def test_auto_weighs_the_compile_and_the_python_hits(monkeypatch):
     interp, comp = simulate_mod.estimated_times(sched, n, "hot", python_hits=many)
     assert comp > interp
     assert simulate_mod.estimated_times(sched, n, "python")[1] >= simulate_mod.AUTO_THRESHOLDS["warm"]
+
+
+def test_a_batch_in_threads_runs_each_python_block_run_as_simulate(cache_dir):
+    from systems.batch import simulate_batch
+
+    d = _diagram(fed=False)
+    gains = [-0.5, -0.2, 0.1]
+    runs = simulate_batch(d, 0.05, DT, params={"k.k": gains}, threads=2, record=["py.y", "out.y"])
+    for g, res in zip(gains, runs):
+        ref = simulate(d, 0.05, DT, params={"k.k": g}, engine="interpreted", record=["py.y", "out.y"])
+        assert res.info["engine"] == "compiled"
+        np.testing.assert_array_equal(res["py.y"], ref["py.y"])
+        np.testing.assert_array_equal(res["out.y"], ref["out.y"])
