@@ -614,24 +614,20 @@ def python_hits(cfg: dict) -> dict:
         "python_stand_in": lambda: cp.simulate(T, dt, **rec),
         "ekf_kernels": ekf_calls,
         "py_kernels": py_calls,
+        "interpreted": lambda: simulate(loop, T, dt, engine="interpreted", **rec),
     }
     for f in jobs.values():
         f()  # compiled, loaded, warmed
     best, last = _best_of(jobs, R)
     t_ekf, t_py = best["ekf_kernels"] / reps, best["py_kernels"] / reps
     parts = best["bare"] + hits * t_ekf
-    Ti = min(T, 0.02)
-    n_i = round(Ti / dt)
-    t_interp, t_short, ri, rs = _best_pair(
-        lambda: simulate(loop, Ti, dt, engine="interpreted", **rec), lambda: cd.simulate(Ti, dt, **rec), R
-    )
     return {
         "ekf_t": T,
         "ekf_steps": n,
         "ekf_hits": hits,
         "ekf_compiled_us_per_step": best["hits"] / n * 1e6,
-        "ekf_interpreted_us_per_step": t_interp / n_i * 1e6,
-        "ekf_interpreted_over_compiled": t_interp / t_short,
+        "ekf_interpreted_us_per_step": best["interpreted"] / n * 1e6,
+        "ekf_interpreted_over_compiled": best["interpreted"] / best["hits"],
         "ekf_bare_compiled_us_per_step": best["bare"] / n * 1e6,
         "ekf_kernels_us_per_hit": t_ekf * 1e6,
         "ekf_compiled_over_parts": best["hits"] / parts,
@@ -639,7 +635,7 @@ def python_hits(cfg: dict) -> dict:
         "python_stand_in_us_per_step": best["python_stand_in"] / n * 1e6,
         "python_stand_in_kernels_us_per_hit": t_py * 1e6,
         "python_hit_overhead_us": (best["python_stand_in"] - best["bare"] - hits * t_py) / hits * 1e6,
-        "ekf_short_bitwise": bool(all(np.array_equal(ri[k], rs[k]) for k in ri.signals)),
+        "ekf_bitwise": bool(all(np.array_equal(last["interpreted"][k], last["hits"][k]) for k in rec["record"])),
         "ekf_stand_ins_same_trajectory": bool(
             np.array_equal(last["bare"]["q"], last["hits"]["q"])
             and np.array_equal(last["python_stand_in"]["q"], last["hits"]["q"])
@@ -865,7 +861,7 @@ def report_python_hits(ctx, res: dict) -> None:
         f"1 kHz, dt = {EKF_DT:g} s, {res['ekf_t']:g} s: {res['ekf_steps']} steps, {res['ekf_hits']} hits) compiled, "
         f"the filter run in Python at its hits: {res['ekf_compiled_us_per_step']:.1f} us/step, against "
         f"{res['ekf_interpreted_us_per_step']:.0f} interpreted ({res['ekf_interpreted_over_compiled']:.1f}x; "
-        f"bitwise equal: {res['ekf_short_bitwise']}). Its parts: the loop with a compiled stand-in of the filter "
+        f"bitwise equal: {res['ekf_bitwise']}). Its parts: the loop with a compiled stand-in of the filter "
         f"{res['ekf_bare_compiled_us_per_step']:.2f} us/step, the filter's kernels "
         f"{res['ekf_kernels_us_per_hit']:.0f} us per hit; the run takes {res['ekf_compiled_over_parts']:.2f} times "
         f"their sum (target <= 1.2). A hit itself (the stand-in run in Python) costs "
