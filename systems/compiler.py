@@ -24,6 +24,7 @@ import functools
 import hashlib
 import inspect
 import io
+import linecache
 import marshal
 import os
 import pickle
@@ -73,6 +74,7 @@ __all__ = [
     "cache_read_only",
     "compile_diagram",
     "python_only_blocks",
+    "source_text",
     "status",
     "step_signature",
 ]
@@ -192,11 +194,32 @@ def _module_digest(name: str | None) -> bytes:
     return b""
 
 
+def source_text(code: types.CodeType) -> str:
+    """A function's source block, as ``inspect.getsource`` gives it, without its scan of ``sys.modules``.
+
+    ``inspect.getsource`` first maps every loaded module to its file (a
+    ``realpath`` each, 0.2 s of a warm start); the block is read here from
+    ``linecache``, checked against the file as ``inspect`` does. Raises
+    ``OSError`` when there is no source (``inspect``'s fallback decides).
+
+    Examples
+    --------
+    >>> source_text(source_text.__code__) == inspect.getsource(source_text)
+    True
+    """
+    linecache.checkcache(code.co_filename)
+    lines = linecache.getlines(code.co_filename)
+    n = code.co_firstlineno - 1
+    if not lines or not 0 <= n < len(lines):
+        return inspect.getsource(code)
+    return "".join(inspect.getblock(lines[n:]))
+
+
 @functools.cache
 def _code_digest(code: types.CodeType) -> bytes:
     """The source of a function's code, or its marshalled bytecode when it has no source file."""
     try:
-        text = inspect.getsource(code).encode()
+        text = source_text(code).encode()
     except (OSError, TypeError):
         text = marshal.dumps(code)
     return hashlib.sha256(text).digest()

@@ -250,3 +250,22 @@ def test_a_batch_in_threads_runs_each_python_block_run_as_simulate(cache_dir):
         assert res.info["engine"] == "compiled"
         np.testing.assert_array_equal(res["py.y"], ref["py.y"])
         np.testing.assert_array_equal(res["out.y"], ref["out.y"])
+
+
+def test_the_cache_key_reads_each_kernel_source_as_inspect_does():
+    import inspect
+
+    import blocks
+
+    kernels = [_diagram, PyFilter.output, PyUnheld.__init__, lambda t: t]  # a function, methods, a lambda
+    for name in blocks.__all__:
+        cls = getattr(blocks, name)
+        if isinstance(cls, type) and issubclass(cls, Block):
+            kernels += [f for k in ("output", "derivative", "update", "guard") if callable(f := vars(cls).get(k))]
+            kernels += [
+                f.__func__ for k in ("output", "derivative", "update") if hasattr(f := vars(cls).get(k), "__func__")
+            ]
+    assert len(kernels) > 40
+    for fn in kernels:
+        fn = getattr(fn, "__wrapped__", fn)
+        assert compiler.source_text(fn.__code__) == inspect.getsource(fn), fn.__qualname__
