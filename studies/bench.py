@@ -773,7 +773,8 @@ def target_rows(res: dict) -> list[tuple[str, float, str]]:
         ("EKF loop compiled / (compiled without it + its kernels)", res["ekf_compiled_over_parts"], "<= 1.2"),
         ("  ... compiled with Python hits [us/step]", res["ekf_compiled_us_per_step"], "-"),
         ("  ... interpreted [us/step]", res["ekf_interpreted_us_per_step"], "-"),
-        ("  ... overhead per hit [us]", res["ekf_overhead_us_per_hit"], "-"),
+        ("  ... its excess over the parts per hit [us]", res["ekf_overhead_us_per_hit"], "-"),
+        ("  ... a hit itself (a Python stand-in) [us]", res["python_hit_overhead_us"], "-"),
         ("cold compile of the paper loop [s]", res["cold_compile_s"], "<= 15"),
         ("warm start of the paper loop [s]", res["warm_start_s"], "<= 1"),
         *sweep_rows(res),
@@ -834,7 +835,7 @@ def report(ctx, res: dict) -> None:
     ctx.write(f"Met in this run: {'; '.join(met) or 'none'}. Missed: {'; '.join(missed) or 'none'}.")
     p = {k[len("paper_interpreted_") :]: v for k, v in res.items() if k.startswith("paper_interpreted_")}
     ctx.write(
-        "The compiled loop (generator version 6, docs/compiler.md) passes no reference counts, marks its "
+        "The compiled loop (generator version 8, docs/compiler.md) passes no reference counts, marks its "
         "arrays noalias, addresses every port at a constant offset, generates stage 0 and the later stages "
         "apart (no branch on the stage inside them), skips outputs no block reads after stage 0 and divides "
         "no integers per step. On the paper loop what remains against the hand-fused loop is memory "
