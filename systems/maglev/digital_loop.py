@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from blocks import Block, Constant, CurrentSensor, Delay, Gain, Quantizer, Saturation, Sum
+from blocks import Block, Constant, CurrentSensor, Delay, Gain, Quantizer, Saturation, Sum, TimeSwitch
 from blocks.maglev import SIMULATION_PARAMS, BallParams, LevitatedBall
 from blocks.maglev.digital import DigitalSensorless
 from blocks.maglev.plant import check_params
@@ -158,6 +158,7 @@ def digital_loop(
     reference: Block | None = None,
     gain: float = 1.0,
     delay: float = 0.0,
+    perturb_at: float | None = None,
     probing: bool = True,
     voltage: str = "command",
     x0=None,
@@ -187,6 +188,10 @@ def digital_loop(
         A gain on ``u_C`` between the controller and the plant (1: none).
     delay : float
         A delay [s] on ``u_C`` there (0: none); a whole number of the run's steps.
+    perturb_at : float, optional
+        Apply ``gain`` and ``delay`` from this time on only (a :class:`blocks.TimeSwitch` from the
+        direct path to the delayed one, another to the gain). The structure is the same for every
+        ``gain``, ``delay`` and ``perturb_at``: one compiled loop serves them all.
     probing : bool
         False: ``A0 = 0`` (the loop the bridge linearizes).
     voltage : {"command", "measured"}
@@ -235,12 +240,24 @@ def digital_loop(
     loop.add("u", Sum("++"))
     loop.connect(current, "ctrl.i")
     loop.connect(f"ref.{loop.blocks['ref'].outputs[0].name}", "ctrl.q_ref")
-    loop.connect("ctrl.u_C", "gain.u")
-    if delay > 0.0:
+    if perturb_at is not None:  # u_C -> [direct | delayed] -> [direct | gain] -> u, switched in time
+        at = nonnegative(who, "perturb_at", perturb_at)
+        never = 1e300
+        loop.add("delay", Delay(delay if delay > 0.0 else ctrl.sample_period, initial=float(ctrl.x0[6])))
+        loop.add("switch_delay", TimeSwitch(at if delay > 0.0 else never))
+        loop.add("switch_gain", TimeSwitch(at if gain != 1.0 else never))
+        loop.connect("ctrl.u_C", "delay.u", "switch_delay.u1")
+        loop.connect("delay.y", "switch_delay.u2")
+        loop.connect("switch_delay.y", "gain.u", "switch_gain.u1")
+        loop.connect("gain.y", "switch_gain.u2")
+        loop.connect("switch_gain.y", "u.u1")
+    elif delay > 0.0:
+        loop.connect("ctrl.u_C", "gain.u")
         loop.add("delay", Delay(delay, initial=float(ctrl.x0[6])))
         loop.connect("gain.y", "delay.u")
         loop.connect("delay.y", "u.u1")
     else:
+        loop.connect("ctrl.u_C", "gain.u")
         loop.connect("gain.y", "u.u1")
     loop.connect("ctrl.s", "u.u2")
     loop.connect("u.y", "ball.u", "ctrl.v")
