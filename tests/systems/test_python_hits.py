@@ -269,3 +269,26 @@ def test_the_cache_key_reads_each_kernel_source_as_inspect_does():
     for fn in kernels:
         fn = getattr(fn, "__wrapped__", fn)
         assert compiler.source_text(fn.__code__) == inspect.getsource(fn), fn.__qualname__
+
+
+class PyBreaks(PyFilter):
+    """A PyFilter whose update turns its state into NaN from t = 20 ms on."""
+
+    def update(self, t, x, u, p, xn):
+        super().update(t, x, u, p, xn)
+        if t >= 0.02:
+            xn[0] = math.nan
+
+
+def test_a_nan_from_a_python_block_stops_both_engines_alike(cache_dir):
+    d = _diagram()
+    d.blocks["py"] = PyBreaks(5 * DT, d=0.2)  # the same ports: the diagram's wiring holds
+    errs = []
+    for engine in ("interpreted", "compiled"):
+        with pytest.raises(SimulationError) as info:
+            simulate(d, 0.1, DT, engine=engine)
+        errs.append(info.value)
+    a, b = errs
+    assert str(a) == str(b) and (a.t, a.block, a.port) == (b.t, b.block, b.port)
+    assert a.t == pytest.approx(0.021, abs=1e-12)  # the state after the update at 20 ms, seen at the next step
+    _equal(a.result, b.result)
