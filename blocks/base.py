@@ -24,7 +24,8 @@ new ones so that a compiled step loop allocates nothing; they keep no Python
 state and use only numpy features numba compiles, so the interpreted engine,
 the python-control bridge and the numba compiler call the very same functions.
 A block whose kernels need a Python object (a filterpy filter) sets
-``python_only = True``.
+``python_only = True``: compiled runs call it in Python at its sample hits
+if it is discrete with held outputs, and refuse it otherwise.
 
 Kernels read a parameter by name, ``p[_LOWPASS.a]``, through a namedtuple of
 offsets made by :func:`param_index` once per block class and declared as its

@@ -664,7 +664,7 @@ def measure_costs(s: dict, res) -> list[dict]:
         for name in s["estimators"]:
             kalman = name in ("ekf", "ukf")
             if kalman and engine == "compiled":
-                continue  # python_only: the compiler refuses it
+                continue  # python_only: compiled, its cost is its Python update, the interpreted one's
             dt = s["kf_period"] if kalman else s["dt"]
             r = s["kf_ratio"] if kalman else 1
             # replayed at the estimator's own rate: continuous ones see u, i_meas linearly interpolated

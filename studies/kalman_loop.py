@@ -28,8 +28,8 @@ intervals (:func:`studies.metrics.mean_ci`) over the held runs. Also: the observ
 EKF's model along its closed-loop trajectories with and without probing, the filters' claimed standard
 deviations over the holds, and the cost per sample of each estimator (measured here, on this machine).
 
-The Kalman blocks are Python-only: their loops run interpreted (about 100-250 us per step; a 5 s run
-takes 5-12 s). Every run is cached (``ctx.cached``); another helper will make such loops run compiled.
+The Kalman blocks are Python-only: compiled runs call them in Python at their sample hits, bitwise as
+the interpreted engine. Every run is cached (``ctx.cached``).
 """
 
 from __future__ import annotations
@@ -151,7 +151,9 @@ SETTINGS = Settings(
     Setting("lost_below", -P.c, "a ball below this position is lost [m]"),
     Setting("ss_window", 1.0, "length of each hold window: the end of each level after the first [s]", check=positive),
     Setting("paper_steps_per_period", 300, "RK4 steps per probing period of the paper's design", check=positive),
-    Setting("engine", "auto", "the engine of the compilable loops (the Kalman loops run interpreted)", type=ENGINE),
+    Setting(
+        "engine", "auto", "the engine of every loop (a Kalman filter runs in Python at its hits in either)", type=ENGINE
+    ),
     Setting(
         "gramian_window", 0.1, "the observability Gramian's window from each hold window's start [s]", check=positive
     ),
@@ -287,8 +289,7 @@ def run_case(ctx: StudyContext, s: dict, case: dict) -> dict:
     step = s["dt_paper"] if paper else s["dt"]
     every = round(s["every"] * s["dt"] / step)
     record = RECORD + (["obs.std"] if kalman else [])
-    engine = "interpreted" if kalman else s["engine"]
-    args = (s["t_final"], step, record, every, engine)
+    args = (s["t_final"], step, record, every, s["engine"])
     key = {"study": "kalman-loop", "version": VERSION, "spec": spec, "run": list(args)}
     data = ctx.cached(key, lambda: simulate_run(spec, *args))
     data = {k: (v.item() if v.ndim == 0 else v) for k, v in data.items()}

@@ -96,8 +96,8 @@ class KalmanObserver(Block):
     ``t_{k-1}``, one sample late. So no output depends directly on an input and
     the block closes a sensorless loop without an algebraic loop.
 
-    The block is ``python_only``: the interpreted engine calls it back at its
-    sample hits; the compiler refuses it.
+    The block is ``python_only``: both engines call it back in Python at its
+    sample hits (a compiled run stops there, bitwise as the interpreted one).
 
     Parameters
     ----------
