@@ -20,6 +20,7 @@ nav:
   - Baselines: baselines.md
   - Replaying a recording: replay.md
   - The sensorless scheme: sensorless.md
+  - The sensorless loop at a sample rate: digital.md
   - Robustness: robustness.md
   - Probing frequency and amplitude (claim 5): probing.md
   - The rig in simulation: rig.md

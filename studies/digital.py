@@ -18,8 +18,10 @@ Per rate, column and voltage:
   off (``A0 = 0``: the fast loop; the probing's O(A0^2) effect on it is not in the model) at the
   levitated rest, ``R_hat = R``, ``t = t_lin``; the margins are read on a dense grid of ``L(e^{jwTs})``
   (:func:`grid_margins`; the test checks them against ``systems.bridge.margins``);
-* bracketing simulations: the full loop (probing, ADC, noise seed 0) with an extra gain or delay on
-  ``u_C`` a fraction ``bracket`` inside and outside each finite margin, held or lost;
+* bracketing simulations: the full loop (probing, ADC, noise seed 0), started where the margins are
+  computed (``R_hat(0) = R``, the gains at ``L1``, ``q_ref = 0``), with an extra gain or delay on ``u_C``
+  switched in at ``perturb_at``, inside and outside each finite margin (gains ``g^(1 -+ bracket)``,
+  delays ``(1 -+ bracket)`` times the margin rounded down / up to whole samples), held or lost;
 * the cost per sample of the compiled observer step (numba, this machine) and its operation count.
 """
 
@@ -80,7 +82,12 @@ SETTINGS = Settings(
     Setting("noise_period", 1e-4, "seconds each analog noise sample is held", check=positive),
     Setting("adc_range", list(ADC_RANGE), "the current ADC's range [A]", check=length(2)),
     Setting("adc_bits", ADC_BITS, "the current ADC's resolution [bits]", check=positive),
-    Setting("bracket", 0.2, "bracketing runs: the margins times (1 -+ bracket), inside and outside", check=positive),
+    Setting(
+        "bracket",
+        0.2,
+        "bracketing runs: gain margins g^(1 -+ bracket), delay margins times (1 -+ bracket), in whole samples",
+        check=positive,
+    ),
     Setting("perturb_at", 1.0, "bracketing runs: when the extra gain or delay is switched in [s]", check=positive),
     Setting("t_lin", 10.0, "where the loops are linearized [s] (the schedule at L1)", check=positive),
     Setting("ss_window", 1.0, "hold window: the end of each reference level after the first [s]", check=positive),
@@ -103,6 +110,7 @@ def build(spec: dict):
     """The loop of one run ``spec`` (plain data: column, rate, voltage, seed, gain, delay, settings)."""
     s = spec["settings"]
     plant, tuning, noise = column(spec["column"], s)
+    noise = 0.0 if spec.get("quiet") else noise
     reference = None
     if spec.get("at_rest"):  # where the margins are computed: R known, the gains settled, q_ref = 0
         tuning, reference = tuning.with_(R0=plant.R, schedule=False), Constant(0.0)
@@ -251,16 +259,10 @@ def spec_of(s: dict, name: str, voltage: str, rate: float, seed: int, **extra) -
 def brackets(m: dict, b: float, dt: float) -> list[tuple[str, str, dict]]:
     """``(margin, inside/outside, change)`` of the bracketing runs of one loop's margins ``m``."""
     out = []
-    if math.isfinite(m["gain_up"]):
-        out += [
-            ("gain up", "inside", {"gain": m["gain_up"] * (1 - b)}),
-            ("gain up", "outside", {"gain": m["gain_up"] * (1 + b)}),
-        ]
-    if math.isfinite(m["gain_down"]):
-        out += [
-            ("gain down", "inside", {"gain": m["gain_down"] * (1 + b)}),
-            ("gain down", "outside", {"gain": m["gain_down"] * (1 - b)}),
-        ]
+    for margin, name in (("gain up", "gain_up"), ("gain down", "gain_down")):
+        g = m[name]  # inside and outside on the log scale: g^(1 -+ b), between 1 and g and beyond it
+        if math.isfinite(g):
+            out += [(margin, "inside", {"gain": g ** (1 - b)}), (margin, "outside", {"gain": g ** (1 + b)})]
     if math.isfinite(m["delay"]):
         inside = math.floor(m["delay"] * (1 - b) / dt) * dt  # whole samples: z^-n, where L e^{-jwd} is exact
         outside = math.ceil(m["delay"] * (1 + b) / dt) * dt
@@ -316,7 +318,13 @@ def step_cost(rate: float, samples: int) -> float:
 
 
 #: The update's arithmetic per sample (counted in blocks/maglev/digital.py), for a microcontroller's budget.
-OPERATIONS = {"multiply-adds": 62, "divisions": 6, "exp": 3, "sin/cos": 2, "buffer reads/writes": 4}
+OPERATIONS = {
+    "sin/cos": "4 (3 in the update, 1 in the output)",
+    "exp": "3 (2 of constants)",
+    "divisions": "about 14 (9 of constants)",
+    "multiplications and additions": "about 60",
+    "buffer accesses": "4",
+}
 
 
 # -- the study ---------------------------------------------------------------------------------------
@@ -334,16 +342,18 @@ def run(ctx: StudyContext) -> None:
     bracket_todo = []
     for key in loops:
         for margin, side, change in brackets(marg[key], s["bracket"], 1.0 / key[2]):
-            bracket_todo.append(
-                {
-                    "loop": key,
-                    "what": f"{margin} {side}",
-                    "margin": margin,
-                    "side": side,
-                    "change": change,
-                    "spec": spec_of(s, *key, 0, at_rest=True, **change),
-                }
-            )
+            for quiet in (False, True):
+                bracket_todo.append(
+                    {
+                        "loop": key,
+                        "what": f"{margin} {side}{', noise-free' if quiet else ''}",
+                        "margin": margin,
+                        "side": side,
+                        "quiet": quiet,
+                        "change": change,
+                        "spec": spec_of(s, *key, 0, at_rest=True, quiet=quiet, **change),
+                    }
+                )
     done = run_cases(ctx, s, todo + bracket_todo)
     runs, bracket_runs = done[: len(todo)], done[len(todo) :]
     per = {key: [r for r in runs if r["loop"] == key] for key in loops}
@@ -425,27 +435,48 @@ def report(ctx, s, loops, per, marg, bracket_runs, cost) -> None:
 
 def report_brackets(ctx, marg, bracket_runs, cost) -> None:
     """The bracketing runs against the bridge's margins, the cost per sample and the headline table."""
-    rows = [
-        {
-            "column": r["loop"][0],
-            "voltage": r["loop"][1],
-            "rate [Hz]": r["loop"][2],
-            "margin": r["margin"],
-            "bridge": marg[r["loop"]]["delay"] * 1e3
-            if r["margin"] == "delay"
-            else marg[r["loop"]]["gain_up" if r["margin"] == "gain up" else "gain_down"],
-            "run": r["side"],
-            "extra": r["change"].get("delay", 0) * 1e3 if r["margin"] == "delay" else r["change"]["gain"],
-            "result": "held" if r["held"] else f"lost at {r['t_loss']:.3g} s",
-        }
-        for r in bracket_runs
-    ]
-    agree = [r for r in bracket_runs if r["held"] == (r["side"] == "inside")]
-    ctx.headline["brackets_agreeing"] = f"{len(agree)}/{len(bracket_runs)}"
+    perturb_at = ctx.settings["perturb_at"]
+    by: dict = {}
+    for r in bracket_runs:
+        by.setdefault((r["loop"], r["margin"], r["side"]), {})[r["quiet"]] = r
+
+    def result(r: dict) -> str:
+        if r["held"]:
+            return "held"
+        return f"lost at {r['t_loss']:.3g} s" + (" (before the change)" if r["t_loss"] < perturb_at else "")
+
+    rows, agree, judged = [], {False: 0, True: 0}, {False: 0, True: 0}
+    for (key, margin, side), pair in by.items():
+        m = marg[key]
+        r0 = pair[False]
+        for quiet, r in pair.items():
+            if r["held"] or r["t_loss"] >= perturb_at:
+                judged[quiet] += 1
+                agree[quiet] += r["held"] == (side == "inside")
+        rows.append(
+            {
+                "column": key[0],
+                "voltage": key[1],
+                "rate [Hz]": key[2],
+                "margin": margin,
+                "bridge": 1e3 * m["delay"]
+                if margin == "delay"
+                else m["gain_up" if margin == "gain up" else "gain_down"],
+                "run": side,
+                "extra": 1e3 * r0["change"]["delay"] if margin == "delay" else r0["change"]["gain"],
+                "with noise": result(r0),
+                "noise-free": result(pair[True]),
+            }
+        )
+    ctx.headline["brackets_agreeing"] = {
+        "with noise": f"{agree[False]}/{judged[False]}",
+        "noise-free": f"{agree[True]}/{judged[True]}",
+    }
     ctx.write(
-        "### Bracketing simulations (delay and its margin in ms, gains as factors)\n\n"
-        f"{len(agree)} of {len(bracket_runs)} runs agree with the bridge (held inside, lost outside).\n\n"
-        + table(rows, ".3g")
+        "### Bracketing simulations (delays and delay margins in ms, gains as factors)\n\n"
+        f"Started at rest with R known, the perturbation switched in at {perturb_at:g} s. Of the runs still "
+        f"held when it is switched in, {agree[False]} of {judged[False]} with noise (seed 0) and {agree[True]} of "
+        f"{judged[True]} noise-free agree with the bridge (held inside, lost outside).\n\n" + table(rows, ".3g")
     )
     ctx.headline["cost_ns_per_sample"] = cost
     ctx.write(
