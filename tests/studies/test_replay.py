@@ -14,7 +14,8 @@ from blocks.maglev import SIMULATION_PARAMS as P
 from blocks.playback import Playback
 from studies import recording as R
 from studies import run_study
-from studies.replay import SETTINGS, RecordingError, lateness, load_recording, sample_timing
+from studies.recording_file import RecordingError, load_recording, sample_timing
+from studies.replay import SETTINGS, lateness
 from studies.settings import SettingError
 from systems import simulate
 from systems.maglev.observer import SIMULATION_TUNING as TU
