@@ -506,32 +506,35 @@ def figures(ctx, s, loops, per, marg) -> None:
     plt = matplotlib_pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     for name in s["columns"]:
+        style = "-" if name == "simulation" else "--"
         for v in s["voltages"]:
             keys = [k for k in loops if k[0] == name and k[1] == v]
             rates = [k[2] for k in keys]
-            hold = [summary(per[k])["track_rms_hold"] for k in keys]
             lab = f"{name}, {v}"
-            axes[0].errorbar(
-                rates,
-                [h.value for h in hold],
-                yerr=[
-                    [h.value - h.low if h.n > 1 else 0 for h in hold],
-                    [h.high - h.value if h.n > 1 else 0 for h in hold],
-                ],
-                marker="o",
-                label=lab,
-                capsize=3,
-            )
-            axes[1].plot(rates, [marg[k]["phase"] for k in keys], marker="o", label=lab)
-            axes[2].plot(rates, [marg[k]["gain_up"] for k in keys], marker="o", label=lab)
-    for ax, yl in zip(axes, ("hold tracking RMS [mm]", "phase margin [deg]", "upward gain margin")):
+            if v == s["voltages"][0]:  # the nominal runs are the same for both voltage sources
+                hold = [summary(per[k])["track_rms_hold"] for k in keys]
+                lo = [h.value - h.low if h.n > 1 else 0.0 for h in hold]
+                hi = [h.high - h.value if h.n > 1 else 0.0 for h in hold]
+                axes[0].errorbar(
+                    rates, [h.value for h in hold], yerr=[lo, hi], marker="o", ls=style, capsize=3, label=name
+                )
+            axes[1].plot(rates, [marg[k]["phase"] for k in keys], marker="o", ls=style, label=lab)
+            axes[2].plot(rates, [marg[k]["gain_up"] for k in keys], marker="o", ls=style, label=lab)
+    labels = ("hold tracking RMS [mm] (held runs)", "phase margin [deg]", "upward gain margin")
+    for ax, yl in zip(axes, labels):
         ax.set_xscale("log")
         ax.set_xlabel("sample rate [Hz]")
         ax.set_ylabel(yl)
         ax.grid(True, which="both", alpha=0.3)
+    axes[2].set_yscale("log")
     axes[1].axhline(30.0, color="k", ls=":")
     axes[2].axhline(2.0, color="k", ls=":")
     axes[0].legend(fontsize=7)
+    axes[1].legend(fontsize=7)
     ctx.figure(
-        fig, "rates", "Hold error over the held runs (95 % intervals), phase and upward gain margin against the rate"
+        fig,
+        "rates",
+        "Against the sample rate: the hold error over the held runs with 95 % intervals (the same for both "
+        "voltage sources), and the bridge's phase and upward gain margins at the controller output "
+        "(dotted: 30 deg, 2)",
     )
