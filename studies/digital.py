@@ -20,8 +20,9 @@ Per rate, column and voltage:
   (:func:`grid_margins`; the test checks them against ``systems.bridge.margins``);
 * bracketing simulations: the full loop (probing, ADC, noise seed 0), started where the margins are
   computed (``R_hat(0) = R``, the gains at ``L1``, ``q_ref = 0``), with an extra gain or delay on ``u_C``
-  switched in at ``perturb_at``, inside and outside each finite margin (gains ``g^(1 -+ bracket)``,
-  delays ``(1 -+ bracket)`` times the margin rounded down / up to whole samples), held or lost;
+  switched in at ``perturb_at``, inside and outside each finite margin (gains ``g^(1 -+ bracket)``;
+  delays ``n Ts`` and ``(n + 1) Ts``, the model's last stable and first unstable whole-sample delay), held
+  or lost;
 * the cost per sample of the compiled observer step (numba, this machine) and its operation count.
 """
 
@@ -85,7 +86,7 @@ SETTINGS = Settings(
     Setting(
         "bracket",
         0.2,
-        "bracketing runs: gain margins g^(1 -+ bracket), delay margins times (1 -+ bracket), in whole samples",
+        "bracketing runs: gain margins g^(1 -+ bracket); delays: the model's last stable and first unstable sample",
         check=positive,
     ),
     Setting("perturb_at", 1.0, "bracketing runs: when the extra gain or delay is switched in [s]", check=positive),
@@ -155,9 +156,12 @@ def grid_margins(L, points: int = 20000) -> dict:
     Read from ``L(e^{j w Ts})`` on a log grid from 0.1 rad/s to 0.999 of the Nyquist frequency, crossings
     linearly interpolated: ``gain_up`` the least ``1 / |L|`` > 1 where the phase crosses -180 deg,
     ``gain_down`` the largest < 1; ``phase`` the ``180 + arg L`` of least magnitude where ``|L| = 1``,
-    at ``w_c``; ``delay = phase / w_c`` (as ``systems.bridge.margins``). The closed loop ``1 / (1 + L)``
-    is judged from its eigenvalues (``A - B (1 + D)^-1 C``) but those within 1e-7 of ``z = 1``
-    (``neutral``: with the probing off, the flux error is not observed and stays where it is).
+    at ``w_c``; ``delay_at_phase = phase / w_c`` (what ``systems.bridge.margins`` reports as its delay
+    margin, optimistic when another crossover closes first). The closed loop ``1 / (1 + L)`` is judged from
+    its eigenvalues (``A - B (1 + D)^-1 C``) but those within 1e-7 of ``z = 1`` (``neutral``: with the
+    probing off, the flux error is not observed and stays where it is); ``delay_samples`` is the
+    largest number ``n`` of whole samples of extra delay ``z^-n`` that keeps it stable (exact; -1 if
+    it is unstable without), and ``delay = n Ts`` the delay margin this study reports.
     """
     Ts = L.dt
     w = np.logspace(-1, np.log10(0.999 * math.pi / Ts), points)
@@ -182,14 +186,32 @@ def grid_margins(L, points: int = 20000) -> dict:
         pm = (ph % 360.0) - 180.0
         if math.isnan(out["phase"]) or abs(pm) < abs(out["phase"]):
             out["phase"], out["crossover"] = pm, wc
-    out["delay"] = math.radians(out["phase"]) / out["crossover"] if out["phase"] > 0 else math.nan
-    Acl = A - B @ np.linalg.solve(np.eye(D.shape[0]) + D, C)
-    ev = np.linalg.eigvals(Acl)
-    neutral = np.abs(ev - 1.0) < 1e-7
-    out["neutral"] = int(neutral.sum())
-    out["closed_rho"] = float(np.max(np.abs(ev[~neutral]))) if (~neutral).any() else 0.0
+    out["delay_at_phase"] = math.radians(out["phase"]) / out["crossover"] if out["phase"] > 0 else math.nan
+    out["closed_rho"], out["neutral"] = closed_radius(A, B, C, D, 0)
     out["closed_loop_stable"] = bool(out["closed_rho"] < 1.0)
+    n = 0
+    while n < 1000 and closed_radius(A, B, C, D, n + 1)[0] < 1.0:
+        n += 1
+    out["delay_samples"] = n if out["closed_loop_stable"] else -1
+    out["delay"] = n * Ts if out["closed_loop_stable"] else math.nan
     return out
+
+
+def closed_radius(A, B, C, D, n: int) -> tuple[float, int]:
+    """The spectral radius of ``1 / (1 + L z^-n)`` but its neutral modes (within 1e-7 of ``z = 1``), and their count."""
+    if n:  # n registers in front of L: w[k] = u[k - n]
+        m = A.shape[0]
+        Aa = np.zeros((m + n, m + n))
+        Aa[:m, :m], Aa[:m, m + n - 1 : m + n] = A, B
+        for j in range(1, n):
+            Aa[m + j, m + j - 1] = 1.0
+        Ba = np.zeros((m + n, 1))
+        Ba[m, 0] = 1.0
+        Ca = np.hstack([C, D @ np.eye(1, n, n - 1)])
+        A, B, C, D = Aa, Ba, Ca, np.zeros_like(D)
+    ev = np.linalg.eigvals(A - B @ np.linalg.solve(np.eye(D.shape[0]) + D, C))
+    neutral = np.abs(ev - 1.0) < 1e-7
+    return (float(np.max(np.abs(ev[~neutral]))) if (~neutral).any() else 0.0), int(neutral.sum())
 
 
 def prune(A, B, C, D, tol: float = 1e-12):
@@ -263,12 +285,11 @@ def brackets(m: dict, b: float, dt: float) -> list[tuple[str, str, dict]]:
         g = m[name]  # inside and outside on the log scale: g^(1 -+ b), between 1 and g and beyond it
         if math.isfinite(g):
             out += [(margin, "inside", {"gain": g ** (1 - b)}), (margin, "outside", {"gain": g ** (1 + b)})]
-    if math.isfinite(m["delay"]):
-        inside = math.floor(m["delay"] * (1 - b) / dt) * dt  # whole samples: z^-n, where L e^{-jwd} is exact
-        outside = math.ceil(m["delay"] * (1 + b) / dt) * dt
-        if inside > 0:
-            out.append(("delay", "inside", {"delay": inside}))
-        out.append(("delay", "outside", {"delay": outside}))
+    if m["delay_samples"] >= 0:  # exact on the model: n samples stable, n + 1 not
+        n = m["delay_samples"]
+        if n > 0:
+            out.append(("delay", "inside", {"delay": n * dt}))
+        out.append(("delay", "outside", {"delay": (n + 1) * dt}))
     return out
 
 
@@ -396,7 +417,9 @@ def report(ctx, s, loops, per, marg, bracket_runs, cost) -> None:
         f"{1e3 * s['noise_period']:g} ms. {s['t_final']:g} s runs, 0 / -1 mm pulse reference, {s['seeds']} seeds; "
         f"RK4 at min({s['dt']:g} s, Ts). Intervals: {100 * LEVEL:g} % (held: Clopper-Pearson; means: Student t "
         f"over the held runs). Margins at `ctrl.u_C` from the bridge's exact sampled-data loop transfer, probing off, "
-        f"at rest, t = {s['t_lin']:g} s."
+        f"at rest, t = {s['t_lin']:g} s. The delay margin is exact in whole samples (the largest extra z^-n "
+        "that keeps the closed loop stable); phase / w_c, what `systems.bridge.margins` reports, is beside it: "
+        "it misses crossovers that close first."
     )
     ctx.headline["lowest_rate_held"], ctx.headline["lowest_rate_with_margins"] = {}, {}
     for name in s["columns"]:
@@ -417,7 +440,8 @@ def report(ctx, s, loops, per, marg, bracket_runs, cost) -> None:
                         "gain up": m["gain_up"],
                         "phase [deg]": m["phase"],
                         "w_c [rad/s]": m["crossover"],
-                        "delay [ms]": 1e3 * m["delay"],
+                        "delay, whole samples [ms]": 1e3 * m["delay"],
+                        "phase / w_c [ms]": 1e3 * m["delay_at_phase"],
                         "closed loop |z|max": m["closed_rho"],
                     }
                 )

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import math
 
+import control
+import numpy as np
 import pytest
 
 from blocks.maglev import SIMULATION_PARAMS as P
@@ -16,18 +18,25 @@ from systems.maglev.sensorless import SENSORLESS_TUNING as T
 SETTINGS = dict(D.SETTINGS.resolve({}, study="digital"))
 
 
-@pytest.mark.parametrize("voltage", ["measured"])
+@pytest.mark.parametrize("voltage", ["measured", "command"])
 def test_grid_margins_of_the_short_buffer_model_are_the_bridges_margins_of_the_real_one(voltage):
     """With the probing off the Lemma-1 buffer drives nothing: the study's N = 1 model and grid reading
     give the margins ``systems.bridge.margins`` computes on the real 1 kHz loop (N = 10), to 1e-4."""
     real = digital_loop(1e-3, adc=False, probing=False, tuning=T.with_(R0=P.R), voltage=voltage)
     ref = margins(real, at="ctrl.u_C", t=SETTINGS["t_lin"], x="initial", band=3000.0)
     mine = D.sampled_margins("simulation", voltage, 1000.0, SETTINGS)
-    for name in ("gain_down", "gain_up", "phase", "crossover", "delay"):
+    for name in ("gain_down", "gain_up", "phase", "crossover"):
         assert getattr(ref, name) == pytest.approx(mine[name], rel=1e-4), name
+    assert ref.delay == pytest.approx(mine["delay_at_phase"], rel=1e-4)
+    # the whole-sample delay margin, against python-control's own closed loop of L z^-n
+    n = mine["delay_samples"]
+    L = loop_transfer(real, at="ctrl.u_C", t=SETTINGS["t_lin"], x="initial")
+    for k, stable in ((n, True), (n + 1, False)):
+        lag = control.tf([1.0], [1.0] + [0.0] * k, 1e-3)
+        poles = control.feedback(L * lag, 1).poles()
+        live = poles[np.abs(poles - 1.0) > 1e-6]  # the neutral flux-error mode sits at z = 1
+        assert (np.max(np.abs(live)) < 1.0) == stable, k
     assert mine["closed_loop_stable"] and ref.closed_loop_stable
-    L = loop_transfer(D.linear_loop("simulation", voltage, 1000.0, SETTINGS), at="ctrl.u_C", t=10.0, x="initial")
-    assert L.dt == 1e-3
 
 
 def test_continuous_limit_of_the_margins_is_the_averaged_continuous_loops():
@@ -36,7 +45,7 @@ def test_continuous_limit_of_the_margins_is_the_averaged_continuous_loops():
     m = D.sampled_margins("simulation", "command", 20000.0, SETTINGS)
     assert m["gain_up"] == pytest.approx(1.23, abs=0.03)
     assert m["phase"] == pytest.approx(13.9, abs=1.0)
-    assert m["delay"] == pytest.approx(2.99e-3, rel=0.1)
+    assert m["delay_at_phase"] == pytest.approx(2.99e-3, rel=0.1)
 
 
 @pytest.mark.slow
