@@ -50,7 +50,7 @@ import numpy as np
 from blocks import Constant, CurrentSensor, ProbingSignal, Sine, Sum
 from blocks.maglev import IDAPBC, SIMULATION_PARAMS, LevitatedBall
 from systems import Diagram, SimulationError, simulate
-from systems.bridge import linearize, operating_point
+from systems.bridge import delay_margin, linearize, operating_point
 from systems.floquet import NEUTRAL, floquet
 from systems.maglev.loops import IDA_PBC_GAINS
 from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
@@ -276,7 +276,7 @@ def cut_margins(cut: Diagram, point, t_lin: float, pade: int, band: float, harmo
         "gain margin up": min(up) if up else math.inf,
         "phase margin [deg]": pm,
         "w_gc [rad/s]": wgc,
-        "delay margin [ms]": 1e3 * math.radians(pm) / wgc if wgc > 0 and math.isfinite(pm) else math.nan,
+        "delay margin [ms]": 1e3 * delay_margin(pms, wgcs),
         "min abs(1 + L)": float(np.min(np.abs(1.0 + resp.frdata.ravel()))),
         "open-loop unstable slow poles": int(sum((p.real > 1e-6) and abs(p.imag) < band for p in ol)),
     }

@@ -14,7 +14,7 @@ averaged model (``systems.bridge.averaging``) about the periodic orbit. See
 from .errors import ApproximationWarning, LinearizationError, OperatingPointWarning, TimePeriodicWarning
 from .export import initial_state, to_control
 from .linearization import OperatingPoint, linearize, operating_point
-from .loops import Margins, loop_transfer, margins
+from .loops import Margins, delay_margin, loop_transfer, margins
 
 __all__ = [
     "to_control",
@@ -24,6 +24,7 @@ __all__ = [
     "OperatingPoint",
     "loop_transfer",
     "margins",
+    "delay_margin",
     "Margins",
     "ApproximationWarning",
     "LinearizationError",

@@ -27,7 +27,7 @@ from .linearization import operating_state, sampled_model, sampling
 from .model import as_diagram, build_models
 from .named import state_space
 
-__all__ = ["Margins", "loop_transfer", "margins"]
+__all__ = ["Margins", "delay_margin", "loop_transfer", "margins"]
 
 
 def loop_transfer(
@@ -112,7 +112,9 @@ class Margins:
     crossover : float
         That crossover [rad/s].
     delay : float
-        The delay margin [s]: that phase over that crossover.
+        The delay margin [s]: the least, over the gain crossovers, of each one's phase margin
+        over its frequency (a sampled loop loses stability at the first whole number of samples
+        at or above it); ``nan`` for a closed loop that is unstable already.
     distance : float
         The least distance of ``L(jw)`` to -1 over the grid (the modulus margin).
     unstable_poles : int
@@ -174,6 +176,22 @@ def _end_crossings(L) -> list[float]:
     return [1.0 / abs(v) for v in ends if np.isfinite(v) and v.real < 0.0 and abs(v.imag) <= 1e-9 * abs(v)]
 
 
+def delay_margin(pms, wgcs) -> float:
+    """The least delay [s] that brings some gain crossover to -180 deg: min over crossovers of phase margin / frequency.
+
+    Not the delay at the crossover of least phase margin: a later crossover with more phase margin
+    may be reached by a shorter delay, its phase turning faster (``-w tau``). ``pms`` [deg] and
+    ``wgcs`` [rad/s] as ``control.stability_margins(..., returnall=True)`` gives them.
+
+    Examples
+    --------
+    >>> round(delay_margin(np.array([90.0, 93.7]), np.array([0.5, 23.3])), 4)  # not pi / 2 / 0.5
+    0.0702
+    """
+    taus = [math.radians(pm % 360.0) / w for pm, w in zip(pms, wgcs) if w > 0 and math.isfinite(pm)]
+    return float(min(taus)) if taus else math.nan
+
+
 def margins(diagram: Diagram | Block, at: str, *, band: float | None = None, **kwargs) -> Margins:
     """The :class:`Margins` of ``diagram``'s loop opened at ``at``, in one line.
 
@@ -212,13 +230,14 @@ def margins(diagram: Diagram | Block, at: str, *, band: float | None = None, **k
     closed = loop_transfer(diagram, at, **{**kwargs, "cut_harmonics": False}) if kwargs.get("cut_harmonics") else L
     cl = np.linalg.eigvals(control.feedback(closed, 1).A) if closed.nstates else np.zeros(0)
     outside = (lambda p: np.abs(p) > 1 + 1e-9) if discrete else (lambda p: p.real > 1e-9)
+    stable = bool(not np.any(outside(cl)))
     return Margins(
         gain_down=float(max(down)) if down else math.nan,
         gain_up=float(min(up)) if up else math.inf,
         phase=pm,
         crossover=wgc,
-        delay=math.radians(pm) / wgc if wgc > 0 and math.isfinite(pm) else math.nan,
+        delay=delay_margin(pms, wgcs) if stable else math.nan,
         distance=float(np.min(np.abs(1.0 + resp.frdata.ravel()))),
         unstable_poles=int(np.sum(outside(ol))),
-        closed_loop_stable=bool(not np.any(outside(cl))),
+        closed_loop_stable=stable,
     )

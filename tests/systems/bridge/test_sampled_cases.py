@@ -182,7 +182,10 @@ def test_continuous_pi_around_an_unstable_plant_against_routh_and_python_control
     phase = math.degrees(math.atan2(kp * wc, ki) - math.pi / 2 + math.atan(wc))  # 180 + arg L(j wc)
     assert m.crossover == pytest.approx(wc, rel=1e-6) and m.phase == pytest.approx(phase, rel=1e-6)
     assert m.phase == pytest.approx(float(pms[0]), rel=1e-6)
-    assert m.delay == pytest.approx(math.radians(phase) / wc, rel=1e-6)
+    if kp > 1:
+        assert m.delay == pytest.approx(math.radians(phase) / wc, rel=1e-6)
+    else:  # unstable already: no delay margin
+        assert math.isnan(m.delay)
 
 
 def test_sampled_pi_around_an_unstable_plant_against_jury():
@@ -259,3 +262,21 @@ def test_gain_margins_at_zero_and_nyquist_frequency(case):
             assert _worst_pole(0.99 * up * L) < limit < _worst_pole(1.01 * up * L)
     assert m.gain_down == pytest.approx(down, rel=1e-6)
     assert m.gain_up == pytest.approx(up, rel=1e-6)
+
+
+def test_delay_margin_is_the_least_over_every_gain_crossover():
+    # L = 0.5 / s + 6 s / (s^2 + 0.4 s + 400) crosses |L| = 1 three times: at 0.496 rad/s with 90 deg, at
+    # 17.3 rad/s with -94 deg and at 23.3 rad/s with 93.7 deg. The least delay turning one of them to
+    # -180 deg is the last one's, 0.0702 s, not the 3.17 s of the crossover of least phase margin;
+    # a 12th-order Pade delay of 0.97 and 1.03 times it brackets the loss of stability
+    s = control.tf("s")
+    L = 0.5 / s + 6 * s / (s**2 + 0.4 * s + 400)
+    m = margins(_loop(Gain(1.0), L), at="ctrl.y")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, pms, _, _, wgcs, _ = control.stability_margins(L, returnall=True)
+        assert m.delay == pytest.approx(min(math.radians(p % 360) / w for p, w in zip(pms, wgcs)), rel=1e-6)
+        assert m.delay == pytest.approx(0.0702, abs=1e-4)
+        for factor, stable in ((0.97, True), (1.03, False)):
+            D = control.tf(*control.pade(factor * m.delay, 12))
+            assert (control.feedback(L * D, 1).poles().real.max() < 0) == stable
