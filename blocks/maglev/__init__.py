@@ -4,6 +4,7 @@ Everything here depends on :class:`BallParams`; the generic library (``blocks``)
 """
 
 from .controllers import BACKSTEPPING_GAINS, IDA_PBC_GAINS, IDAPBC, BacksteppingIntegral, IntegralStateFeedback
+from .digital import DigitalSensorless
 from .kalman import KALMAN_STATES, KalmanObserver
 from .observers import (
     AlgebraicFlux,
@@ -37,5 +38,6 @@ __all__ = [
     "AdaptiveFlux",
     "ripple_correction",
     "KalmanObserver",
+    "DigitalSensorless",
     "KALMAN_STATES",
 ]

@@ -192,6 +192,7 @@ class DigitalSensorless(Block):
         super().__init__(
             inputs={"i": 1, "q_ref": 1, "v": 1},
             outputs={"u_C": 1, "s": 1, "q_hat": 1, "lam_a": 1, "R_hat": 1, "p_f": 1, "lt": 1},
+            units={"i": "A", "q_ref": "m", "v": "V", "u_C": "V", "s": "V", "q_hat": "m", "lam_a": "Wb", "R_hat": "Ohm"},
             params={
                 "Ts": Param(Ts, positive, unit="s"),
                 "N": Param(float(N), positive),

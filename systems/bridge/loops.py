@@ -176,7 +176,7 @@ def _end_crossings(L) -> list[float]:
     return [1.0 / abs(v) for v in ends if np.isfinite(v) and v.real < 0.0 and abs(v.imag) <= 1e-9 * abs(v)]
 
 
-def delay_margin(pms, wgcs) -> float:
+def delay_margin(pms: Sequence[float], wgcs: Sequence[float]) -> float:
     """The least delay [s] that brings some gain crossover to -180 deg: min over crossovers of phase margin / frequency.
 
     Not the delay at the crossover of least phase margin: a later crossover with more phase margin
