@@ -58,6 +58,7 @@ from blocks.maglev import (
     LuenbergerMomentumObserver,
     VirtualOutput,
 )
+from blocks.maglev.catalogue import EXAMPLES as MAGLEV_EXAMPLES
 from blocks.maglev.plant import SIMULATION_PARAMS as P
 from blocks.validate import positive
 from systems import (
@@ -384,6 +385,8 @@ ELSEWHERE = {
     "Sum": {"signs"},
     "LTI": {"n", "m", "r", "A", "B", "C", "D"},
     "DiscreteLTI": {"n", "m", "r", "A", "B", "C", "D"},
+    "DiscreteObserver": {"n", "m", "r", "A", "B", "C", "D"},
+    "DigitalSensorless": {"*"},  # its 30 parameters: tests/blocks/maglev/test_digital.py
     "Delay": {"d"},
     "WZOH": {"w"},
     "Playback": {"interpolate", "t", "values"},
@@ -457,6 +460,8 @@ def test_the_tables_cover_every_parameter_of_every_library_block():
         Sum=Sum(),
         LTI=LTI(control.tf([1.0], [1.0, 1.0])),
         DiscreteLTI=blocks.DiscreteLTI(control.tf([1.0], [1.0, 1.0]), 0.1),
+        DiscreteObserver=blocks.DiscreteObserver(([[0.5]], [[1.0]], [[1.0]], [[0.0]]), [[0.2]], 0.1),
+        DigitalSensorless=MAGLEV_EXAMPLES["DigitalSensorless"](),
         Delay=Delay(0.1),
         WZOH=WZOH(0.1),
         Playback=Playback([0.0, 1.0], [1.0, 2.0]),
