@@ -29,7 +29,10 @@ STUDIES: dict[str, tuple[str, str]] = {
     ),
     "digital": ("studies.digital", "the sensorless loop at 20 kHz .. 400 Hz: ADC, ZOH, a sample of delay, margins"),
     "kalman-loop": ("studies.kalman_loop", "sensorless loops on the EKF's, UKF's estimates, probing or not"),
-    "robustness": ("studies.robustness", "what a rig does to each estimator and the sensorless loop: where each breaks"),
+    "robustness": (
+        "studies.robustness",
+        "what a rig does to each estimator and the sensorless loop: where each breaks",
+    ),
     "experiment": ("studies.experiment", "Figs. 6-8: the rig's loop in simulation; the flux scheme at the rig's 33 Hz"),
     "replay": ("studies.replay", "a recording of t, u, i (and q) through any observer, offline, with its artefacts"),
     "probing": ("studies.probing", "claim 5: position bias and jitter, sensorless tracking, against eps and A0"),
