@@ -156,8 +156,9 @@ def grid_margins(L, points: int = 20000) -> dict:
     Read from ``L(e^{j w Ts})`` on a log grid from 0.1 rad/s to 0.999 of the Nyquist frequency, crossings
     linearly interpolated: ``gain_up`` the least ``1 / |L|`` > 1 where the phase crosses -180 deg,
     ``gain_down`` the largest < 1; ``phase`` the ``180 + arg L`` of least magnitude where ``|L| = 1``,
-    at ``w_c``; ``delay_at_phase = phase / w_c`` (what ``systems.bridge.margins`` reports as its delay
-    margin, optimistic when another crossover closes first). The closed loop ``1 / (1 + L)`` is judged from
+    at ``w_c``; ``delay_at_phase = phase / w_c`` (optimistic when another crossover closes first) and
+    ``delay_crossovers``, the least of each crossover's phase margin over its frequency (what
+    ``systems.bridge.margins`` reports). The closed loop ``1 / (1 + L)`` is judged from
     its eigenvalues (``A - B (1 + D)^-1 C``) but those within 1e-7 of ``z = 1`` (``neutral``: with the
     probing off, the flux error is not observed and stays where it is); ``delay_samples`` is the
     largest number ``n`` of whole samples of extra delay ``z^-n`` that keeps it stable (exact; -1 if
@@ -179,14 +180,17 @@ def grid_margins(L, points: int = 20000) -> dict:
         else:
             out["gain_down"] = g if math.isnan(out["gain_down"]) else max(out["gain_down"], g)
     mag = np.abs(H) - 1.0
+    taus = []
     for j in np.nonzero(np.sign(mag[:-1]) != np.sign(mag[1:]))[0]:
         f = mag[j] / (mag[j] - mag[j + 1])
         wc = w[j] + f * (w[j + 1] - w[j])
         ph = math.degrees(np.angle(H[j] + f * (H[j + 1] - H[j])))
         pm = (ph % 360.0) - 180.0
+        taus.append(math.radians(pm % 360.0) / wc)
         if math.isnan(out["phase"]) or abs(pm) < abs(out["phase"]):
             out["phase"], out["crossover"] = pm, wc
     out["delay_at_phase"] = math.radians(out["phase"]) / out["crossover"] if out["phase"] > 0 else math.nan
+    out["delay_crossovers"] = min(taus) if taus else math.nan  # systems.bridge.delay_margin's reading
     out["closed_rho"], out["neutral"] = closed_radius(A, B, C, D, 0)
     out["closed_loop_stable"] = bool(out["closed_rho"] < 1.0)
     n = 0

@@ -27,7 +27,8 @@ def test_grid_margins_of_the_short_buffer_model_are_the_bridges_margins_of_the_r
     mine = D.sampled_margins("simulation", voltage, 1000.0, SETTINGS)
     for name in ("gain_down", "gain_up", "phase", "crossover"):
         assert getattr(ref, name) == pytest.approx(mine[name], rel=1e-4), name
-    assert ref.delay == pytest.approx(mine["delay_at_phase"], rel=1e-4)
+    assert ref.delay == pytest.approx(mine["delay_crossovers"], rel=1e-4)
+    assert ref.delay <= mine["delay_at_phase"] * (1 + 1e-6)  # the least over every crossover
     # the whole-sample delay margin, against python-control's own closed loop of L z^-n
     n = mine["delay_samples"]
     L = loop_transfer(real, at="ctrl.u_C", t=SETTINGS["t_lin"], x="initial")
