@@ -422,8 +422,8 @@ def report(ctx, s, loops, per, marg, bracket_runs, cost) -> None:
         f"RK4 at min({s['dt']:g} s, Ts). Intervals: {100 * LEVEL:g} % (held: Clopper-Pearson; means: Student t "
         f"over the held runs). Margins at `ctrl.u_C` from the bridge's exact sampled-data loop transfer, probing off, "
         f"at rest, t = {s['t_lin']:g} s. The delay margin is exact in whole samples (the largest extra z^-n "
-        "that keeps the closed loop stable); phase / w_c, what `systems.bridge.margins` reports, is beside it: "
-        "it misses crossovers that close first."
+        "that keeps the closed loop stable); phase / w_c at the crossover of least phase margin is beside it: "
+        "it misses crossovers that close first (`systems.bridge.margins` takes the least over all of them)."
     )
     ctx.headline["lowest_rate_held"], ctx.headline["lowest_rate_with_margins"] = {}, {}
     for name in s["columns"]:
