@@ -88,8 +88,8 @@ def check_settings(s: dict) -> None:
         if not 0.0 <= window[0] < window[1] <= s[what]:
             raise SettingError(f"setting '{what}' = {s[what]!r}: its window {window} must lie inside it, start < end")
     for label in s["ukf_points"]:
-        if label != "base" and label.split("=")[0] not in AXES:
-            raise SettingError(f"setting 'ukf_points': {label!r} is not 'base' nor 'AXIS=VALUE' of {list(AXES)}")
+        if label not in ("base", "all") and label.split("=")[0] not in AXES:
+            raise SettingError(f"setting 'ukf_points': {label!r} is not 'all', 'base' nor 'AXIS=VALUE' of {list(AXES)}")
     if not s["t_final"] > 2.0:
         raise SettingError(f"setting 't_final' = {s['t_final']!r}: the sensorless loop needs a hold window after 2 s")
 
@@ -139,8 +139,8 @@ SETTINGS = Settings(
     Setting("kf_P0_std", [0.01, 1e-3, 1e-3, 1.5], "the Kalman filters' initial standard deviations", check=length(4)),
     Setting(
         "ukf_points",
-        ["base", "noise=0.01", "R0=0.5"],
-        "the points the UKF runs on: 'base' or 'AXIS=VALUE'",
+        ["all"],
+        "the points the UKF runs on: 'all', 'base' or 'AXIS=VALUE'",
         type=list[str],
     ),
     Setting("t_final", 5.0, "the sensorless loop's runs [s] (0 / -1 mm pulse, period 4 s)", check=positive),
@@ -216,7 +216,9 @@ def cases(s: dict) -> list[tuple[str, str, str, Case]]:
                 todo = [("observers", observers_run, {"spec": spec, "run": run})]
                 kinds = ["ekf"] + (
                     ["ukf"]
-                    if label in s["ukf_points"] or (label == base_label(s) and "base" in s["ukf_points"])
+                    if "all" in s["ukf_points"]
+                    or label in s["ukf_points"]
+                    or (label == base_label(s) and "base" in s["ukf_points"])
                     else []
                 )
                 todo += [
