@@ -49,9 +49,13 @@ def test_every_point_has_every_seed_and_noise_free_seeds_share_one_run():
     # no noise: the 20 seeds are one run (one key), computed once by the sweep
     keys = {json.dumps(c.key, sort_keys=True, default=str) for c in per[("noise=0.0", "observers")]}
     assert len(keys) == 1
-    # the UKF runs on its points only, the EKF everywhere
-    assert {lab for lab, g in per if g == "ukf"} == {"noise=0.0002", "noise=0.01", "R0=0.5"}
-    assert {lab for lab, g in per if g == "ekf"} == {lab for lab, g in per if g == "observers"}
+    # by default both filters run everywhere; ukf_points cuts the UKF to the points named
+    everywhere = {lab for lab, g in per if g == "observers"}
+    assert {lab for lab, g in per if g == "ukf"} == {lab for lab, g in per if g == "ekf"} == everywhere
+    cut = {
+        lab for _, lab, g, _ in cases(SETTINGS.resolve({"ukf_points": ["base", "noise=0.01", "R0=0.5"]})) if g == "ukf"
+    }
+    assert cut == {"noise=0.0002", "noise=0.01", "R0=0.5"}
 
 
 def test_a_kalman_period_off_the_step_grid_is_refused():
