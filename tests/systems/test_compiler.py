@@ -367,6 +367,7 @@ def test_disk_cache_is_reused_across_processes(tmp_path):
     assert abs(first["y"] - 2.0 * (1 - math.exp(-3.0))) < 1e-8
 
 
+@pytest.mark.slow  # compiles the paper's plant loop
 def test_ball_at_magnet_stop_matches():
     from blocks.maglev import SIMULATION_PARAMS, LevitatedBall
 
@@ -414,6 +415,7 @@ def _pruned_diagram() -> Diagram:
     return d
 
 
+@pytest.mark.slow  # compiles twice
 def test_unread_outputs_are_skipped_after_stage_0(monkeypatch):
     from systems import Schedule, codegen
 

@@ -14,6 +14,8 @@ from systems.simulate import feed_inputs
 pytestmark = pytest.mark.usefixtures("cache_dir")  # tests/systems/conftest.py: a fresh disk cache
 
 ENGINES = ["interpreted", "compiled"]
+# the compiled runs are slow (a compile each): the fast suite checks the interpreted engine and the bitwise test
+BOTH = ["interpreted", pytest.param("compiled", marks=pytest.mark.slow)]
 
 
 def _equal(a, b):
@@ -40,7 +42,7 @@ def loop(x_int=0.0, x_vec=(0.0, 0.0), x_disc=(0.0,)) -> Diagram:
 # -- x0 ---------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("engine", BOTH)
 def test_x0_equals_blocks_built_with_that_state(engine):
     given = simulate(loop(), 0.3, 1e-3, engine=engine, x0={"i.x": 1.5, "v": [1.0, -0.5], "z.x": 2.0})
     built = simulate(loop(1.5, (1.0, -0.5), (2.0,)), 0.3, 1e-3, engine=engine)
@@ -98,7 +100,7 @@ def test_a_parameter_given_as_a_state_names_params():
         simulate(d, 0.01, 1e-3, engine="interpreted", x0={"f.a": 1.0})
 
 
-@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("engine", BOTH)
 def test_batch_over_initial_states_equals_single_runs(engine):
     starts = [0.5, 1.0, -2.0]
     batch = simulate_batch(loop(), 0.2, 1e-3, x0={"i.x": starts, "v": [[1, 0], [0, 1], [1, 1]]}, engine=engine)
@@ -138,7 +140,7 @@ def integrator_with_input() -> Diagram:
     return d
 
 
-@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("engine", BOTH)
 def test_interpolated_data_is_integrated_exactly(engine):
     # a piecewise-linear input with its corners on the step grid: RK4 integrates each piece exactly
     t = np.array([0.0, 0.25, 0.5, 1.0])
@@ -149,7 +151,7 @@ def test_interpolated_data_is_integrated_exactly(engine):
     np.testing.assert_allclose(res["r"], np.interp(res.t, t, u), rtol=0, atol=1e-15)
 
 
-@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("engine", BOTH)
 def test_held_data_is_held_over_each_step(engine):
     t = np.arange(11) * 0.1
     u = np.arange(11.0) ** 2
@@ -168,7 +170,7 @@ def test_inputs_give_bitwise_equal_engines_and_the_recorded_names():
     assert runs[0].signals == ["y", "r", "i.y"]
 
 
-@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("engine", BOTH)
 def test_a_callable_is_read_at_every_stage(engine):
     # the integral of cos by RK4 is Simpson's rule on each step: error <= T h^4 / 2880 = 3.5e-12
     res = simulate(integrator_with_input(), 1.0, 1e-2, inputs={"r": np.cos}, engine=engine)

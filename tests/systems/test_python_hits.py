@@ -134,6 +134,7 @@ def _python_blocks(d: Diagram) -> list:
     return [leaf.block for leaf in Schedule.build(d).leaves if getattr(leaf.block, "python_only", False)]
 
 
+@pytest.mark.slow  # two cold compiles
 def test_a_python_guard_stops_both_engines_alike(cache_dir):
     d = _diagram(limit=0.3, gain=3.0)  # positive feedback: the filter state grows until its guard fires
     errs = []
@@ -280,6 +281,7 @@ class PyBreaks(PyFilter):
             xn[0] = math.nan
 
 
+@pytest.mark.slow  # two cold compiles
 def test_a_nan_from_a_python_block_stops_both_engines_alike(cache_dir):
     d = _diagram()
     d.blocks["py"] = PyBreaks(5 * DT, d=0.2)  # the same ports: the diagram's wiring holds
