@@ -23,7 +23,7 @@ from .errors import SimulationError
 from .result import Result
 from .runtime import Plan, make_result, parameters, plan_run, record_buffer, run_outcome, start_state
 from .schedule import Schedule
-from .simulate import check_engine, choose_engine, feed_inputs
+from .simulate import check_engine, choose_engine, feed_inputs, python_hits
 
 __all__ = ["run_seed", "seed_params", "simulate_batch"]
 
@@ -219,7 +219,8 @@ def simulate_batch(
     n_steps = plan.n_steps
     Ps, X0s = _runs(plan.sched, params, seeds, x0)
     rec = record_buffer(plan, n_steps, Ps.shape[0])  # every run's record, checked before any run
-    compiled = choose_engine(plan.sched, n_steps * plan.method.stages * Ps.shape[0], engine)
+    runs = Ps.shape[0]
+    compiled = choose_engine(plan.sched, n_steps * plan.method.stages * runs, engine, python_hits(plan, n_steps) * runs)
     if compiled is not None:
         outcomes = compiled.run_batch(plan, Ps, n_steps, progress, threads, rec, X0s)
     else:

@@ -234,6 +234,11 @@ class Source:
     python: list[str] = field(default_factory=list)  # Python-only leaves, index j in RunArrays.pyflag
     python_out: list[tuple[int, int]] = field(default_factory=list)  # leaf j's slice of RunArrays.pyout
 
+    @property
+    def python_width(self) -> int:
+        """The length of ``RunArrays.pyout``: the Python-only leaves' outputs, end to end."""
+        return self.python_out[-1][1] if self.python_out else 0
+
 
 def _runs(dst, src) -> list[tuple[int, int, int]]:
     """Group index pairs into contiguous ``(dst0, src0, length)`` runs."""
@@ -368,7 +373,7 @@ class _Leaves:
         j = len(self.src.python)
         self.src.python.append(leaf.name)
         y0, ny = leaf.y.start, leaf.y.stop - leaf.y.start
-        o = sum(hi - lo for lo, hi in self.src.python_out)
+        o = self.src.python_width
         self.src.python_out.append((o, o + ny))
         fed = leaf.gather_dst.size and leaf.block.has_feedthrough()
         body = _copy("ub", "sig", (leaf.gather_dst, leaf.gather_src)) if fed else []
@@ -520,7 +525,7 @@ def _prologue(sched: Schedule, leaves: _Leaves, counters: list[tuple[str, str]])
     NC, ND, NU = sched.n_cont, sched.n_disc, sched.n_inputs
     sizes = {"P": sched.n_params, "xc": NC, "xd": ND, "sig": sched.n_signals, "ub": NU, "xs": NC, "xn": ND, "ub0": NU}
     if leaves.src.python:
-        sizes |= {"pyout": sum(hi - lo for lo, hi in leaves.src.python_out), "pyflag": 2 * len(leaves.src.python)}
+        sizes |= {"pyout": leaves.src.python_width, "pyflag": 2 * len(leaves.src.python)}
     L += ["    if " + " or ".join(f"{n}.size != {v}" for n, v in sizes.items()) + f" or kst.shape != (S, {NC}):"]
     L += [f"        return {SHAPE}, k0, n_rec, -1, 0.0"]
     for e, v in leaves.views.items():

@@ -1040,7 +1040,7 @@ class CompiledDiagram:
             kst=np.zeros((m.stages, sched.n_cont)),
             delay_buf=np.zeros(int(offsets[-1])),
             rec=record_buffer(plan, n_steps) if rec is None else rec,
-            pyout=np.zeros(sum(hi - lo for lo, hi in self.src.python_out)),
+            pyout=np.zeros(self.src.python_width),
             pyflag=np.zeros(2 * len(self.src.python)),
         )
         return data, arrays
@@ -1122,9 +1122,7 @@ class CompiledDiagram:
             raise ValueError("the plan was built for a diagram of another structure; compile that diagram")
         self.ensure_compiled()
         data, arrays = self.step_arguments(plan, P, n_steps, rec, x0)
-        steps = self.stepper(plan, data, arrays)
-        with np.errstate(all="ignore") if self.src.python else contextlib.nullcontext():
-            return drive(plan, data.P, n_steps, steps, arrays, arrays.rec, "compiled", progress)
+        return drive(plan, data.P, n_steps, self.stepper(plan, data, arrays), arrays, arrays.rec, "compiled", progress)
 
     def stepper(self, plan: Plan, data: codegen.RunData, arrays: codegen.RunArrays):
         """``steps(k0, k1, n_rec)`` of ``runtime.drive`` over the step loop, the Python-only leaves run between its segments.
@@ -1155,8 +1153,7 @@ class CompiledDiagram:
         for off, N, past in zip(data.delay_offset, data.delay_steps, state.past):
             ring = arrays.delay_buf[off : off + past.size].reshape(past.shape)
             ring[EngineState.slots(state.k, int(N))] = past
-        with np.errstate(all="ignore") if self.src.python else contextlib.nullcontext():
-            status, k, _n_rec, leaf, code = self.stepper(plan, data, arrays)(state.k, state.k + n, 0)
+        status, k, _n_rec, leaf, code = self.stepper(plan, data, arrays)(state.k, state.k + n, 0)
         if status == GUARD:
             raise guard_error(plan, leaf, code, k, make_result(plan, rec, 0, plan.info(n, "compiled")))
         if status != OK:
@@ -1284,7 +1281,15 @@ class PythonLeaves:
                 self.flag[2 * j + 1] = blk.guard(t, x, u, p)
 
     def steps(self, k0: int, k1: int, n_rec: int) -> tuple:
-        """Steps ``k0 .. k1 - 1``, as ``runtime.drive`` runs them: the status of the first stop, or ``OK``."""
+        """Steps ``k0 .. k1 - 1``, as ``runtime.drive`` runs them: the status of the first stop, or ``OK``.
+
+        numpy's warnings are off while the Python kernels run, as in the interpreted engine: a
+        non-finite value is the run's error (``runtime.drive``), not a warning.
+        """
+        with np.errstate(all="ignore"):
+            return self._steps(k0, k1, n_rec)
+
+    def _steps(self, k0: int, k1: int, n_rec: int) -> tuple:
         if not self.guards_set:
             self._guards(k0 * self.dt)
             self.guards_set = True

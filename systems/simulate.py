@@ -23,7 +23,7 @@ from .diagram import Diagram
 from .errors import DiagramError, SimulationError, suggest
 from .methods import method as get_method
 from .result import Result
-from .runtime import n_steps_for, set_up, start_state
+from .runtime import Plan, n_steps_for, set_up, start_state
 from .schedule import Schedule
 
 ENGINES = ("auto", "compiled", "interpreted")
@@ -144,8 +144,7 @@ def simulate(
         diagram = feed_inputs(diagram, inputs, t_final, dt, method, interpolate)
     plan, P, rec = set_up(diagram, t_final, dt, method, record, record_every, params)
     X0 = start_state(plan.sched, x0)
-    py = [n for n in compiler.python_only_blocks(plan.sched) if n in plan.period_steps]
-    hits = sum(plan.n_steps // plan.period_steps[name] + 1 for name in py)
+    hits = python_hits(plan, plan.n_steps)
     compiled = choose_engine(plan.sched, plan.n_steps * plan.method.stages, engine, python_hits=hits)
     if compiled is not None:
         return compiled.run(plan, P, plan.n_steps, progress, rec, X0)
@@ -161,6 +160,13 @@ def check_engine(engine, valid: Sequence[str] = ENGINES) -> None:
     """
     if not isinstance(engine, str) or engine not in valid:
         raise ValueError(f"unknown engine {engine!r}; valid engines: {', '.join(valid)}")
+
+
+def python_hits(plan: Plan, n_steps: int) -> int:
+    """The sample hits of the Python-only discrete blocks in ``n_steps`` steps of ``plan``, hit 0 included."""
+    return sum(
+        n_steps // plan.period_steps[n] + 1 for n in compiler.python_only_blocks(plan.sched) if n in plan.period_steps
+    )
 
 
 def estimated_times(sched: Schedule, n_stage_evals: int, state: str, python_hits: int = 0) -> tuple[float, float]:
@@ -229,6 +235,7 @@ __all__ = [
     "check_engine",
     "choose_engine",
     "estimated_times",
+    "python_hits",
     "feed_inputs",
     "n_steps_for",
     "DiagramError",
