@@ -24,7 +24,7 @@ from blocks import Block, Constant, CurrentSensor, Delay, Gain, Quantizer, Satur
 from blocks.maglev import SIMULATION_PARAMS, BallParams, LevitatedBall
 from blocks.maglev.digital import DigitalSensorless
 from blocks.maglev.plant import check_params
-from blocks.validate import nonnegative, positive
+from blocks.validate import Within, integer, nonnegative, positive
 
 from ..diagram import Diagram
 from ..result import Result
@@ -47,6 +47,8 @@ __all__ = [
 #: The current ADC's range [A] and resolution: 0..3 A, 12 bits (LSB 0.73 mA; docs/digital.md says why).
 ADC_RANGE = (0.0, 3.0)
 ADC_BITS = 12
+#: The check of ``adc_bits``.
+_BITS = integer("a whole number in [1, 24]", Within(1, 24))
 #: What the flux observer integrates (:func:`digital_loop`).
 VOLTAGES = ("command", "measured")
 
@@ -143,6 +145,38 @@ class DigitalLoop(Diagram):
         return simulate(self, t_final, dt, **kwargs)
 
 
+def _adc(loop: Diagram, signal: str, low: float, high: float, bits: int) -> str:
+    """The ADC on ``signal``: saturated to ``[low, high]``, quantized in ``2**bits`` steps; its output's name."""
+    loop.add("adc_range", Saturation(low, high))
+    loop.add("adc", Quantizer((high - low) / 2**bits, offset=low))
+    loop.connect(signal, "adc_range.u")
+    loop.connect("adc_range.y", "adc.u")
+    return "adc.y"
+
+
+def _actuator(loop: Diagram, ctrl: DigitalSensorless, gain: float, delay: float, at: float | None) -> None:
+    """``ctrl.u_C`` to ``u.u1`` through the gain and the delay, from time ``at`` on if given."""
+    initial = float(ctrl.x0[6])  # the controller's held u_C before its first hit
+    if at is not None:  # u_C -> [direct | delayed] -> [direct | gain] -> u, switched in time
+        never = 1e300
+        loop.add("delay", Delay(delay if delay > 0.0 else ctrl.sample_period, initial=initial))
+        loop.add("switch_delay", TimeSwitch(at if delay > 0.0 else never))
+        loop.add("switch_gain", TimeSwitch(at if gain != 1.0 else never))
+        loop.connect("ctrl.u_C", "delay.u", "switch_delay.u1")
+        loop.connect("delay.y", "switch_delay.u2")
+        loop.connect("switch_delay.y", "gain.u", "switch_gain.u1")
+        loop.connect("gain.y", "switch_gain.u2")
+        loop.connect("switch_gain.y", "u.u1")
+    elif delay > 0.0:
+        loop.connect("ctrl.u_C", "gain.u")
+        loop.add("delay", Delay(delay, initial=initial))
+        loop.connect("gain.y", "delay.u")
+        loop.connect("delay.y", "u.u1")
+    else:
+        loop.connect("ctrl.u_C", "gain.u")
+        loop.connect("gain.y", "u.u1")
+
+
 def digital_loop(
     sample_period: float,
     *,
@@ -215,9 +249,7 @@ def digital_loop(
     low, high = (float(v) for v in adc_range)
     if not low < high:
         raise ValueError(f"{who}: adc_range must be (low, high) with low < high, got {adc_range!r}")
-    bits = int(adc_bits)
-    if bits != adc_bits or not 1 <= bits <= 24:
-        raise ValueError(f"{who}: adc_bits must be a whole number in [1, 24], got {adc_bits!r}")
+    bits = _BITS(who, "adc_bits", adc_bits)
     if voltage not in VOLTAGES:
         raise ValueError(f"{who}: voltage must be one of {VOLTAGES}, got {voltage!r}")
     ctrl = digital_controller(sample_period, M, tuning, probing=probing, measured=voltage == "measured")
@@ -226,13 +258,7 @@ def digital_loop(
     loop.add("ball", LevitatedBall(P, x0))
     loop.add("sensor", CurrentSensor(noise, seed, 0.0, noise_period))
     loop.connect("ball.i", "sensor.i")
-    current = "sensor.i_meas"
-    if adc:
-        loop.add("adc_range", Saturation(low, high))
-        loop.add("adc", Quantizer((high - low) / 2**bits, offset=low))
-        loop.connect("sensor.i_meas", "adc_range.u")
-        loop.connect("adc_range.y", "adc.u")
-        current = "adc.y"
+    current = _adc(loop, "sensor.i_meas", low, high, bits) if adc else "sensor.i_meas"
     loop.add("ctrl", ctrl)
     loop.add("ref", Constant(0.0) if reference is None and not probing else reference or pulse_reference())
     loop.add("R", Constant(P.R))
@@ -240,25 +266,8 @@ def digital_loop(
     loop.add("u", Sum("++"))
     loop.connect(current, "ctrl.i")
     loop.connect(f"ref.{loop.blocks['ref'].outputs[0].name}", "ctrl.q_ref")
-    if perturb_at is not None:  # u_C -> [direct | delayed] -> [direct | gain] -> u, switched in time
-        at = nonnegative(who, "perturb_at", perturb_at)
-        never = 1e300
-        loop.add("delay", Delay(delay if delay > 0.0 else ctrl.sample_period, initial=float(ctrl.x0[6])))
-        loop.add("switch_delay", TimeSwitch(at if delay > 0.0 else never))
-        loop.add("switch_gain", TimeSwitch(at if gain != 1.0 else never))
-        loop.connect("ctrl.u_C", "delay.u", "switch_delay.u1")
-        loop.connect("delay.y", "switch_delay.u2")
-        loop.connect("switch_delay.y", "gain.u", "switch_gain.u1")
-        loop.connect("gain.y", "switch_gain.u2")
-        loop.connect("switch_gain.y", "u.u1")
-    elif delay > 0.0:
-        loop.connect("ctrl.u_C", "gain.u")
-        loop.add("delay", Delay(delay, initial=float(ctrl.x0[6])))
-        loop.connect("gain.y", "delay.u")
-        loop.connect("delay.y", "u.u1")
-    else:
-        loop.connect("ctrl.u_C", "gain.u")
-        loop.connect("gain.y", "u.u1")
+    at = None if perturb_at is None else nonnegative(who, "perturb_at", perturb_at)
+    _actuator(loop, ctrl, gain, delay, at)
     loop.connect("ctrl.s", "u.u2")
     loop.connect("u.y", "ball.u", "ctrl.v")
     for name in ("q", "lam", "p", "i"):
