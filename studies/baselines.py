@@ -81,7 +81,7 @@ from .metrics import (
     window_mask,
     with_interval,
 )
-from .paper import NOISE_PERIOD, averaged_start_flux, loop_mode_hz, noise_period
+from .paper import NOISE_PERIOD, averaged_start_flux, checked_step, loop_mode_hz, noise_period
 from .settings import (
     ENGINE,
     Setting,
@@ -118,11 +118,7 @@ IN_LOOP = {"adaptive": "obs", "sliding": "sw", "sliding_R0": "swR0"}
 # -- settings ----------------------------------------------------------------
 def check_settings(s: dict) -> None:
     """The periods against the step, the figure's seed among the seeds."""
-    dt = SIMULATION_TUNING.eps / s["steps_per_period"]
-    try:
-        SIMULATION_TUNING.check_dt(dt)
-    except ValueError as err:
-        raise SettingError(f"setting 'steps_per_period' = {s['steps_per_period']}: {err}") from None
+    dt = checked_step(s)
     whole_steps(s["horizon"], dt, "setting 'horizon'")
     whole_steps(s["kf_period"], dt, "setting 'kf_period'")
     for period in s["noise_periods"]:
@@ -135,6 +131,23 @@ def check_settings(s: dict) -> None:
     for engine in s["cost_engines"]:
         whole_steps(s[f"cost_horizon_{engine}"], dt, f"setting 'cost_horizon_{engine}'")
 
+
+#: The Kalman filters' tuning, shared by the studies that run them (``replay``, ``robustness``).
+KALMAN_SETTINGS = (
+    Setting(
+        "kf_Q_diag",
+        [1e-6**2, 1e-8**2, 1e-7**2, 1e-4**2],
+        "the Kalman filters' process-noise variances of (lambda, q, p, R) per sample",
+        check=(length(4), each(non_negative)),
+    ),
+    Setting("kf_R_meas", 3e-6, "the Kalman filters' measurement-noise variance [A^2]", check=positive),
+    Setting(
+        "kf_P0_std",
+        [0.01, 1e-3, 1e-3, 1.5],
+        "the Kalman filters' initial standard deviations of (lambda, q, p, R)",
+        check=(length(4), each(positive)),
+    ),
+)
 
 SETTINGS = Settings(
     Setting("steps_per_period", 30, "RK4 steps per probing period eps (dt = eps / steps_per_period)", check=positive),
@@ -175,19 +188,7 @@ SETTINGS = Settings(
         "the Kalman filters' sample period (a whole number of steps) [s]",
         check=positive,
     ),
-    Setting(
-        "kf_Q_diag",
-        [1e-6**2, 1e-8**2, 1e-7**2, 1e-4**2],
-        "the Kalman filters' process-noise variances of (lambda, q, p, R) per sample",
-        check=(length(4), each(non_negative)),
-    ),
-    Setting("kf_R_meas", 3e-6, "the Kalman filters' measurement-noise variance [A^2]", check=positive),
-    Setting(
-        "kf_P0_std",
-        [0.01, 1e-3, 1e-3, 1.5],
-        "the Kalman filters' initial standard deviations of (lambda, q, p, R)",
-        check=(length(4), each(positive)),
-    ),
+    *KALMAN_SETTINGS,
     Setting(
         "kf_align",
         "posterior",

@@ -57,7 +57,7 @@ from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver, Observe
 
 from .common import StudyContext, matplotlib_pyplot, table, warm_up
 from .metrics import error_db_deg, lock_in
-from .paper import state_feedback_polynomial
+from .paper import checked_step, state_feedback_polynomial
 from .settings import ENGINE, Setting, SettingError, Settings, each, non_negative, nonempty, positive, whole_steps
 from .sweep import Case
 
@@ -66,12 +66,7 @@ P, T = SIMULATION_PARAMS, SIMULATION_TUNING
 
 def check_settings(s: dict) -> None:
     """The step against the probing and the horizons, and a lock-in window of whole periods of every tone."""
-    N = s["steps_per_period"]
-    dt = T.eps / N
-    try:
-        T.check_dt(dt)
-    except ValueError as err:
-        raise SettingError(f"setting 'steps_per_period' = {N}: {err}") from None
+    dt = checked_step(s)
     whole_steps(s["t_sim"], dt, "setting 't_sim'")
     whole_steps(s["t_sim_ce"], dt, "setting 't_sim_ce'")
     window, slowest = s["t_sim"] - s["t_skip"], min(s["freqs_hz"])

@@ -19,7 +19,7 @@ from systems.maglev.loops import (
     paper_loop,
     pulse_reference,
 )
-from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver
+from systems.maglev.observer import SIMULATION_TUNING, AdaptiveObserver, ObserverTuning
 from systems.maglev.sliding_window import SLIDING_WINDOW_TUNING, SlidingWindowObserver
 
 from .settings import ENGINE, Rule, Setting, SettingError, non_negative, positive, whole_steps
@@ -165,13 +165,22 @@ LOOP_SETTINGS = (
 )
 
 
-def check_loop_settings(s: dict) -> float:
-    """The checks of :data:`LOOP_SETTINGS` and ``noise_periods`` together; returns ``dt``."""
-    dt = T.eps / s["steps_per_period"]
+def checked_step(s: dict, tuning: ObserverTuning = T) -> float:
+    """``dt = eps / steps_per_period`` of the settings ``s``, checked against ``tuning``'s delays and windows.
+
+    A step the observer cannot take is a ``SettingError`` naming ``steps_per_period``.
+    """
+    dt = tuning.eps / s["steps_per_period"]
     try:
-        T.check_dt(dt)
+        tuning.check_dt(dt)
     except ValueError as err:
         raise SettingError(f"setting 'steps_per_period' = {s['steps_per_period']}: {err}") from None
+    return dt
+
+
+def check_loop_settings(s: dict) -> float:
+    """The checks of :data:`LOOP_SETTINGS` and ``noise_periods`` together; returns ``dt``."""
+    dt = checked_step(s)
     whole_steps(s["t_final"], dt, "setting 't_final'")
     for per in s["noise_periods"]:
         if per != "step":

@@ -46,7 +46,7 @@ from blocks.timing import TOL
 from systems import SimulationError, simulate
 from systems.maglev.observer import SIMULATION_TUNING
 
-from .baselines import estimator_makers, replay_diagram
+from .baselines import KALMAN_SETTINGS, estimator_makers, replay_diagram
 from .common import StudyContext, matplotlib_pyplot, table
 from .metrics import mean_ci, with_interval
 from .recording import SEED, add_artefacts, simulate_truth
@@ -60,7 +60,7 @@ from .recording_file import (
     resolve_file,
     sample_timing,
 )
-from .settings import ENGINE, Setting, SettingError, Settings, each, length, non_negative, nonempty, positive
+from .settings import ENGINE, Setting, SettingError, Settings, non_negative, nonempty, positive
 from .sweep import Case
 
 #: Bump to invalidate cached runs when the computation changes.
@@ -109,19 +109,7 @@ SETTINGS = Settings(
     Setting("lam0", P.flux_eq, "every observer's initial flux estimate [Wb]"),
     Setting("p0", 0.0, "every observer's initial momentum estimate [kg m/s]"),
     Setting("R0", 1.0, "the initial resistance estimate [Ohm]", check=positive),
-    Setting(
-        "kf_Q_diag",
-        [1e-6**2, 1e-8**2, 1e-7**2, 1e-4**2],
-        "the Kalman filters' process-noise variances of (lambda, q, p, R) per sample",
-        check=(length(4), each(non_negative)),
-    ),
-    Setting("kf_R_meas", 3e-6, "the Kalman filters' current-noise variance [A^2]", check=positive),
-    Setting(
-        "kf_P0_std",
-        [0.01, 1e-3, 1e-3, 1.5],
-        "the Kalman filters' initial standard deviations of (lambda, q, p, R)",
-        check=(length(4), each(positive)),
-    ),
+    *KALMAN_SETTINGS,
     Setting("engine", "compiled", "the continuous observers' engine (Kalman filters: interpreted)", type=ENGINE),
     Setting(
         "ablation",

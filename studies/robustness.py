@@ -30,10 +30,11 @@ import numpy as np
 from blocks.maglev import SIMULATION_PARAMS
 from systems.maglev.observer import SIMULATION_TUNING
 
+from .baselines import KALMAN_SETTINGS
 from .common import StudyContext, matplotlib_pyplot, table
 from .kalman_loop import held_interval
 from .metrics import LEVEL, Estimate, mean_ci, ratio_ci, steady_windows
-from .paper import NOISE_PERIOD, noise_period
+from .paper import NOISE_PERIOD, checked_step, noise_period
 from .robustness_runs import NOMINAL, kalman_run, observers_run, sensorless_run
 from .settings import (
     ENGINE,
@@ -77,11 +78,7 @@ AXES = {
 
 def check_settings(s: dict) -> None:
     """The steps against the probing, the Kalman horizon against its period, the UKF's points."""
-    dt = SIMULATION_TUNING.eps / s["steps_per_period"]
-    try:
-        SIMULATION_TUNING.check_dt(dt)
-    except ValueError as err:
-        raise SettingError(f"setting 'steps_per_period' = {s['steps_per_period']}: {err}") from None
+    dt = checked_step(s)
     whole_steps(s["kf_period"] * SIMULATION_TUNING.eps, dt, "setting 'kf_period' (probing periods)")
     for what in ("horizon", "kf_horizon"):
         window = s[what.replace("horizon", "window")]
@@ -129,14 +126,7 @@ SETTINGS = Settings(
         "kf_window", [0.25, 0.5], "the Kalman filters' error window [s]: a hold at 0 (heating: window)", check=length(2)
     ),
     Setting("kf_period", 0.2, "the Kalman filters' sample period, in probing periods", check=positive),
-    Setting(
-        "kf_Q_diag",
-        [1e-6**2, 1e-8**2, 1e-7**2, 1e-4**2],
-        "the Kalman filters' process-noise variances of (lambda, q, p, R) per sample",
-        check=length(4),
-    ),
-    Setting("kf_R_meas", 3e-6, "the Kalman filters' current-noise variance [A^2]", check=positive),
-    Setting("kf_P0_std", [0.01, 1e-3, 1e-3, 1.5], "the Kalman filters' initial standard deviations", check=length(4)),
+    *KALMAN_SETTINGS,
     Setting(
         "ukf_points",
         ["all"],
