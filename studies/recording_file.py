@@ -68,7 +68,7 @@ class Recording:
 
 
 # -- reading and checking -----------------------------------------------------
-def _read_npz(path: Path) -> tuple[dict, str, str]:
+def _read_npz(path: Path) -> tuple[dict, str]:
     try:
         with np.load(path, allow_pickle=False) as z:
             cols = {k: np.asarray(z[k]) for k in z.files if k != "meta"}
@@ -80,10 +80,10 @@ def _read_npz(path: Path) -> tuple[dict, str, str]:
             raise RecordingError(
                 f"{path}: column {name!r} must be a 1-D numeric array, got {v.dtype} of shape {v.shape}"
             )
-    return cols, meta, "row"
+    return cols, meta
 
 
-def _read_csv(path: Path) -> tuple[dict, str, str]:
+def _read_csv(path: Path) -> tuple[dict, str]:
     meta, header, rows = "", None, []
     with open(path, newline="") as f:
         for line_no, row in enumerate(csv.reader(f), start=1):
@@ -108,7 +108,7 @@ def _read_csv(path: Path) -> tuple[dict, str, str]:
     if header is None:
         raise RecordingError(f"{path}: no header line (expected t,u,i[,q])")
     data = np.array(rows, dtype=float).reshape(-1, len(header))
-    return {name: data[:, j] for j, name in enumerate(header)}, meta, "row"
+    return {name: data[:, j] for j, name in enumerate(header)}, meta
 
 
 def _where(path, name: str, j: int, t: np.ndarray | None) -> str:
@@ -142,12 +142,10 @@ def load_recording(path: str | Path, params=P, tuning=TU) -> Recording:
     path = Path(path)
     if not path.exists():
         raise RecordingError(f"{path}: no such file")
-    if path.suffix.lower() == ".npz":
-        cols, meta, _ = _read_npz(path)
-    elif path.suffix.lower() == ".csv":
-        cols, meta, _ = _read_csv(path)
-    else:
+    readers = {".npz": _read_npz, ".csv": _read_csv}
+    if path.suffix.lower() not in readers:
         raise RecordingError(f"{path}: the recording must be a .csv or .npz file, got {path.suffix!r}")
+    cols, meta = readers[path.suffix.lower()](path)
     return check_columns(path, cols, meta, params, tuning)
 
 
