@@ -36,6 +36,7 @@ import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from numba.core.caching import CompileResultCacheImpl, FunctionCache, IndexDataCacheFile, _CacheLocator
@@ -1247,6 +1248,20 @@ def _held_discrete(leaf) -> bool:
     return leaf.state_kind == "discrete" and leaf.block.hold_output
 
 
+class PythonLeaf(NamedTuple):
+    """One Python-only leaf of a compiled run: its block, period in steps, index ``j`` and its views of the arrays."""
+
+    block: Block
+    period: int
+    j: int
+    x: np.ndarray
+    u: np.ndarray
+    p: np.ndarray
+    y: np.ndarray  #: its slice of ``pyout``
+    u0: np.ndarray  #: its inputs at the start of the step (``ub0``)
+    xn: np.ndarray
+
+
 class PythonLeaves:
     """The Python-only leaves of a compiled run: their kernels, called at their sample hits between segments.
 
@@ -1264,21 +1279,23 @@ class PythonLeaves:
 
     def __init__(self, sched: Schedule, src: codegen.Source, plan: Plan, data, arrays, compiled) -> None:
         self.compiled, self.dt, self.c0, self.flag = compiled, plan.dt, float(plan.method.c[0]), arrays.pyflag
-        self.leaves, self.by_index = [], {}
         index = {leaf.name: i for i, leaf in enumerate(sched.leaves)}
+        self.leaves: list[PythonLeaf] = []
+        self.by_index: dict[int, PythonLeaf] = {}  # the leaf's index in the schedule, as PYHIT names it
         for j, (name, (lo, hi)) in enumerate(zip(src.python, src.python_out)):
-            i, leaf = index[name], sched.leaf(name)
-            views = (arrays.xd[leaf.x], arrays.ub[leaf.u], data.P[leaf.p], arrays.pyout[lo:hi])
+            leaf = sched.leaf(name)
             arrays.pyout[lo:hi] = arrays.sig[leaf.y]  # the held outputs so far
-            one = (leaf.block, plan.period_steps[name], j, views, arrays.ub0[leaf.u], arrays.xn[leaf.x])
+            x, u = arrays.xd[leaf.x], arrays.ub[leaf.u]
+            one = PythonLeaf(leaf.block, plan.period_steps[name], j, x, u, data.P[leaf.p], arrays.pyout[lo:hi],
+                             arrays.ub0[leaf.u], arrays.xn[leaf.x])  # fmt: skip
             self.leaves.append(one)
-            self.by_index[i] = one
+            self.by_index[index[name]] = one
         self.guards_set = False
 
     def _guards(self, t: float) -> None:
-        for blk, _N, j, (x, u, p, _y), _u0, _xn in self.leaves:
-            if blk.guard is not None:
-                self.flag[2 * j + 1] = blk.guard(t, x, u, p)
+        for one in self.leaves:
+            if one.block.guard is not None:
+                self.flag[2 * one.j + 1] = one.block.guard(t, one.x, one.u, one.p)
 
     def steps(self, k0: int, k1: int, n_rec: int) -> tuple:
         """Steps ``k0 .. k1 - 1``, as ``runtime.drive`` runs them: the status of the first stop, or ``OK``.
@@ -1298,21 +1315,19 @@ class PythonLeaves:
             out = self.compiled(k, k1, n_rec)
             status, k, n_rec = out[0], out[1], out[2]
             if status == codegen.PYHIT:
-                blk, _N, j, (x, u, p, y), _u0, _xn = self.by_index[out[3]]
-                t = k * dt
-                blk.output(t + self.c0 * dt, x, u, p, y)
-                flag[2 * j] = 1.0
+                one = self.by_index[out[3]]
+                one.block.output(k * dt + self.c0 * dt, one.x, one.u, one.p, one.y)
+                flag[2 * one.j] = 1.0
             elif status == codegen.PYSTEP:
                 kh = k - 1
-                t = kh * dt
-                for blk, N, j, (x, u, p, _y), u0, xn in self.leaves:
-                    if kh % N == 0:
-                        flag[2 * j] = 0.0
-                        if blk.update is not no_update:  # as codegen: no u(t_k) is kept for it
-                            blk.update(t, x, u0, p, xn)
-                            x[:] = xn
-                        if blk.guard is not None:
-                            flag[2 * j + 1] = blk.guard(k * dt, x, u, p)
+                for one in self.leaves:
+                    if kh % one.period == 0:
+                        flag[2 * one.j] = 0.0
+                        if one.block.update is not no_update:  # as codegen: no u(t_k) is kept for it
+                            one.block.update(kh * dt, one.x, one.u0, one.p, one.xn)
+                            one.x[:] = one.xn
+                        if one.block.guard is not None:
+                            flag[2 * one.j + 1] = one.block.guard(k * dt, one.x, one.u, one.p)
                 if k >= k1:
                     return OK, k1, n_rec, -1, 0.0
             else:
