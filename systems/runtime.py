@@ -187,10 +187,10 @@ class Plan:
         )
         unit = {}  # signal index -> the unit its block declares (``output_units``, port -> unit)
         for lf in sched.leaves:
-            declared = getattr(lf.block, "output_units", None) or {}
+            declared = lf.block.output_units  # non-empty strings (Block checks them)
             for port, sl in lf.out_index.items():
-                if declared.get(port):
-                    unit.update(dict.fromkeys(range(sl.start, sl.stop), str(declared[port])))
+                if port in declared:
+                    unit.update(dict.fromkeys(range(sl.start, sl.stop), declared[port]))
         self.units = {n: unit[sl.start] for n, sl in zip(self.record_names, self.record_slices) if sl.start in unit}
 
     def record_rows(self, n_steps: int) -> int:
